@@ -1,0 +1,186 @@
+"""The `legcap` command line.
+
+User errors (a bad option, file or value) print one line, `legcap: error: …`, and exit 2; any
+other failure is a bug: one line too, and `--debug` shows the traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import NoReturn
+
+from app import __version__
+from app.config import Config, load_config, parse_noise_option
+from app.errors import UserError
+from app.qkf import steady_gain
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+DEMO_SESSION = REPO_ROOT / "recordings" / "sim_pedalling_60s"
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (its default prints the whole usage first)."""
+
+    def error(self, message: str) -> NoReturn:
+        raise UserError(f"{self.prog}: {message} (see {self.prog} --help)")
+
+
+def _progress(quiet: bool):  # type: ignore[no-untyped-def]
+    start = time.perf_counter()
+
+    def say(message: str) -> None:
+        if not quiet:
+            print(f"[{time.perf_counter() - start:6.2f} s] {message}", file=sys.stderr, flush=True)
+
+    return say
+
+
+def _base_config(args: argparse.Namespace) -> Config:
+    return load_config(Path(args.config)) if args.config else load_config()
+
+
+def _noise_overrides(cfg: Config, args: argparse.Namespace) -> Config:
+    """Command-line G/R win over the session's and the config file's."""
+    flt = cfg.filter
+    if args.G is not None:
+        flt = replace(flt, G=parse_noise_option(args.G, "--G"))
+    if args.R is not None:
+        flt = replace(flt, R=parse_noise_option(args.R, "--R"))
+    return replace(cfg, filter=flt)
+
+
+def _describe_noise(cfg: Config) -> str:
+    g, r = cfg.filter.G, cfg.filter.R
+    if isinstance(g, tuple) or isinstance(r, tuple):
+        return f"G = {g}, R = {r} (diagonal)"
+    k = steady_gain(g / r)
+    return (
+        f"G = {g:g}, R = {r:g}: g/r = {g / r:.3g}, steady gain k ≈ {k:.3f}, "
+        f"time constant ≈ {1 / (cfg.rate_hz * k):.2f} s"
+    )
+
+
+# -- commands -------------------------------------------------------------------------------------
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from app.sources.simulator import SimulationSettings, simulate, write_simulation
+
+    if not 0 < args.seconds <= 24 * 3600:
+        raise UserError(f"--seconds: expected a duration in (0, 86400] s, got {args.seconds:g}")
+    if not 0 <= args.loss < 1:
+        raise UserError(f"--loss: expected a fraction in [0, 1), got {args.loss:g}")
+    if args.seed < 0:
+        raise UserError(f"--seed: expected a whole number ≥ 0, got {args.seed}")
+    out = Path(args.out_dir)
+    if out.exists():
+        raise UserError(
+            f"{out}: already exists; choose a new folder (sessions are never overwritten)"
+        )
+    cfg = _base_config(args)
+    say = _progress(args.quiet)
+    settings = SimulationSettings(
+        seconds=args.seconds, seed=args.seed, loss=args.loss, rate_hz=cfg.rate_hz, body=cfg.body
+    )
+    sim = simulate(settings)
+    say(f"simulated {args.seconds:g} s of pedalling ({sim.time_us.size} ticks, seed {args.seed})")
+    write_simulation(out, sim, cfg)
+    say(f"wrote {out}")
+    print(out)
+    return 0
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from app.evaluation import evaluate
+    from app.formats.session import read_session
+
+    session = read_session(Path(args.session), _base_config(args))
+    cfg = _noise_overrides(session.config, args)
+    result = evaluate(session, cfg, progress=_progress(args.quiet or args.json))
+    if args.json:
+        print(json.dumps(result.to_json()))
+    else:
+        print(f"Session {session.path}: {result.samples} ticks; {_describe_noise(cfg)}\n")
+        print(result.table())
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from app.evaluation import evaluate
+    from app.formats.session import read_session
+
+    session = read_session(DEMO_SESSION, load_config())
+    result = evaluate(session, progress=_progress(args.quiet))
+    print(
+        f"legcap demo: the bundled simulated pedalling session ({DEMO_SESSION.name}, "
+        f"{result.samples} ticks at {session.config.rate_hz:g} Hz)\n"
+        f"filter: {_describe_noise(session.config)}\n"
+    )
+    print(result.table(with_paper=True))
+    print(
+        "\nThe paper's numbers come from a real subject on a rehabilitation bicycle; ours from the"
+        "\nsimulator (recordings/README.md). Next: `legcap evaluate SESSION --G g --R r`."
+    )
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(
+        prog="legcap", description="Lower-limb posture capture with five Xsens DOT sensors."
+    )
+    p.add_argument("--version", action="version", version=f"legcap {__version__}")
+    p.add_argument("--debug", action="store_true", help="show tracebacks")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    common = _Parser(add_help=False)
+    common.add_argument(
+        "--config", metavar="FILE", help="configuration file (default: static_configs/default.yaml)"
+    )
+    common.add_argument("--quiet", action="store_true", help="no progress messages")
+
+    d = sub.add_parser("demo", parents=[common], help="evaluate the bundled demo recording")
+    d.set_defaults(func=cmd_demo)
+
+    s = sub.add_parser("simulate", parents=[common], help="write a simulated pedalling session")
+    s.add_argument("out_dir", metavar="OUT_DIR", help="session folder to create (must not exist)")
+    s.add_argument("--seconds", type=float, default=60.0, help="duration, s (default 60)")
+    s.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    s.add_argument("--loss", type=float, default=0.0, help="fraction of samples lost (default 0)")
+    s.set_defaults(func=cmd_simulate)
+
+    e = sub.add_parser(
+        "evaluate", parents=[common], help="Table-1 errors of a session with a reference"
+    )
+    e.add_argument("session", metavar="SESSION", help="session folder")
+    e.add_argument("--G", metavar="g", help="process noise: a number or four comma-separated")
+    e.add_argument("--R", metavar="r", help="measurement noise: a number or four comma-separated")
+    e.add_argument("--json", action="store_true", help="print one JSON object")
+    e.set_defaults(func=cmd_evaluate)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    debug = "--debug" in argv
+    try:
+        args = build_parser().parse_args(argv)
+        return int(args.func(args))
+    except UserError as exc:
+        print(f"legcap: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("legcap: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:
+        if debug:
+            raise
+        print(
+            f"legcap: internal error: {type(exc).__name__}: {exc} (run with --debug for the traceback)",
+            file=sys.stderr,
+        )
+        return 1

@@ -1,0 +1,338 @@
+"""Configuration: sensor map, body model, filter noise and rate, read from YAML into typed objects.
+
+`static_configs/*.yaml` and a session's `session.yaml` use the same keys (rate_hz, sensors, body,
+filter). Values are layered: built-in defaults < config file < the session's own values < command
+line. Every mistake is reported as one `UserError` naming the file, the key and what was expected.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from app.errors import UserError
+
+SEGMENTS: tuple[str, ...] = ("pelvis", "thigh_left", "thigh_right", "shank_left", "shank_right")
+SIDES: tuple[str, ...] = ("left", "right")
+JOINTS: tuple[str, ...] = (
+    "hip_left", "hip_right", "knee_left", "knee_right", "ankle_left", "ankle_right",
+)  # fmt: skip
+
+#: Output rates a DOT accepts (Hz); 120 Hz is recording-only.
+DOT_RATES_HZ: tuple[int, ...] = (1, 4, 10, 12, 15, 20, 30, 60, 120)
+
+DEFAULT_CONFIG_PATH = Path(__file__).resolve().parent.parent / "static_configs" / "default.yaml"
+
+Noise = float | tuple[float, float, float, float]
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """One sensor of the map.
+
+    device_tag / address: how the DOT is found (its tag, or its Bluetooth address).
+    mounting: constant quaternion m with q_segment = q_sensor ⊗ m (identity = the paper's assumption).
+    file: the sensor's CSV inside a session folder (sessions only).
+    clock_offset_us, clock_drift_ppm: session clock = sensor clock + offset + drift·(t − t_first).
+    """
+
+    device_tag: str | None = None
+    address: str | None = None
+    mounting: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    file: str | None = None
+    clock_offset_us: float = 0.0
+    clock_drift_ppm: float = 0.0
+
+
+@dataclass(frozen=True)
+class BodyModel:
+    """Limb lengths (m) and hip positions (m, in the pelvis sensor frame C), per side."""
+
+    thigh_length_m: dict[str, float] = field(default_factory=lambda: {"left": 0.45, "right": 0.45})
+    shank_length_m: dict[str, float] = field(default_factory=lambda: {"left": 0.43, "right": 0.43})
+    hip_position_m: dict[str, tuple[float, float, float]] = field(
+        default_factory=lambda: {"left": (-0.05, 0.09, -0.10), "right": (-0.05, -0.09, -0.10)}
+    )
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """Filter noise: G, R per-tick variances (a scalar or four diagonal values); gap limit (s)."""
+
+    G: Noise = 1e-6
+    R: Noise = 4e-4
+    max_gap_s: float = 0.5
+
+
+@dataclass(frozen=True)
+class Config:
+    rate_hz: float = 60.0
+    sensors: dict[str, SensorConfig] = field(
+        default_factory=lambda: {s: SensorConfig(device_tag=s) for s in SEGMENTS}
+    )
+    body: BodyModel = field(default_factory=BodyModel)
+    filter: FilterConfig = field(default_factory=FilterConfig)
+
+    def mountings(self) -> np.ndarray:
+        """`(5, 4)` mounting quaternions in SEGMENTS order."""
+        return np.array([self.sensors[s].mounting for s in SEGMENTS], dtype=float)
+
+
+# ------------------------------------------------------------------------------------------------
+# Reading and validation
+# ------------------------------------------------------------------------------------------------
+
+#: Keys a session.yaml may carry besides the configuration keys.
+SESSION_ONLY_KEYS = ("format", "reference", "recording", "calibrations", "events")
+CONFIG_KEYS = ("rate_hz", "sensors", "body", "filter")
+
+
+class _Where:
+    """The place a value came from, for error messages: `file: key.sub.key`."""
+
+    def __init__(self, source: str, path: tuple[str, ...] = ()) -> None:
+        self.source, self.path = source, path
+
+    def __truediv__(self, key: str) -> _Where:
+        return _Where(self.source, (*self.path, str(key)))
+
+    def fail(self, expected: str, got: Any = None, *, show_got: bool = True) -> UserError:
+        key = ".".join(self.path) or "(top level)"
+        tail = f", got {got!r}" if show_got else ""
+        return UserError(f"{self.source}: {key}: expected {expected}{tail}")
+
+
+def read_yaml(path: Path) -> dict[str, Any]:
+    """A YAML file's top-level mapping; syntax errors name the file and line."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise UserError(f"{path}: file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UserError(f"{path}: cannot read ({exc})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" line {mark.line + 1}" if mark is not None else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise UserError(f"{path}:{where}: not valid YAML ({problem})") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise UserError(f"{path}: expected a mapping of keys at the top level")
+    return data
+
+
+def _number(value: Any, at: _Where, *, positive: bool = False, what: str = "a number") -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise at.fail(what, value)
+    v = float(value)
+    if not math.isfinite(v) or (positive and v <= 0):
+        raise at.fail(what, value)
+    return v
+
+
+def _mapping(value: Any, at: _Where, allowed: tuple[str, ...], what: str) -> dict[str, Any]:
+    if not isinstance(value, dict):
+        raise at.fail(f"a mapping with keys {', '.join(allowed)}", value)
+    for key in value:
+        if key not in allowed:
+            raise (at / str(key)).fail(
+                f"one of the keys {', '.join(allowed)} ({what})", show_got=False
+            )
+    return value
+
+
+def _sided(value: Any, at: _Where, parse) -> dict[str, Any]:  # type: ignore[no-untyped-def]
+    data = _mapping(value, at, SIDES, "one value per leg")
+    return {side: parse(data[side], at / side) for side in SIDES if side in data}
+
+
+def _length(value: Any, at: _Where) -> float:
+    v = _number(value, at, positive=True, what="a positive length in metres")
+    if v > 1.5:
+        raise at.fail("a segment length in metres (at most 1.5)", value)
+    return v
+
+
+def _vector3(value: Any, at: _Where) -> tuple[float, float, float]:
+    if not isinstance(value, list | tuple) or len(value) != 3:
+        raise at.fail("a list of three numbers [x, y, z] in metres", value)
+    x, y, z = (_number(v, at, what="a list of three numbers [x, y, z] in metres") for v in value)
+    return (x, y, z)
+
+
+def _unit_quaternion(value: Any, at: _Where) -> tuple[float, float, float, float]:
+    what = "a unit quaternion [w, x, y, z]"
+    if not isinstance(value, list | tuple) or len(value) != 4:
+        raise at.fail(what, value)
+    q = np.array([_number(v, at, what=what) for v in value])
+    if abs(np.linalg.norm(q) - 1.0) > 1e-3:
+        raise at.fail(f"{what} of norm 1", value)
+    q = q / np.linalg.norm(q)
+    return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
+
+
+def parse_noise(value: Any, at: _Where | str) -> Noise:
+    """A noise variance: a positive number or four positive numbers (a diagonal)."""
+    at = at if isinstance(at, _Where) else _Where(at)
+    what = "a positive variance or a list of four positive variances"
+    if isinstance(value, list | tuple):
+        if len(value) != 4:
+            raise at.fail(what, value)
+        a, b, c, d = (_number(v, at, positive=True, what=what) for v in value)
+        return (a, b, c, d)
+    return _number(value, at, positive=True, what=what)
+
+
+def parse_noise_option(text: str, option: str) -> Noise:
+    """`--G 1e-6` or `--G 1e-6,1e-6,2e-6,2e-6` → a noise setting."""
+    try:
+        parts = [float(p) for p in text.split(",")]
+    except ValueError:
+        raise UserError(
+            f"{option}: expected a positive number or four comma-separated numbers, got {text!r}"
+        ) from None
+    return parse_noise(parts if len(parts) > 1 else parts[0], _Where("command line", (option,)))
+
+
+def _sensor(value: Any, at: _Where, *, in_session: bool) -> dict[str, Any]:
+    if isinstance(value, str) and in_session:
+        return {"file": value}  # shorthand: `pelvis: pelvis.csv`
+    keys = ("file", "device_tag", "address", "mounting", "clock")
+    data = _mapping(value, at, keys, "a sensor's settings")
+    out: dict[str, Any] = {}
+    for key in ("device_tag", "address", "file"):
+        if key in data:
+            v = data[key]
+            if v is not None and not isinstance(v, str | int):
+                raise (at / key).fail("a text value", v)
+            out[key] = None if v is None else str(v)
+    if "file" in out and (out["file"] is None or "/" in out["file"] or "\\" in out["file"]):
+        raise (at / "file").fail("a file name inside the session folder", data["file"])
+    if "mounting" in data:
+        out["mounting"] = _unit_quaternion(data["mounting"], at / "mounting")
+    if "clock" in data:
+        clock = _mapping(data["clock"], at / "clock", ("offset_us", "drift_ppm"), "clock mapping")
+        if "offset_us" in clock:
+            out["clock_offset_us"] = _number(clock["offset_us"], at / "clock" / "offset_us")
+        if "drift_ppm" in clock:
+            out["clock_drift_ppm"] = _number(clock["drift_ppm"], at / "clock" / "drift_ppm")
+    return out
+
+
+def parse_config_mapping(
+    data: dict[str, Any], source: str, base: Config, *, in_session: bool = False
+) -> Config:
+    """Layer the configuration keys of `data` (from `source`) over `base`.
+
+    A session file may also hold SESSION_ONLY_KEYS (read by app.formats.session); anything else is
+    an error.
+    """
+    at = _Where(source)
+    allowed = CONFIG_KEYS + (SESSION_ONLY_KEYS if in_session else ())
+    _mapping(data, at, allowed, "session file" if in_session else "configuration file")
+    cfg = base
+    if "rate_hz" in data:
+        rate = _number(data["rate_hz"], at / "rate_hz", positive=True, what="a rate in Hz")
+        if rate not in DOT_RATES_HZ:
+            raise (at / "rate_hz").fail(
+                f"one of the DOT output rates {', '.join(map(str, DOT_RATES_HZ))} (Hz)", rate
+            )
+        cfg = replace(cfg, rate_hz=rate)
+    if "sensors" in data:
+        sensors_at = at / "sensors"
+        raw = _mapping(data["sensors"], sensors_at, SEGMENTS, "segment names")
+        missing = [s for s in SEGMENTS if s not in raw]
+        if missing:
+            raise sensors_at.fail(
+                f"all five segments {', '.join(SEGMENTS)}; missing {', '.join(missing)}",
+                show_got=False,
+            )
+        sensors = dict(cfg.sensors)
+        for seg in SEGMENTS:
+            fields = _sensor(raw[seg], sensors_at / seg, in_session=in_session)
+            sensors[seg] = replace(sensors.get(seg, SensorConfig()), **fields)
+        cfg = replace(cfg, sensors=sensors)
+    if "body" in data:
+        b_at = at / "body"
+        raw = _mapping(
+            data["body"], b_at, ("thigh_length_m", "shank_length_m", "hip_position_m"), "body model"
+        )
+        body = cfg.body
+        for key, parse in (
+            ("thigh_length_m", _length),
+            ("shank_length_m", _length),
+            ("hip_position_m", _vector3),
+        ):
+            if key in raw:
+                merged = {**getattr(body, key), **_sided(raw[key], b_at / key, parse)}
+                body = replace(body, **{key: merged})
+        cfg = replace(cfg, body=body)
+    if "filter" in data:
+        f_at = at / "filter"
+        raw = _mapping(data["filter"], f_at, ("G", "R", "max_gap_s"), "filter settings")
+        flt = cfg.filter
+        if "G" in raw:
+            flt = replace(flt, G=parse_noise(raw["G"], f_at / "G"))
+        if "R" in raw:
+            flt = replace(flt, R=parse_noise(raw["R"], f_at / "R"))
+        if "max_gap_s" in raw:
+            gap = _number(raw["max_gap_s"], f_at / "max_gap_s", positive=True, what="seconds > 0")
+            flt = replace(flt, max_gap_s=gap)
+        cfg = replace(cfg, filter=flt)
+    return cfg
+
+
+def load_config(path: Path | None = None) -> Config:
+    """The built-in defaults overlaid with a config file (default: static_configs/default.yaml)."""
+    if path is None:
+        if not DEFAULT_CONFIG_PATH.exists():
+            return Config()
+        path = DEFAULT_CONFIG_PATH
+    return parse_config_mapping(read_yaml(path), str(path), Config())
+
+
+def config_to_mapping(cfg: Config, *, in_session: bool = False) -> dict[str, Any]:
+    """The YAML form of a configuration (the same keys that `parse_config_mapping` reads)."""
+
+    def noise(v: Noise) -> float | list[float]:
+        return list(v) if isinstance(v, tuple) else float(v)
+
+    sensors: dict[str, Any] = {}
+    for seg in SEGMENTS:
+        s = cfg.sensors[seg]
+        entry: dict[str, Any] = {}
+        if in_session:
+            entry["file"] = s.file or f"{seg}.csv"
+        entry["device_tag"] = s.device_tag
+        if s.address:
+            entry["address"] = s.address
+        entry["mounting"] = [float(v) for v in s.mounting]
+        if in_session:
+            entry["clock"] = {
+                "offset_us": float(s.clock_offset_us),
+                "drift_ppm": float(s.clock_drift_ppm),
+            }
+        sensors[seg] = entry
+    b = cfg.body
+    return {
+        "rate_hz": float(cfg.rate_hz),
+        "sensors": sensors,
+        "body": {
+            "thigh_length_m": {k: float(v) for k, v in b.thigh_length_m.items()},
+            "shank_length_m": {k: float(v) for k, v in b.shank_length_m.items()},
+            "hip_position_m": {k: [float(x) for x in v] for k, v in b.hip_position_m.items()},
+        },
+        "filter": {
+            "G": noise(cfg.filter.G),
+            "R": noise(cfg.filter.R),
+            "max_gap_s": float(cfg.filter.max_gap_s),
+        },
+    }

@@ -1,0 +1,253 @@
+"""Run a session through the filter bank and the kinematics, and score it the way the paper does.
+
+`process_session` is the batch data path (read → align → filter → kinematics) that evaluation,
+replay and the dashboard share; `evaluate` adds the paper's Table 1 against the session's
+reference: per joint and axis RMSE (cm) before (raw quaternions) and after filtering, the 90th
+percentile of the 3-D error, and knee flexion RMSE (degrees).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from app import quaternion as quat
+from app.alignment import AlignedStreams, align, common_clock_origin, near_origin
+from app.config import JOINTS, SEGMENTS, SIDES, Config, Noise
+from app.formats.dotcsv import SensorRecording
+from app.formats.session import REFERENCE_JOINTS, Reference, Session
+from app.kinematics import joint_positions, knee_flexion, segment_orientations
+from app.qkf import FilterResult, FilterSettings, accepted_samples, run_batch
+from app.statistics import percentile_error, rmse, rmse_per_axis
+
+Array = NDArray[np.float64]
+Progress = Callable[[str], None]
+
+#: The seed paper's Table 1: joint position RMSE (cm) per axis X, Y, Z, before → after filtering.
+PAPER_TABLE1: dict[str, dict[str, tuple[float, float, float]]] = {
+    "knee_right": {"before": (3.4887, 1.4524, 0.45817), "after": (1.9565, 1.2612, 0.18342)},
+    "ankle_right": {"before": (3.3338, 1.5993, 4.1668), "after": (1.9025, 0.97097, 1.3026)},
+    "knee_left": {"before": (3.7244, 0.71415, 0.2622), "after": (0.7424, 0.6598, 0.12884)},
+    "ankle_left": {"before": (3.2437, 1.4911, 6.1471), "after": (0.95625, 0.90548, 2.1697)},
+}
+
+#: Sensors each scored joint depends on.
+JOINT_SENSORS = {
+    f"{kind}_{side}": ("pelvis", f"thigh_{side}") + ((f"shank_{side}",) if kind == "ankle" else ())
+    for kind in ("knee", "ankle")
+    for side in SIDES
+}
+
+
+@dataclass(frozen=True)
+class ProcessedSession:
+    """A session through the data path. N ticks; arrays in SEGMENTS / JOINTS order.
+
+    accepted `(N, 5)`: a usable sample at the tick; q_raw / q_filtered `(N, 5, 4)` segment
+    orientations from the raw and the filtered quaternions; positions_raw / positions_filtered
+    `(N, 6, 3)` joint positions in frame C (m).
+    """
+
+    config: Config
+    aligned: AlignedStreams
+    filtered: FilterResult
+    accepted: NDArray[np.bool_]
+    q_raw: Array
+    q_filtered: Array
+    positions_raw: Array
+    positions_filtered: Array
+
+
+def filter_settings(config: Config) -> FilterSettings:
+    return FilterSettings(G=config.filter.G, R=config.filter.R, max_gap_s=config.filter.max_gap_s)
+
+
+def process_session(
+    recordings: dict[str, SensorRecording], config: Config, progress: Progress | None = None
+) -> ProcessedSession:
+    """Align, filter (batch) and run the kinematics on raw and filtered orientations."""
+    say = progress or (lambda _msg: None)
+    aligned = align(recordings, config)
+    say(f"aligned {aligned.n_ticks} ticks at {config.rate_hz:g} Hz")
+    settings = filter_settings(config)
+    t = time.perf_counter()
+    filtered = run_batch(aligned.Z, aligned.omega, aligned.valid, aligned.T, settings)
+    say(
+        f"filtered {aligned.n_ticks} ticks × {len(SEGMENTS)} sensors in {time.perf_counter() - t:.2f} s"
+    )
+    accepted = accepted_samples(aligned.Z, aligned.valid, settings.max_norm_error)
+    mounting = config.mountings()
+    z_raw = np.where(accepted[..., None], quat.normalize(aligned.Z), np.nan)
+    q_raw = segment_orientations(z_raw, mounting)
+    q_filtered = segment_orientations(filtered.Q, mounting)
+    return ProcessedSession(
+        config=config,
+        aligned=aligned,
+        filtered=filtered,
+        accepted=accepted,
+        q_raw=q_raw,
+        q_filtered=q_filtered,
+        positions_raw=joint_positions(q_raw, config.body),
+        positions_filtered=joint_positions(q_filtered, config.body),
+    )
+
+
+def read_recordings(
+    session: Session, progress: Progress | None = None
+) -> dict[str, SensorRecording]:
+    say = progress or (lambda _msg: None)
+    out = {}
+    for i, seg in enumerate(SEGMENTS, start=1):
+        out[seg] = session.read_sensor(seg)
+        say(f"read {seg} ({out[seg].rows} samples) [{i}/{len(SEGMENTS)}]")
+    return out
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """The paper's measures for one session and one (G, R)."""
+
+    samples: int
+    G: Noise
+    R: Noise
+    frames_scored: dict[str, int]
+    rmse_cm: dict[str, dict[str, list[float]]]
+    p90_cm: dict[str, dict[str, float]]
+    knee_flexion_rmse_deg: dict[str, dict[str, float]] | None
+
+    def to_json(self) -> dict[str, Any]:
+        def noise(v: Noise) -> float | list[float]:
+            return list(v) if isinstance(v, tuple) else v
+
+        out: dict[str, Any] = {
+            "samples": self.samples,
+            "G": noise(self.G),
+            "R": noise(self.R),
+            "frames_scored": self.frames_scored,
+            "rmse_cm": self.rmse_cm,
+            "p90_cm": self.p90_cm,
+        }
+        if self.knee_flexion_rmse_deg is not None:
+            out["knee_flexion_rmse_deg"] = self.knee_flexion_rmse_deg
+        return out
+
+    def table(self, *, with_paper: bool = False) -> str:
+        """Text laid out like the paper's Table 1 (plus the p90 and knee-flexion rows)."""
+        names = {
+            "knee_right": "Right knee", "ankle_right": "Right ankle",
+            "knee_left": "Left knee", "ankle_left": "Left ankle",
+        }  # fmt: skip
+        head = f"{'Position':<12} {'Axis':<4} {'Before filtering':>17} {'After filtering':>16} {'Change':>7}"
+        if with_paper:
+            head += f"   {'paper: before → after':>22}"
+        lines = [
+            "Three-dimensional joint position RMSE before and after filtering (cm)",
+            head,
+            "-" * len(head),
+        ]
+        for joint in ("knee_right", "ankle_right", "knee_left", "ankle_left"):
+            before, after = self.rmse_cm[joint]["before"], self.rmse_cm[joint]["after"]
+            for i, axis in enumerate("XYZ"):
+                label = names[joint] if i == 0 else ""
+                change = 100 * (after[i] - before[i]) / before[i] if before[i] > 0 else float("nan")
+                row = f"{label:<12} {axis:<4} {before[i]:>17.4f} {after[i]:>16.4f} {change:>6.0f}%"
+                if with_paper:
+                    pb, pa = PAPER_TABLE1[joint]["before"][i], PAPER_TABLE1[joint]["after"][i]
+                    row += f"   {pb:>10.4f} → {pa:<9.4f}"
+                lines.append(row)
+        lines.append("")
+        lines.append("90th percentile of the 3-D joint error (cm; the error CDF read at 0.9)")
+        for joint in ("knee_right", "ankle_right", "knee_left", "ankle_left"):
+            p = self.p90_cm[joint]
+            lines.append(
+                f"{names[joint]:<12} {p['before']:>22.4f} {p['after']:>16.4f}"
+                f"   ({self.frames_scored[joint]} frames)"
+            )
+        if self.knee_flexion_rmse_deg:
+            lines.append("")
+            lines.append("Knee flexion RMSE (degrees; 0° = straight leg)")
+            for side in SIDES:
+                k = self.knee_flexion_rmse_deg[side]
+                lines.append(
+                    f"{side.capitalize() + ' knee':<12} {k['before']:>22.4f} {k['after']:>16.4f}"
+                )
+        return "\n".join(lines)
+
+
+def _reference_ticks(
+    reference: Reference, aligned: AlignedStreams, origin: int
+) -> NDArray[np.int64]:
+    """Tick index of each reference row (−1 where it matches no tick)."""
+    t = near_origin(reference.time_us, origin).astype(float)
+    k = aligned.tick_of(t)
+    tick_time = aligned.t0_us + k * aligned.period_s * 1e6
+    ok = (k >= 0) & (k < aligned.n_ticks) & (np.abs(t - tick_time) <= 0.5 * aligned.period_s * 1e6)
+    return np.where(ok, k, -1)
+
+
+def evaluate(
+    session: Session,
+    config: Config | None = None,
+    progress: Progress | None = None,
+    recordings: dict[str, SensorRecording] | None = None,
+) -> Evaluation:
+    """Score a session that has a reference; `config` overrides the session's (e.g. G, R)."""
+    from app.errors import UserError
+
+    config = config or session.config
+    reference = session.read_reference()
+    if reference is None:
+        raise UserError(
+            f"{session.path}: has no reference (session.yaml: reference), nothing to score"
+        )
+    recordings = recordings or read_recordings(session, progress)
+    run = process_session(recordings, config, progress)
+    ticks = _reference_ticks(reference, run.aligned, common_clock_origin(recordings))
+    has_ref = ticks >= 0
+    k = ticks[has_ref]
+    frames: dict[str, int] = {}
+    rmse_cm: dict[str, dict[str, list[float]]] = {}
+    p90: dict[str, dict[str, float]] = {}
+    for joint in REFERENCE_JOINTS:
+        needed = [SEGMENTS.index(s) for s in JOINT_SENSORS[joint]]
+        scored = np.all(run.accepted[k][:, needed], axis=1)
+        kk = k[scored]
+        truth = reference.positions[joint][has_ref][scored]
+        j = JOINTS.index(joint)
+        before, after = run.positions_raw[kk, j], run.positions_filtered[kk, j]
+        frames[joint] = int(kk.size)
+        rmse_cm[joint] = {
+            "before": [float(v) for v in 100 * rmse_per_axis(before, truth)],
+            "after": [float(v) for v in 100 * rmse_per_axis(after, truth)],
+        }
+        p90[joint] = {
+            "before": 100 * percentile_error(before, truth),
+            "after": 100 * percentile_error(after, truth),
+        }
+    flex = None
+    if all(side in reference.knee_flexion_deg for side in SIDES):
+        flex = {}
+        for side in SIDES:
+            t_i, s_i = SEGMENTS.index(f"thigh_{side}"), SEGMENTS.index(f"shank_{side}")
+            scored = run.accepted[k, t_i] & run.accepted[k, s_i]
+            kk = k[scored]
+            truth = reference.knee_flexion_deg[side][has_ref][scored]
+            est = {
+                name: np.degrees(knee_flexion(q[kk, t_i], q[kk, s_i]))
+                for name, q in (("before", run.q_raw), ("after", run.q_filtered))
+            }
+            flex[side] = {name: rmse(v, truth) for name, v in est.items()}
+    return Evaluation(
+        samples=run.aligned.n_ticks,
+        G=config.filter.G,
+        R=config.filter.R,
+        frames_scored=frames,
+        rmse_cm=rmse_cm,
+        p90_cm=p90,
+        knee_flexion_rmse_deg=flex,
+    )

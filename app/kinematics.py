@@ -1,0 +1,117 @@
+"""Forward kinematics of both legs (the seed paper's eqs. 9–14) and joint angles.
+
+Frames (conventions.md): C is the pelvis sensor frame; segment frames have x along the segment
+(distal), y to the subject's left, z = x × y (anterior when standing); the pelvis frame has x
+anterior, y left, z up. With R_s = R(q_s) (segment → navigation):
+
+    P_k = P_h + L_p · R_pelvisᵀ R_thigh[:, 0]        (eqs. 10, 13)
+    P_a = P_k + L_d · R_pelvisᵀ R_shank[:, 0]        (eqs. 11, 14)
+
+Everything is vectorised over any leading axes and propagates NaN (a missing sensor).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from app import quaternion as quat
+from app.config import JOINTS, SEGMENTS, BodyModel
+
+Array = NDArray[np.float64]
+
+_SEG = {s: i for i, s in enumerate(SEGMENTS)}
+_X = np.array([1.0, 0.0, 0.0])
+
+
+def segment_orientations(q_sensor: ArrayLike, mounting: ArrayLike) -> Array:
+    """`q_segment = q_sensor ⊗ m`: q_sensor `(..., 5, 4)` in SEGMENTS order, mounting `(5, 4)`."""
+    return quat.multiply(q_sensor, mounting)
+
+
+def _x_axis_in_pelvis(q_pelvis: Array, q_segment: Array) -> Array:
+    """A segment's x-axis expressed in frame C: R_pelvisᵀ R_segment[:, 0], `(..., 3)`."""
+    x_n = quat.rotate(q_segment, _X)
+    return quat.rotate(quat.conjugate(q_pelvis), x_n)
+
+
+def joint_positions(q_segment: ArrayLike, body: BodyModel) -> Array:
+    """Hip, knee and ankle positions in frame C (m), `(..., 6, 3)` in JOINTS order.
+
+    q_segment: `(..., 5, 4)` segment orientations (sensor ⊗ mounting) in SEGMENTS order.
+    """
+    q = np.asarray(q_segment, dtype=float)
+    qp = q[..., _SEG["pelvis"], :]
+    out = np.empty((*q.shape[:-2], len(JOINTS), 3))
+    for side in ("left", "right"):
+        hip = np.asarray(body.hip_position_m[side], dtype=float)
+        thigh = _x_axis_in_pelvis(qp, q[..., _SEG[f"thigh_{side}"], :])
+        shank = _x_axis_in_pelvis(qp, q[..., _SEG[f"shank_{side}"], :])
+        knee = hip + body.thigh_length_m[side] * thigh
+        # NaN from a missing pelvis must reach the hip too, so the frame is visibly missing.
+        out[..., JOINTS.index(f"hip_{side}"), :] = hip + 0.0 * thigh
+        out[..., JOINTS.index(f"knee_{side}"), :] = knee
+        out[..., JOINTS.index(f"ankle_{side}"), :] = knee + body.shank_length_m[side] * shank
+    return out
+
+
+def knee_flexion(q_thigh: ArrayLike, q_shank: ArrayLike) -> Array:
+    """Knee flexion (rad): rotation of the shank relative to the thigh about the thigh's y-axis,
+    positive when the ankle moves posteriorly, 0 for a straight leg.
+
+    Decomposition R_thighᵀ R_shank = R_y(flexion) R_z(ab/adduction) R_x(rotation) (flexion first);
+    the shank's x-axis in the thigh frame is [cos f cos a, sin a, −sin f cos a].
+    """
+    e = quat.rotate(quat.conjugate(q_thigh), quat.rotate(q_shank, _X))
+    return np.arctan2(-e[..., 2], e[..., 0])
+
+
+def hip_angles(q_pelvis: ArrayLike, q_thigh: ArrayLike, side: str) -> tuple[Array, Array]:
+    """Hip flexion and abduction (rad) of one leg, both 0 standing.
+
+    The thigh relative to its standing pose, in pelvis axes, is R_y(−flexion) R_x(a) R_z(rotation)
+    (flexion first); the thigh axis in frame C is d = [sin f cos a, sin a, −cos f cos a].
+    Flexion is positive when the knee moves anteriorly; abduction positive when the knee moves
+    away from the midline (a for the left leg, −a for the right).
+    """
+    d = _x_axis_in_pelvis(np.asarray(q_pelvis, float), np.asarray(q_thigh, float))
+    flexion = np.arctan2(d[..., 0], -d[..., 2])
+    a = np.arcsin(np.clip(d[..., 1], -1.0, 1.0))
+    return flexion, (a if side == "left" else -a)
+
+
+def joint_angles(q_segment: ArrayLike) -> dict[str, Array]:
+    """Knee flexion and hip flexion/abduction per leg (rad), from `(..., 5, 4)` segment
+    orientations. Keys: knee_flexion_<side>, hip_flexion_<side>, hip_abduction_<side>."""
+    q = np.asarray(q_segment, dtype=float)
+    qp = q[..., _SEG["pelvis"], :]
+    out: dict[str, Array] = {}
+    for side in ("left", "right"):
+        qt, qs = q[..., _SEG[f"thigh_{side}"], :], q[..., _SEG[f"shank_{side}"], :]
+        out[f"knee_flexion_{side}"] = knee_flexion(qt, qs)
+        out[f"hip_flexion_{side}"], out[f"hip_abduction_{side}"] = hip_angles(qp, qt, side)
+    return out
+
+
+#: The thigh's standing orientation relative to the pelvis: thigh x down (−z_C), y left, z anterior.
+THIGH_STANDING_IN_PELVIS = quat.normalize(np.array([1.0, 0.0, 1.0, 0.0]))  # R_y(90°)
+
+
+def thigh_from_hip_angles(
+    q_pelvis: ArrayLike, flexion: ArrayLike, abduction: ArrayLike, rotation: ArrayLike, side: str
+) -> Array:
+    """Inverse of `hip_angles` (plus long-axis rotation, rad): the thigh segment orientation."""
+    a = np.asarray(abduction, float) * (1.0 if side == "left" else -1.0)
+    y, x, z = np.eye(3)[1], np.eye(3)[0], np.eye(3)[2]
+    H = quat.multiply(
+        quat.multiply(
+            quat.from_axis_angle(y, -np.asarray(flexion, float)), quat.from_axis_angle(x, a)
+        ),
+        quat.from_axis_angle(z, np.asarray(rotation, float)),
+    )
+    return quat.multiply(quat.multiply(q_pelvis, H), THIGH_STANDING_IN_PELVIS)
+
+
+def shank_from_knee_angle(q_thigh: ArrayLike, flexion: ArrayLike) -> Array:
+    """Inverse of `knee_flexion` for a pure flexion: the shank segment orientation."""
+    return quat.multiply(q_thigh, quat.from_axis_angle(np.eye(3)[1], flexion))

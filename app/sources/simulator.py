@@ -1,0 +1,206 @@
+"""Semi-physical simulator of rehabilitation-bicycle pedalling with five DOT sensors.
+
+Truth: the crank turns at a cadence that wanders slowly; each leg's hip and knee flexion follow
+the crank angle (legs in anti-phase, hip 20–60°, knee 30–110°, with a little hip ab/adduction and
+rotation); the pelvis is nearly still. Segment orientations come from these angles through the
+inverse of app.kinematics' angle definitions; body-frame angular rates are their exact derivatives.
+
+Sensors, as a DOT would stream them: orientation = slow heading drift ⊗ truth ⊗ noise (white plus
+a correlated part, a few degrees), sign convention w ≥ 0 (so hemispheres flip as real exports do);
+gyroscope = truth + constant bias + white noise; samples at the nominal rate on a µs clock,
+optionally lost at random. Everything is drawn from one seeded generator: same seed, same session.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from app import quaternion as quat
+from app.config import JOINTS, SEGMENTS, SIDES, BodyModel, Config
+from app.formats.session import Reference, SensorSamples, write_session
+from app.kinematics import joint_positions, shank_from_knee_angle, thigh_from_hip_angles
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class SimulationSettings:
+    """Parameters of a simulated session (angles in degrees, rates in rad/s unless named)."""
+
+    seconds: float = 60.0
+    seed: int = 0
+    loss: float = 0.0  # fraction of samples lost, independently per sensor and sample
+    rate_hz: float = 60.0
+    cadence_rpm: float = 60.0
+    hip_flexion_deg: tuple[float, float] = (20.0, 60.0)  # min, max over a revolution
+    knee_flexion_deg: tuple[float, float] = (30.0, 110.0)
+    orientation_noise_deg: float = 1.5  # white, per axis (1σ)
+    correlated_noise_deg: float = 1.0  # first-order Gauss–Markov, per axis (1σ)
+    correlated_noise_tau_s: float = 0.3
+    heading_drift_deg_per_sqrt_min: float = 0.5  # random walk of each sensor's heading
+    gyro_noise_rad_s: float = 0.01  # white, per axis (1σ)
+    gyro_bias_rad_s: float = 0.01  # constant per sensor and axis (1σ)
+    body: BodyModel = field(default_factory=BodyModel)
+
+
+@dataclass(frozen=True)
+class Simulation:
+    """A simulated session. N samples, 5 sensors in SEGMENTS order.
+
+    time_us `(N,)` sensor clock; q_true `(N, 5, 4)` segment orientations; omega_true `(N, 5, 3)`
+    body-frame rate (rad/s); q_meas, gyr_meas: what the sensors send; received `(N, 5)`;
+    positions `(N, 6, 3)` true joint positions in frame C (m); knee_flexion `(N, 2)` rad (left,
+    right); cadence_rpm `(N,)`.
+    """
+
+    settings: SimulationSettings
+    time_us: NDArray[np.int64]
+    q_true: Array
+    omega_true: Array
+    q_meas: Array
+    gyr_meas: Array
+    received: NDArray[np.bool_]
+    positions: Array
+    knee_flexion: Array
+    cadence_rpm: Array
+
+
+def _crank_angle(t: Array, s: SimulationSettings, wander: tuple[float, float]) -> Array:
+    """Crank angle (rad) with a cadence that wanders ±4 % over ~20 s."""
+    amp, phase = wander
+    f = s.cadence_rpm / 60.0
+    w = 2 * np.pi / 20.0
+    return 2 * np.pi * f * (t + amp * np.sin(w * t + phase) / w)
+
+
+def _orientations(t: Array, s: SimulationSettings, motion: dict) -> tuple[Array, Array]:
+    """True segment orientations `(len(t), 5, 4)` and knee flexion `(len(t), 2)` at times t."""
+    phi = _crank_angle(t, s, motion["wander"])
+    yaw = motion["heading"] + np.radians(0.5) * np.sin(2 * np.pi * 0.05 * t)
+    roll = np.radians(1.0) * np.sin(phi)  # pelvis rocks with the pedals
+    pitch = motion["tilt"] + np.radians(0.5) * np.sin(2 * phi)
+    ez, ey, ex = np.eye(3)[2], np.eye(3)[1], np.eye(3)[0]
+    q_p = quat.multiply(
+        quat.multiply(quat.from_axis_angle(ez, yaw), quat.from_axis_angle(ey, pitch)),
+        quat.from_axis_angle(ex, roll),
+    )
+    hip_lo, hip_hi = np.radians(s.hip_flexion_deg)
+    knee_lo, knee_hi = np.radians(s.knee_flexion_deg)
+    q = np.empty((t.size, 5, 4))
+    q[:, 0] = q_p
+    flex = np.empty((t.size, 2))
+    for i, side in enumerate(SIDES):
+        a = phi + (0.0 if side == "left" else np.pi)
+        # Hip and knee flex together near the top of the stroke; a harmonic keeps it non-sinusoidal.
+        hip = 0.5 * (hip_lo + hip_hi) + 0.5 * (hip_hi - hip_lo) * (
+            0.92 * np.sin(a) + 0.08 * np.sin(2 * a)
+        )
+        knee = 0.5 * (knee_lo + knee_hi) + 0.5 * (knee_hi - knee_lo) * np.sin(a - np.radians(15))
+        abd = np.radians(3.0) * np.sin(a + 0.5)
+        rot = np.radians(4.0) * np.sin(a + 1.0)
+        q_t = thigh_from_hip_angles(q_p, hip, abd, rot, side)
+        q_s = shank_from_knee_angle(q_t, knee)
+        q[:, SEGMENTS.index(f"thigh_{side}")] = q_t
+        q[:, SEGMENTS.index(f"shank_{side}")] = q_s
+        flex[:, i] = knee
+    return q, flex
+
+
+def _body_rates(t: Array, s: SimulationSettings, motion: dict) -> Array:
+    """Body-frame angular rate ω = 2·Im(q* ⊗ dq/dt) by a central difference (rad/s)."""
+    dt = 1e-5
+    qa, _ = _orientations(t - dt, s, motion)
+    qb, _ = _orientations(t + dt, s, motion)
+    q, _ = _orientations(t, s, motion)
+    dq = (qb - qa) / (2 * dt)
+    return 2.0 * quat.multiply(quat.conjugate(q), dq)[..., 1:]
+
+
+def _small_rotations(v: Array) -> Array:
+    """Rotation vectors `(..., 3)` (rad) → unit quaternions."""
+    angle = np.linalg.norm(v, axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        axis = np.where(angle[..., None] > 0, v / angle[..., None], [1.0, 0.0, 0.0])
+    return quat.from_axis_angle(axis, angle)
+
+
+def simulate(s: SimulationSettings) -> Simulation:
+    """Run the simulator (deterministic for a given `s`)."""
+    if s.seconds <= 0 or not 0.0 <= s.loss < 1.0:
+        raise ValueError("seconds must be > 0 and loss in [0, 1)")
+    rng = np.random.default_rng(s.seed)
+    N = round(s.seconds * s.rate_hz)
+    t = np.arange(N) / s.rate_hz
+    motion = {
+        "heading": rng.uniform(-np.pi, np.pi),
+        "tilt": np.radians(rng.uniform(-5.0, 5.0)),
+        "wander": (0.04 * rng.uniform(0.5, 1.0), rng.uniform(0, 2 * np.pi)),
+    }
+    q_true, flex = _orientations(t, s, motion)
+    omega = _body_rates(t, s, motion)
+
+    # Orientation errors: heading drift (world frame) and noise (sensor frame).
+    drift_sd = np.radians(s.heading_drift_deg_per_sqrt_min) * np.sqrt(1.0 / (60.0 * s.rate_hz))
+    heading = np.cumsum(rng.normal(0.0, drift_sd, (N, 5)), axis=0)
+    q_drift = quat.from_axis_angle(np.array([0.0, 0.0, 1.0]), heading)
+    a = np.exp(-1.0 / (s.rate_hz * s.correlated_noise_tau_s))
+    shocks = rng.normal(0.0, np.radians(s.correlated_noise_deg) * np.sqrt(1 - a * a), (N, 5, 3))
+    corr = np.empty_like(shocks)
+    corr[0] = rng.normal(0.0, np.radians(s.correlated_noise_deg), (5, 3))
+    for i in range(1, N):  # AR(1); N × 15 values, cheap
+        corr[i] = a * corr[i - 1] + shocks[i]
+    white = rng.normal(0.0, np.radians(s.orientation_noise_deg), (N, 5, 3))
+    q_meas = quat.multiply(quat.multiply(q_drift, q_true), _small_rotations(corr + white))
+    q_meas = np.where(q_meas[..., :1] < 0, -q_meas, q_meas)  # the w ≥ 0 convention
+
+    bias = rng.normal(0.0, s.gyro_bias_rad_s, (1, 5, 3))
+    gyr = omega + bias + rng.normal(0.0, s.gyro_noise_rad_s, (N, 5, 3))
+    received = rng.random((N, 5)) >= s.loss
+    received[0] = True  # every sensor's file starts at the session start
+
+    t0 = int(rng.integers(100_000_000, 2_000_000_000))
+    time_us = t0 + np.round(t * 1e6).astype(np.int64)
+    return Simulation(
+        settings=s,
+        time_us=time_us,
+        q_true=q_true,
+        omega_true=omega,
+        q_meas=q_meas,
+        gyr_meas=gyr,
+        received=received,
+        positions=joint_positions(q_true, s.body),
+        knee_flexion=flex,
+        cadence_rpm=np.gradient(_crank_angle(t, s, motion["wander"]), t) * 60 / (2 * np.pi),
+    )
+
+
+def write_simulation(path: Path, sim: Simulation, config: Config | None = None) -> Path:
+    """Write the simulation as a session folder with its reference truth."""
+    s = sim.settings
+    config = replace(config or Config(), rate_hz=s.rate_hz, body=s.body)
+    sensors = {
+        seg: SensorSamples(
+            time_us=sim.time_us[sim.received[:, j]],
+            quat=sim.q_meas[sim.received[:, j], j],
+            gyr_rad_s=sim.gyr_meas[sim.received[:, j], j],
+        )
+        for j, seg in enumerate(SEGMENTS)
+    }
+    joints = ("knee_left", "knee_right", "ankle_left", "ankle_right")
+    reference = Reference(
+        time_us=sim.time_us,
+        positions={j: sim.positions[:, JOINTS.index(j)] for j in joints},
+        knee_flexion_deg={side: np.degrees(sim.knee_flexion[:, i]) for i, side in enumerate(SIDES)},
+    )
+    settings = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(s).items()}
+    settings.pop("body")
+    recording = {
+        "state": "complete",
+        "source": "legcap simulate",
+        "simulation": settings,
+    }
+    return write_session(path, config, sensors, reference=reference, recording=recording)

@@ -597,7 +597,10 @@ class _IsotropicBatch:
             if lower is not None:
                 gap = np.minimum(B[None, :] - B[:, None], 700.0)  # [i, m] = B_m − B_i
                 part += (part[:, :, -1] @ np.where(lower, np.exp(gap), 0.0).T)[:, :, None]
-            x /= np.sqrt(np.einsum("ij,ij->j", x, x))
+            norm = np.sqrt(np.einsum("ij,ij->j", x, x))
+            if not np.all(norm > 0.0):  # weights underflowed: leave this segment to stepping
+                return None
+            x /= norm
             if n_pass > 0:
                 np.subtract(x, x_old, out=diff)
                 if max(-diff.min(), diff.max()) <= self.tolerance:

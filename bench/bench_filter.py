@@ -1,0 +1,498 @@
+"""Benchmark of legcap's quaternion Kalman filter bank against two peers, on one simulated session.
+
+Everything runs on the same simulated pedalling session (5 sensors at 60 Hz; 10 minutes by
+default, i.e. 36000 ticks × 5 = 180000 sensor-samples):
+
+1. `app.qkf.run_batch` over the whole session → sensor-samples/s;
+2. VQF's C++ `updateBatch` in 9D (gyroscope + accelerometer + magnetometer), one filter per
+   sensor, on the same gyroscope data, with gravity and a magnetic field rotated into each sensor
+   frame by the true orientation (plus noise) → samples/s, the time summed over the sensors;
+3. filterpy's `KalmanFilter(dim_x=4, dim_z=4)` running legcap's model (F = right-multiplication by
+   [1, ωT/2], H = I, Q = g·I, R = r·I) on a slice of every sensor → samples/s;
+4. the live path: `FilterBank.step` + `segment_orientations` + `joint_positions`, tick by tick,
+   CPU time per tick (`time.process_time`) → mean and p99 per tick and the share of one core at
+   60 Hz.
+
+Throughputs are the best wall time of `--repeats` runs. Before any timing the script checks that
+the timed `run_batch` output agrees with stepping `FilterBank` and that the filterpy loop computes
+the same filter, and stops (exit 1) if not: a benchmark of a wrong answer is worthless.
+
+Run from the project root, after `pip install -e ".[bench]"`:
+
+    python bench/bench_filter.py                      # 600 s session, best of 5
+    python bench/bench_filter.py --seconds 120 --repeats 3
+    python bench/bench_filter.py --json               # the figures as one JSON object
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import importlib
+import json
+import os
+import platform
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from importlib import metadata
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
+
+from app.config import SEGMENTS, Config
+from app.kinematics import joint_positions, segment_orientations
+from app.qkf import FilterBank, FilterSettings, run_batch
+from app.sources.simulator import Simulation, SimulationSettings, simulate
+
+Array = NDArray[np.float64]
+
+RATE_HZ = 60.0
+T_S = 1.0 / RATE_HZ
+SETTINGS = FilterSettings(G=1e-6, R=4e-4)
+#: The project's tests ask batch and stepping to agree to 1e-9 (atol on Q); so does the benchmark.
+AGREEMENT_TOLERANCE = 1e-9
+TARGET_VS_VQF = 1.5
+TARGET_VS_FILTERPY = 50.0
+TARGET_LIVE_CPU_PERCENT = 2.0
+GRAVITY_WORLD = np.array([0.0, 0.0, 9.81])  # m/s², ENU: at rest the accelerometer reads +g up
+MAG_WORLD = np.array([20.0, 0.0, -40.0])  # µT: a mid-latitude field, north and down components
+ACC_NOISE = 0.05  # m/s², 1σ per axis
+MAG_NOISE = 0.5  # µT, 1σ per axis
+PEERS = ("vqf", "filterpy")
+
+
+@dataclass(frozen=True)
+class Throughput:
+    """One contender: how many sensor-samples it filtered and its best time for them."""
+
+    name: str
+    samples: int
+    best_s: float
+
+    @property
+    def per_second(self) -> float:
+        return self.samples / self.best_s
+
+
+@dataclass(frozen=True)
+class LiveCost:
+    """CPU time of the live path per tick (all five sensors), in seconds."""
+
+    ticks: int
+    mean_s: float
+    p99_s: float
+
+    @property
+    def core_percent(self) -> float:
+        """Share of one core at the nominal rate: one tick's cost, 60 times a second."""
+        return self.mean_s * RATE_HZ * 100.0
+
+
+@dataclass(frozen=True)
+class Checks:
+    """Largest |ΔQ| (same sign, NaN patterns must match) against stepping `FilterBank`."""
+
+    ticks: int
+    batch: float
+    filterpy: float
+
+    @property
+    def ok(self) -> bool:
+        return max(self.batch, self.filterpy) <= AGREEMENT_TOLERANCE
+
+
+# ------------------------------------------------------------------------------------------------
+# Setup
+# ------------------------------------------------------------------------------------------------
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description="Benchmark legcap's QKF bank against VQF and filterpy.")
+    p.add_argument("--seconds", type=float, default=600.0, help="session length in s (600)")
+    p.add_argument("--repeats", type=int, default=5, help="best of this many runs (5)")
+    p.add_argument("--filterpy-seconds", type=float, default=20.0, help="filterpy slice in s (20)")
+    p.add_argument("--live-seconds", type=float, default=120.0, help="live-path slice in s (120)")
+    p.add_argument("--check-seconds", type=float, default=20.0, help="agreement slice in s (20)")
+    p.add_argument("--seed", type=int, default=0, help="simulator seed (0)")
+    p.add_argument("--json", action="store_true", help="print the figures as one JSON object")
+    args = p.parse_args(argv)
+    if args.repeats < 1:
+        p.error("--repeats must be ≥ 1")
+    for name in ("seconds", "filterpy_seconds", "live_seconds", "check_seconds"):
+        if not getattr(args, name) > 0:
+            p.error(f"--{name.replace('_', '-')} must be > 0")
+    return args
+
+
+def require_peers() -> None:
+    """Exit 2 with one clear line if a peer library (the `bench` extra) is missing."""
+    for name in PEERS:
+        try:
+            importlib.import_module(name)
+        except ImportError:
+            print(
+                f'bench_filter: "{name}" is not installed; run pip install -e ".[bench]"',
+                file=sys.stderr,
+            )
+            sys.exit(2)
+
+
+def progress(message: str) -> None:
+    """Progress goes to stderr so that `--json` output on stdout stays one clean object."""
+    print(message, file=sys.stderr, flush=True)
+
+
+def machine_info() -> dict[str, Any]:
+    info: dict[str, Any] = {
+        "python": platform.python_version(),
+        "implementation": platform.python_implementation(),
+        "platform": platform.platform(),
+        "cpu_count": os.cpu_count(),
+    }
+    for dist in ("numpy", "scipy", *PEERS):
+        info[dist] = metadata.version(dist)
+    return info
+
+
+def ticks_in(seconds: float, total: int) -> int:
+    """Ticks in `seconds` at the nominal rate, at least 2 and at most the session's."""
+    return max(2, min(total, round(seconds * RATE_HZ)))
+
+
+def best_time(make_run: Callable[[], Callable[[], object]], repeats: int) -> float:
+    """Best wall time of `repeats` runs; `make_run` builds fresh filter state (untimed) each time.
+
+    Garbage collection is off while timing, as in `timeit`: a collection landing in one run would
+    be noise, not a property of the filter.
+    """
+    best = np.inf
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        for _ in range(repeats):
+            run = make_run()
+            t0 = time.perf_counter()
+            run()
+            best = min(best, time.perf_counter() - t0)
+    finally:
+        if was_enabled:
+            gc.enable()
+    return float(best)
+
+
+# ------------------------------------------------------------------------------------------------
+# legcap
+# ------------------------------------------------------------------------------------------------
+
+
+def batch_Q(sim: Simulation) -> Array:
+    return run_batch(sim.q_meas, sim.gyr_meas, sim.received, T_S, SETTINGS).Q
+
+
+def stepped_Q(sim: Simulation, ticks: int) -> Array:
+    """The reference answer: the live `FilterBank.step`, tick by tick."""
+    bank = FilterBank(len(SEGMENTS), SETTINGS)
+    steps = [
+        bank.step(sim.q_meas[t], sim.gyr_meas[t], sim.received[t], T_S).Q for t in range(ticks)
+    ]
+    return np.concatenate(steps)
+
+
+def time_batch(sim: Simulation, repeats: int) -> Throughput:
+    def make_run() -> Callable[[], object]:
+        return lambda: batch_Q(sim)
+
+    return Throughput("legcap run_batch", sim.received.size, best_time(make_run, repeats))
+
+
+def live_cost(sim: Simulation, ticks: int, config: Config) -> LiveCost:
+    """CPU time per tick of what the live app does with each tick: filter, then kinematics.
+
+    CPU time, not wall time: the question is how much of a core the live path takes, and wall
+    time would also count whatever else the machine is doing.
+    """
+    mounting, body = config.mountings(), config.body
+    bank = FilterBank(len(SEGMENTS), SETTINGS)
+    # One second on a throwaway bank first, so that first-call costs (imports, caches) are not
+    # charged to the session's first ticks.
+    warm = FilterBank(len(SEGMENTS), SETTINGS)
+    for t in range(min(ticks, round(RATE_HZ))):
+        res = warm.step(sim.q_meas[t], sim.gyr_meas[t], sim.received[t], T_S)
+        joint_positions(segment_orientations(res.Q, mounting), body)
+    cost = np.empty(ticks)
+    for t in range(ticks):
+        t0 = time.process_time()
+        res = bank.step(sim.q_meas[t], sim.gyr_meas[t], sim.received[t], T_S)
+        joint_positions(segment_orientations(res.Q, mounting), body)
+        cost[t] = time.process_time() - t0
+    return LiveCost(ticks, float(cost.mean()), float(np.percentile(cost, 99)))
+
+
+# ------------------------------------------------------------------------------------------------
+# VQF (C++)
+# ------------------------------------------------------------------------------------------------
+
+
+def vqf_inputs(sim: Simulation, seed: int) -> list[tuple[Array, Array, Array]]:
+    """Per sensor: C-contiguous float64 (N, 3) gyroscope, accelerometer and magnetometer.
+
+    The accelerometer and magnetometer are the world vectors seen in the sensor frame through the
+    true orientation (sensor → world, so world → sensor is its inverse), plus white noise.
+    """
+    # Its own stream, so the simulated session does not depend on whether VQF is benchmarked.
+    rng = np.random.default_rng(seed + 1)
+    N = sim.q_true.shape[0]
+    out = []
+    for j in range(len(SEGMENTS)):
+        to_sensor = Rotation.from_quat(sim.q_true[:, j], scalar_first=True).inv()
+        acc = to_sensor.apply(GRAVITY_WORLD) + rng.normal(0.0, ACC_NOISE, (N, 3))
+        mag = to_sensor.apply(MAG_WORLD) + rng.normal(0.0, MAG_NOISE, (N, 3))
+        gyr = np.ascontiguousarray(sim.gyr_meas[:, j], dtype=np.float64)
+        out.append((gyr, np.ascontiguousarray(acc), np.ascontiguousarray(mag)))
+    return out
+
+
+def time_vqf(inputs: list[tuple[Array, Array, Array]], repeats: int) -> Throughput:
+    from vqf import VQF
+
+    def make_run() -> Callable[[], object]:
+        filters = [VQF(T_S) for _ in inputs]  # constructed outside the clock
+
+        def run() -> None:
+            for f, (gyr, acc, mag) in zip(filters, inputs, strict=True):
+                f.updateBatch(gyr, acc, mag)
+
+        return run
+
+    samples = sum(gyr.shape[0] for gyr, _, _ in inputs)
+    return Throughput("VQF C++ updateBatch (9D)", samples, best_time(make_run, repeats))
+
+
+# ------------------------------------------------------------------------------------------------
+# filterpy
+# ------------------------------------------------------------------------------------------------
+
+
+def transition_matrices(gyr: Array) -> Array:
+    """`(M, 4, 4)` F with F·p = p ⊗ q for q = [1, ωT/2]: the prediction of legcap's model."""
+    h = 0.5 * T_S * gyr
+    w = np.ones(len(gyr))
+    x, y, z = h.T
+    rows = [w, -x, -y, -z, x, w, z, -y, y, -z, w, x, z, y, -x, w]
+    return np.stack(rows, axis=-1).reshape(-1, 4, 4)
+
+
+def new_filterpy(z0: Array) -> Any:
+    """A filterpy filter started like legcap's: Q(0) = Z(0)/|Z(0)|, P(0) = R."""
+    from filterpy.kalman import KalmanFilter
+
+    g, r = float(SETTINGS.G), float(SETTINGS.R)  # type: ignore[arg-type]
+    kf = KalmanFilter(dim_x=4, dim_z=4)
+    kf.x = (z0 / np.linalg.norm(z0)).reshape(4, 1)
+    kf.P = r * np.eye(4)
+    kf.Q = g * np.eye(4)
+    kf.R = r * np.eye(4)
+    kf.H = np.eye(4)
+    return kf
+
+
+def run_filterpy(kf: Any, F: Array, Z: Array) -> Array:
+    """Filter one sensor's Z `(M, 4)`; F[t − 1] predicts into tick t (the previous tick's rate,
+    as legcap does). The simulated session loses no samples, so there is no gap handling here."""
+    Q = np.empty_like(Z)
+    Q[0] = kf.x[:, 0]
+    for t in range(1, len(Z)):
+        kf.predict(F=F[t - 1])
+        z = Z[t]
+        if z @ kf.x[:, 0] < 0.0:  # measurement into the prediction's hemisphere
+            z = -z
+        kf.update(z)
+        kf.x /= np.linalg.norm(kf.x)  # legcap renormalises after every tick
+        Q[t] = kf.x[:, 0]
+    return Q
+
+
+def filterpy_Q(sim: Simulation, ticks: int) -> Array:
+    out = np.empty((ticks, len(SEGMENTS), 4))
+    for j in range(len(SEGMENTS)):
+        F = transition_matrices(sim.gyr_meas[: ticks - 1, j])
+        out[:, j] = run_filterpy(new_filterpy(sim.q_meas[0, j]), F, sim.q_meas[:ticks, j])
+    return out
+
+
+def time_filterpy(sim: Simulation, ticks: int, repeats: int) -> Throughput:
+    # F is built vectorised outside the clock: that favours filterpy, so the ratio is conservative.
+    Fs = [transition_matrices(sim.gyr_meas[: ticks - 1, j]) for j in range(len(SEGMENTS))]
+    Zs = [np.ascontiguousarray(sim.q_meas[:ticks, j]) for j in range(len(SEGMENTS))]
+
+    def make_run() -> Callable[[], object]:
+        filters = [new_filterpy(Z[0]) for Z in Zs]
+
+        def run() -> None:
+            for kf, F, Z in zip(filters, Fs, Zs, strict=True):
+                run_filterpy(kf, F, Z)
+
+        return run
+
+    return Throughput("filterpy KalmanFilter", ticks * len(SEGMENTS), best_time(make_run, repeats))
+
+
+# ------------------------------------------------------------------------------------------------
+# Checks and report
+# ------------------------------------------------------------------------------------------------
+
+
+def max_abs_diff(a: Array, b: Array) -> float:
+    """Largest |a − b| (same sign: the filters' outputs are continuous, not sign-normalised);
+    inf when their NaN patterns differ, since one then answers where the other does not."""
+    if not np.array_equal(np.isnan(a), np.isnan(b)):
+        return float("inf")
+    d = np.abs(a - b)
+    return float(np.max(d[~np.isnan(d)], initial=0.0))
+
+
+def check(sim: Simulation, full_batch_Q: Array, ticks: int) -> Checks:
+    """Compare the timed batch output and the filterpy loop with stepping, on the first ticks."""
+    reference = stepped_Q(sim, ticks)
+    return Checks(
+        ticks=ticks,
+        batch=max_abs_diff(full_batch_Q[:ticks], reference),
+        filterpy=max_abs_diff(filterpy_Q(sim, ticks), reference),
+    )
+
+
+def ratio_entry(value: float, target: float) -> dict[str, Any]:
+    return {"value": value, "target": target, "met": bool(value >= target)}
+
+
+def figures(
+    args: argparse.Namespace,
+    sim: Simulation,
+    checks: Checks,
+    contenders: list[Throughput],
+    live: LiveCost,
+) -> dict[str, Any]:
+    batch, vqf, fp = contenders
+    return {
+        "machine": machine_info(),
+        "session": {
+            "seconds": sim.received.shape[0] / RATE_HZ,
+            "ticks": sim.received.shape[0],
+            "sensors": sim.received.shape[1],
+            "sensor_samples": sim.received.size,
+            "seed": args.seed,
+            "repeats": args.repeats,
+        },
+        "checks": {
+            "ticks": checks.ticks,
+            "batch_vs_step_max_abs_dQ": checks.batch,
+            "filterpy_vs_step_max_abs_dQ": checks.filterpy,
+            "tolerance": AGREEMENT_TOLERANCE,
+        },
+        "throughput": {
+            c.name: {"samples": c.samples, "best_s": c.best_s, "samples_per_s": c.per_second}
+            for c in contenders
+        },
+        "ratios": {
+            "legcap_batch_over_vqf_cpp_9d": ratio_entry(
+                batch.per_second / vqf.per_second, TARGET_VS_VQF
+            ),
+            "legcap_batch_over_filterpy": ratio_entry(
+                batch.per_second / fp.per_second, TARGET_VS_FILTERPY
+            ),
+        },
+        "live": {
+            "ticks": live.ticks,
+            "mean_us_per_tick": live.mean_s * 1e6,
+            "p99_us_per_tick": live.p99_s * 1e6,
+            "core_percent": live.core_percent,
+            "target_percent": TARGET_LIVE_CPU_PERCENT,
+            "met": bool(live.core_percent < TARGET_LIVE_CPU_PERCENT),
+        },
+    }
+
+
+def rate_text(per_second: float) -> str:
+    return f"{per_second / 1e6:.2f} M" if per_second >= 1e6 else f"{per_second / 1e3:.1f} k"
+
+
+def print_table(fig: dict[str, Any]) -> None:
+    m, s, c, live = fig["machine"], fig["session"], fig["checks"], fig["live"]
+    print(
+        f"machine: Python {m['python']} ({m['implementation']}), numpy {m['numpy']}, "
+        f"scipy {m['scipy']}, vqf {m['vqf']}, filterpy {m['filterpy']}, "
+        f"os.cpu_count() = {m['cpu_count']}, {m['platform']}"
+    )
+    print(
+        f"session: {s['seconds']:g} s simulated pedalling (seed {s['seed']}), {s['sensors']} "
+        f"sensors at {RATE_HZ:g} Hz = {s['sensor_samples']} sensor-samples; best of {s['repeats']}"
+    )
+    print(
+        f"check ({c['ticks']} ticks, vs FilterBank.step): run_batch max |ΔQ| = "
+        f"{c['batch_vs_step_max_abs_dQ']:.1e}, filterpy max |ΔQ| = "
+        f"{c['filterpy_vs_step_max_abs_dQ']:.1e} (tolerance {c['tolerance']:.0e})"
+    )
+    print()
+    print(f"{'contender':<28}{'samples':>10}{'best (s)':>12}{'sensor-samples/s':>19}")
+    for name, t in fig["throughput"].items():
+        rate = rate_text(t["samples_per_s"])
+        print(f"{name:<28}{t['samples']:>10}{t['best_s']:>12.4f}{rate:>19}")
+    print()
+    labels = {
+        "legcap_batch_over_vqf_cpp_9d": "legcap batch / VQF C++ (9D)",
+        "legcap_batch_over_filterpy": "legcap batch / filterpy",
+    }
+    print(f"{'ratio':<32}{'value':>10}{'target':>10}  met")
+    for key, r in fig["ratios"].items():
+        value = f"{r['value']:.2f}×" if r["value"] < 10 else f"{r['value']:.1f}×"
+        target = f"≥ {r['target']:g}×"
+        print(f"{labels[key]:<32}{value:>10}{target:>10}  {'yes' if r['met'] else 'NO'}")
+    print()
+    print(
+        f"live filter + kinematics: {live['core_percent']:.2f} % of one core "
+        f"(target < {live['target_percent']:g} %: {'met' if live['met'] else 'NOT met'}); "
+        f"CPU per tick mean {live['mean_us_per_tick']:.0f} µs, p99 {live['p99_us_per_tick']:.0f} µs "
+        f"over {live['ticks']} ticks of 5 sensors"
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    require_peers()
+    progress(f"simulating {args.seconds:g} s …")
+    sim = simulate(SimulationSettings(seconds=args.seconds, seed=args.seed, rate_hz=RATE_HZ))
+    N = sim.received.shape[0]
+
+    progress("checking run_batch and filterpy against FilterBank.step …")
+    checks = check(sim, batch_Q(sim), ticks_in(args.check_seconds, N))
+    if not checks.ok:
+        print(
+            f"bench_filter: outputs disagree with FilterBank.step (run_batch {checks.batch:.1e}, "
+            f"filterpy {checks.filterpy:.1e} > {AGREEMENT_TOLERANCE:.0e}); not timing a wrong answer",
+            file=sys.stderr,
+        )
+        return 1
+
+    progress("timing run_batch, VQF, filterpy …")
+    contenders = [
+        time_batch(sim, args.repeats),
+        time_vqf(vqf_inputs(sim, args.seed), args.repeats),
+        time_filterpy(sim, ticks_in(args.filterpy_seconds, N), args.repeats),
+    ]
+    progress("measuring the live path …")
+    live = live_cost(sim, ticks_in(args.live_seconds, N), Config())
+
+    fig = figures(args, sim, checks, contenders, live)
+    if args.json:
+        print(json.dumps(fig, indent=2))
+    else:
+        print_table(fig)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,111 @@
+"""The `legcap` command line, run as a user runs it (a subprocess of `python -m app`)."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from conftest import ROOT
+
+
+def legcap(*args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "app", *args], capture_output=True, text=True, cwd=cwd, timeout=300
+    )
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("cli") / "s"
+    out = legcap("simulate", str(path), "--seconds", "20", "--seed", "2", "--loss", "0.05")
+    assert out.returncode == 0, out.stderr
+    return path
+
+
+def test_demo_prints_the_papers_table_for_the_bundled_recording():
+    out = legcap("demo")
+    assert out.returncode == 0, out.stderr
+    assert "Right knee" in out.stdout and "paper: before → after" in out.stdout
+    assert "3.4887 → 1.9565" in out.stdout  # the paper's right knee X beside ours
+    assert "Knee flexion RMSE" in out.stdout
+
+
+def test_simulate_then_evaluate_gives_the_json_of_the_issue(session):
+    out = legcap("evaluate", str(session), "--json")
+    assert out.returncode == 0, out.stderr
+    data = json.loads(out.stdout)
+    assert data["samples"] == 1200 and data["G"] == 1e-6 and data["R"] == 4e-4
+    assert set(data["rmse_cm"]) == {"knee_left", "knee_right", "ankle_left", "ankle_right"}
+    assert all(len(v["before"]) == 3 for v in data["rmse_cm"].values())
+    assert (
+        data["knee_flexion_rmse_deg"]["left"]["after"]
+        < data["knee_flexion_rmse_deg"]["left"]["before"]
+    )
+
+
+def test_command_line_noise_wins_over_the_session_which_wins_over_the_config(session, tmp_path):
+    cfg = yaml.safe_load((ROOT / "static_configs" / "default.yaml").read_text())
+    cfg["filter"]["R"] = 1.0e-2
+    cfg_path = tmp_path / "cfg.yaml"
+    cfg_path.write_text(yaml.safe_dump(cfg))
+    by_session = json.loads(
+        legcap("evaluate", str(session), "--json", "--config", str(cfg_path)).stdout
+    )
+    assert by_session["R"] == 4e-4  # session.yaml says 4e-4
+    by_option = json.loads(
+        legcap(
+            "evaluate", str(session), "--json", "--R", "1e-3", "--G", "1e-6,1e-6,2e-6,2e-6"
+        ).stdout
+    )
+    assert by_option["R"] == 1e-3 and by_option["G"] == [1e-6, 1e-6, 2e-6, 2e-6]
+    assert by_option["rmse_cm"] != by_session["rmse_cm"]
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (("simulate", "{tmp}/new", "--seconds", "-3"), "--seconds: expected a duration"),
+        (("simulate", "{tmp}/new", "--loss", "1.5"), "--loss: expected a fraction"),
+        (("simulate", "{tmp}/new", "--seconds", "abc"), "invalid float value: 'abc'"),
+        (("evaluate", "{tmp}/absent"), "not a session folder"),
+        (("evaluate", "{session}", "--G", "fast"), "--G: expected a positive number"),
+        (("evaluate", "{session}", "--config", "{tmp}/none.yaml"), "none.yaml: file not found"),
+        (("frobnicate",), "invalid choice: 'frobnicate'"),
+    ],
+)
+def test_bad_input_is_one_line_exit_2_and_writes_nothing(session, tmp_path, args, message):
+    args = [a.format(tmp=tmp_path, session=session) for a in args]
+    out = legcap(*args)
+    assert out.returncode == 2
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("legcap: error:") and message in lines[0], (
+        out.stderr
+    )
+    assert "Traceback" not in out.stderr and out.stdout == ""
+    assert not (tmp_path / "new").exists()
+
+
+def test_simulate_refuses_an_existing_folder_and_keeps_it(session):
+    before = (session / "pelvis.csv").read_bytes()
+    out = legcap("simulate", str(session))
+    assert out.returncode == 2 and "already exists" in out.stderr
+    assert (session / "pelvis.csv").read_bytes() == before
+
+
+def test_a_session_without_reference_cannot_be_scored(session, tmp_path):
+    import shutil
+
+    copy = tmp_path / "noref"
+    shutil.copytree(session, copy)
+    text = (copy / "session.yaml").read_text().replace("reference: reference.csv\n", "")
+    (copy / "session.yaml").write_text(text)
+    out = legcap("evaluate", str(copy))
+    assert out.returncode == 2 and "has no reference" in out.stderr
+
+
+def test_python_dash_m_app_shows_help():
+    out = legcap("--help")
+    assert out.returncode == 0 and "simulate" in out.stdout and "evaluate" in out.stdout

@@ -35,23 +35,33 @@ def _x_axis_in_pelvis(q_pelvis: Array, q_segment: Array) -> Array:
     return quat.rotate(quat.conjugate(q_pelvis), x_n)
 
 
+def _x_axes(q: Array) -> Array:
+    """First columns of R(q) (the segments' x-axes in the navigation frame), `(..., 3)`."""
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    return np.stack([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)], axis=-1)
+
+
 def joint_positions(q_segment: ArrayLike, body: BodyModel) -> Array:
     """Hip, knee and ankle positions in frame C (m), `(..., 6, 3)` in JOINTS order.
 
     q_segment: `(..., 5, 4)` segment orientations (sensor ⊗ mounting) in SEGMENTS order.
+    NaN in a segment makes the joints that depend on it NaN (a missing pelvis: all of them).
     """
     q = np.asarray(q_segment, dtype=float)
-    qp = q[..., _SEG["pelvis"], :]
+    # One matrix per frame for the pelvis and one x-axis per leg segment: cheap for a single live
+    # frame as well as for a whole session.
+    Rp = quat.as_matrix(q[..., 0, :])  # (..., 3, 3)
+    axes = np.einsum("...ji,...sj->...si", Rp, _x_axes(q[..., 1:, :]))  # Rpᵀ x, (..., 4, 3)
+    lengths = np.array(
+        [[body.thigh_length_m[s]] for s in ("left", "right")]
+        + [[body.shank_length_m[s]] for s in ("left", "right")]
+    )  # rows in SEGMENTS[1:] order: thigh_left, thigh_right, shank_left, shank_right
+    limbs = axes * lengths
+    hips = np.array([body.hip_position_m["left"], body.hip_position_m["right"]], dtype=float)
     out = np.empty((*q.shape[:-2], len(JOINTS), 3))
-    for side in ("left", "right"):
-        hip = np.asarray(body.hip_position_m[side], dtype=float)
-        thigh = _x_axis_in_pelvis(qp, q[..., _SEG[f"thigh_{side}"], :])
-        shank = _x_axis_in_pelvis(qp, q[..., _SEG[f"shank_{side}"], :])
-        knee = hip + body.thigh_length_m[side] * thigh
-        # NaN from a missing pelvis must reach the hip too, so the frame is visibly missing.
-        out[..., JOINTS.index(f"hip_{side}"), :] = hip + 0.0 * thigh
-        out[..., JOINTS.index(f"knee_{side}"), :] = knee
-        out[..., JOINTS.index(f"ankle_{side}"), :] = knee + body.shank_length_m[side] * shank
+    out[..., 0:2, :] = hips + 0.0 * limbs[..., 0:2, :]  # NaN from the pelvis reaches the hips
+    out[..., 2:4, :] = hips + limbs[..., 0:2, :]
+    out[..., 4:6, :] = out[..., 2:4, :] + limbs[..., 2:4, :]
     return out
 
 

@@ -18,18 +18,26 @@ With isotropic noise (`G = g·I`, `R = r·I`) the covariance stays `p·I` and ev
 scalar recursion (conventions.md); results then carry scalars `p`, `k`, `S` instead of 4×4 matrices.
 
 Two entry points return the same `FilterResult`: `FilterBank.step` for live use (one tick) and
-`run_batch` for a whole session. For isotropic noise `run_batch` uses an exact time-vectorised
-solution of the same recursion (see `_IsotropicBatch`); otherwise it steps.
+`run_batch` for a whole session. Both run the same per-tick recursion, compiled with numba: the
+filter is sequential in time, and a compiled loop is 3–4× faster than the fastest exact numpy
+formulation we found (README, "Dependencies"). Without numba the same code runs as plain Python.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from app import quaternion as quat
+try:
+    from numba import njit
+except ImportError:  # pragma: no cover - numba is a dependency; this keeps the code usable without
+
+    def njit(*args, **kwargs):  # type: ignore[no-untyped-def]
+        return args[0] if args and callable(args[0]) else (lambda f: f)
+
 
 Array = NDArray[np.float64]
 
@@ -141,26 +149,20 @@ class FilterResult:
 class FilterState:
     """Evolving state of the bank (`n` sensors). Owned by `FilterBank`; read it, do not write it.
 
-    Q: `(n, 4)` last output quaternion (NaN before the first sample).
-    P: `(n,)` scalar p or `(n, 4, 4)` covariance.
-    omega: `(n, 3)` angular rate (rad/s, body frame) used for the next prediction.
-    since_accepted_s: `(n,)` time since the last accepted sample (inf before the first).
+    Q: `(n, 4)` last quaternion (NaN before the first sample); p: `(n,)` scalar covariance, used
+    while the noise is isotropic; P: `(n, 4, 4)` the covariance otherwise; omega: `(n, 3)` angular
+    rate (rad/s, body frame) for the next prediction; since_accepted_s: `(n,)` time since the last
+    accepted sample (inf before the first); missing, rejected, restarts: `(n,)` totals so far.
     """
 
     Q: Array
+    p: Array
     P: Array
     omega: Array
     since_accepted_s: Array
-    missing: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
-    rejected: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
-    restarts: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
-
-
-def _right_multiplication_matrix(q: Array) -> Array:
-    """`(..., 4, 4)` matrix M with `M @ p == p ⊗ q` — the paper's F for q = [1, ωT/2]."""
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    m = np.stack([w, -x, -y, -z, x, w, z, -y, y, -z, w, x, z, y, -x, w], axis=-1)
-    return m.reshape(*q.shape[:-1], 4, 4)
+    missing: NDArray[np.int64]
+    rejected: NDArray[np.int64]
+    restarts: NDArray[np.int64]
 
 
 def accepted_samples(
@@ -173,9 +175,10 @@ def accepted_samples(
 
 
 class FilterBank:
-    """`n` quaternion Kalman filters stepped together, one tick at a time (the live path).
+    """`n` quaternion Kalman filters advanced together, tick by tick.
 
-    `G` and `R` may be changed between steps with `set_noise`; the state carries on.
+    `step` advances one tick (the live path), `advance` any number (replay, batch); `G` and `R`
+    may be changed between calls with `set_noise`, and the state carries on.
     """
 
     def __init__(self, n_sensors: int, settings: FilterSettings | None = None) -> None:
@@ -183,28 +186,29 @@ class FilterBank:
         self.settings = settings or FilterSettings()
         self._G = noise_diagonal(self.settings.G, self.n, "G")
         self._R = noise_diagonal(self.settings.R, self.n, "R")
+        self._full = not self._isotropic_noise()
         self.reset()
 
-    # -- parameters ---------------------------------------------------------------------------
-    @property
-    def noise_is_isotropic(self) -> bool:
+    def _isotropic_noise(self) -> bool:
         return bool(np.all(self._G == self._G[:, :1]) and np.all(self._R == self._R[:, :1]))
 
     def set_noise(self, G: ArrayLike | None = None, R: ArrayLike | None = None) -> None:
-        """Change G and/or R from the next step on, without a restart."""
+        """Change G and/or R from the next tick on, without a restart."""
         if G is not None:
             self._G = noise_diagonal(G, self.n, "G")
         if R is not None:
             self._R = noise_diagonal(R, self.n, "R")
-        if self._state.P.ndim == 1 and not self.noise_is_isotropic:
-            # A diagonal G or R makes P non-isotropic from now on: switch to full matrices.
-            self._state.P = self._state.P[:, None, None] * np.eye(4)
+        if not self._full and not self._isotropic_noise():
+            # A diagonal G or R makes P non-isotropic from now on: carry p·I into 4×4 matrices.
+            self._state.P[:] = self._state.p[:, None, None] * np.eye(4)
+            self._full = True
 
     def reset(self) -> None:
         n = self.n
         self._state = FilterState(
             Q=np.full((n, 4), np.nan),
-            P=np.full(n, np.nan) if self.noise_is_isotropic else np.full((n, 4, 4), np.nan),
+            p=np.full(n, np.nan),
+            P=np.full((n, 4, 4), np.nan),
             omega=np.zeros((n, 3)),
             since_accepted_s=np.full(n, np.inf),
             missing=np.zeros(n, np.int64),
@@ -216,7 +220,6 @@ class FilterBank:
     def state(self) -> FilterState:
         return self._state
 
-    # -- one tick -----------------------------------------------------------------------------
     def step(self, Z: ArrayLike, omega: ArrayLike, valid: ArrayLike, T: ArrayLike) -> FilterResult:
         """Advance every sensor by one tick.
 
@@ -225,84 +228,53 @@ class FilterBank:
         sample; T: interval since the previous tick (s), a scalar or `(n,)`.
         Returns a `FilterResult` with N = 1; its counts are this tick's.
         """
-        n, st, cfg = self.n, self._state, self.settings
-        Z = np.asarray(Z, dtype=float).reshape(n, 4)
-        omega = np.asarray(omega, dtype=float).reshape(n, 3)
-        valid = np.asarray(valid, dtype=bool).reshape(n)
+        n = self.n
         T = np.broadcast_to(np.asarray(T, dtype=float), (n,))
-
-        ok = accepted_samples(Z, valid, cfg.max_norm_error)
-        since = st.since_accepted_s + T
-        restart = ok & ~(since <= cfg.max_gap_s + _GAP_SLACK_S)
-        update = ok & ~restart
-        lost = ~ok & ~(since <= cfg.max_gap_s + _GAP_SLACK_S)
-        full = st.P.ndim == 3
-
-        # Prediction (eqs. 4, 5) for every sensor that has a state.
-        h = 0.5 * T[:, None] * st.omega
-        q_rate = np.concatenate([np.ones((n, 1)), h], axis=1)
-        Qm = quat.multiply(st.Q, q_rate)
-        if full:
-            F = _right_multiplication_matrix(q_rate)
-            Pm = F @ st.P @ np.swapaxes(F, -1, -2) + self._G[:, :, None] * np.eye(4)
-        else:
-            Pm = st.P * (1.0 + np.sum(h * h, axis=1)) + self._G[:, 0]
-
-        # Update (eqs. 6–8) with the sign-aligned measurement.
-        Zs = np.where(np.sum(Z * Qm, axis=1, keepdims=True) < 0.0, -Z, Z)
-        nu = Zs - Qm
-        if full:
-            S = Pm + self._R[:, :, None] * np.eye(4)
-            K = np.swapaxes(np.linalg.solve(S, Pm), -1, -2)  # P⁻ S⁻¹ (both symmetric)
-            Qu = Qm + (K @ nu[..., None])[..., 0]
-            Pu = (np.eye(4) - K) @ Pm
-            Pu = 0.5 * (Pu + np.swapaxes(Pu, -1, -2))
-            u4 = update[:, None, None]
-        else:
-            S = Pm + self._R[:, 0]
-            K = Pm / S
-            Qu = Qm + K[:, None] * nu
-            Pu = (1.0 - K) * Pm
-            u4 = update
-
-        Q = np.where(update[:, None], Qu, Qm)
-        P = np.where(u4, Pu, Pm)
-        # (Re)start from the measurement.
-        Z0 = Z / np.linalg.norm(np.where(restart[:, None], Z, 1.0), axis=1, keepdims=True)
-        Q = np.where(restart[:, None], Z0, Q)
-        if full:
-            P = np.where(restart[:, None, None], self._R[:, :, None] * np.eye(4), P)
-        else:
-            P = np.where(restart, self._R[:, 0], P)
-        Q = quat.normalize(Q)
-
-        gyro_ok = ok & np.all(np.isfinite(omega), axis=1)
-        st.omega = np.where(gyro_ok[:, None], omega, np.where(restart[:, None], 0.0, st.omega))
-        st.since_accepted_s = np.where(ok, 0.0, since)
-        st.Q, st.P = Q, P
-        st.missing += ~valid
-        st.rejected += valid & ~ok
-        st.restarts += restart
-
-        nan_where = ~update[:, None, None] if full else ~update
-        out_Q = np.where(lost[:, None], np.nan, Q)
-        out_P = np.where(lost[:, None, None] if full else lost, np.nan, P)
-        return FilterResult(
-            Q=out_Q[None],
-            P=out_P[None],
-            K=np.where(nan_where, np.nan, K)[None],
-            innovation=np.where(update[:, None], nu, np.nan)[None],
-            S=np.where(nan_where, np.nan, S)[None],
-            updated=update[None],
-            missing=(~valid).astype(np.int64),
-            rejected=(valid & ~ok).astype(np.int64),
-            restarts=restart.astype(np.int64),
+        return self.advance(
+            np.asarray(Z, dtype=float).reshape(1, n, 4),
+            np.asarray(omega, dtype=float).reshape(1, n, 3),
+            np.asarray(valid, dtype=bool).reshape(1, n),
+            T.reshape(1, n),
         )
 
-
-# ------------------------------------------------------------------------------------------------
-# Batch pass
-# ------------------------------------------------------------------------------------------------
+    def advance(
+        self, Z: ArrayLike, omega: ArrayLike, valid: ArrayLike, T: ArrayLike
+    ) -> FilterResult:
+        """Advance N ticks: Z `(N, n, 4)`, omega `(N, n, 3)` rad/s, valid `(N, n)`, T (s) a scalar,
+        `(N,)` or `(N, n)` — the interval into each tick. Counts in the result are these ticks'."""
+        n, st, cfg = self.n, self._state, self.settings
+        Z = np.ascontiguousarray(Z, dtype=float)
+        N = Z.shape[0]
+        Z = Z.reshape(N, n, 4)
+        omega = np.ascontiguousarray(omega, dtype=float).reshape(N, n, 3)
+        valid = np.ascontiguousarray(valid, dtype=bool).reshape(N, n)
+        T = np.asarray(T, dtype=float)
+        T = np.ascontiguousarray(np.broadcast_to(T[:, None] if T.ndim == 1 else T, (N, n)))
+        counts = np.zeros((n, 3), np.int64)
+        Q = np.empty((N, n, 4))
+        nu = np.empty((N, n, 4))
+        updated = np.empty((N, n), np.bool_)
+        shape = (N, n, 4, 4) if self._full else (N, n)
+        P, K, S = np.empty(shape), np.empty(shape), np.empty(shape)
+        limit = cfg.max_gap_s + _GAP_SLACK_S
+        if self._full:
+            _advance_full(
+                Z, omega, valid, T, self._G, self._R, limit, cfg.max_norm_error,
+                st.Q, st.P, st.omega, st.since_accepted_s, Q, P, K, nu, S, updated, counts,
+            )  # fmt: skip
+        else:
+            _advance_isotropic(
+                Z, omega, valid, T, self._G[:, 0].copy(), self._R[:, 0].copy(), limit,
+                cfg.max_norm_error, st.Q, st.p, st.omega, st.since_accepted_s,
+                Q, P, K, nu, S, updated, counts,
+            )  # fmt: skip
+        st.missing += counts[:, 0]
+        st.rejected += counts[:, 1]
+        st.restarts += counts[:, 2]
+        return FilterResult(
+            Q=Q, P=P, K=K, innovation=nu, S=S, updated=updated,
+            missing=counts[:, 0].copy(), rejected=counts[:, 1].copy(), restarts=counts[:, 2].copy(),
+        )  # fmt: skip
 
 
 def run_batch(
@@ -312,329 +284,218 @@ def run_batch(
     T: ArrayLike,
     settings: FilterSettings | None = None,
 ) -> FilterResult:
-    """Filter a whole session: Z `(N, n, 4)`, omega `(N, n, 3)` rad/s, valid `(N, n)`, T (s) a
-    scalar, `(N,)` or `(N, n)` — the interval into each tick. Same result as N calls of
-    `FilterBank.step` (to rounding), much faster when the noise is isotropic.
-    """
-    settings = settings or FilterSettings()
+    """Filter a whole session from a fresh start: Z `(N, n, 4)`, omega `(N, n, 3)` rad/s, valid
+    `(N, n)`, T (s) a scalar, `(N,)` or `(N, n)`. The same result as N calls of `FilterBank.step`."""
     Z = np.asarray(Z, dtype=float)
-    N, n = Z.shape[:2]
-    omega = np.asarray(omega, dtype=float).reshape(N, n, 3)
-    valid = np.asarray(valid, dtype=bool).reshape(N, n)
-    T = np.asarray(T, dtype=float)
-    T = np.broadcast_to(T[:, None] if T.ndim == 1 else T, (N, n))
-    G = noise_diagonal(settings.G, n, "G")
-    R = noise_diagonal(settings.R, n, "R")
-    if np.all(G == G[:, :1]) and np.all(R == R[:, :1]):
-        return _IsotropicBatch(settings, G[:, 0], R[:, 0]).run(Z, omega, valid, T)
-    return _step_through(Z, omega, valid, T, settings)
+    return FilterBank(Z.shape[1], settings).advance(Z, omega, valid, T)
 
 
-def _step_through(
-    Z: Array, omega: Array, valid: NDArray[np.bool_], T: Array, settings: FilterSettings
-) -> FilterResult:
-    """The batch pass as a loop of `FilterBank.step` (non-isotropic noise, and the fallback)."""
-    bank = FilterBank(Z.shape[1], settings)
-    steps = [bank.step(Z[t], omega[t], valid[t], T[t]) for t in range(Z.shape[0])]
-    st = bank.state
-    return FilterResult(
-        Q=np.concatenate([s.Q for s in steps]),
-        P=np.concatenate([s.P for s in steps]),
-        K=np.concatenate([s.K for s in steps]),
-        innovation=np.concatenate([s.innovation for s in steps]),
-        S=np.concatenate([s.S for s in steps]),
-        updated=np.concatenate([s.updated for s in steps]),
-        missing=st.missing.copy(),
-        rejected=st.rejected.copy(),
-        restarts=st.restarts.copy(),
-    )
+# ------------------------------------------------------------------------------------------------
+# The per-tick recursion (compiled). State arrays are updated in place; outputs are written per tick.
+# ------------------------------------------------------------------------------------------------
 
 
-def _prefix_scan(x: Array, combine) -> Array:  # type: ignore[no-untyped-def]
-    """Inclusive prefix of an associative `combine(earlier, later)` over the last axis of x.
-
-    Pairwise recursion: log2(N) levels, about 2N combines in all, each level one vectorised call.
-    """
-    N = x.shape[-1]
-    if N == 1:
-        return x.copy()
-    m = N // 2
-    pairs = combine(x[..., 0 : 2 * m : 2], x[..., 1 : 2 * m : 2])
-    sp = _prefix_scan(pairs, combine)  # sp[i] = x[0] ∘ … ∘ x[2i+1]
-    out = np.empty_like(x)
-    out[..., 0] = x[..., 0]
-    out[..., 1 : 2 * m : 2] = sp
-    rest = x[..., 2:N:2]
-    out[..., 2:N:2] = combine(sp[..., : rest.shape[-1]], rest)
-    return out
+@njit(cache=True)
+def _sample(Z, t, j, tol):  # type: ignore[no-untyped-def]
+    """(accepted, norm) of sample Z[t, j]."""
+    z = Z[t, j]
+    norm = math.sqrt(z[0] * z[0] + z[1] * z[1] + z[2] * z[2] + z[3] * z[3])
+    return math.isfinite(norm) and abs(norm - 1.0) <= tol, norm
 
 
-def _quat_then(a: Array, b: Array) -> Array:
-    """Composition for the rate scan on component-first arrays: `a ⊗ b` (a first)."""
-    return quat.multiply(a, b, axis=0)
+@njit(cache=True)
+def _keep_rate(W, t, j, omega, restart):  # type: ignore[no-untyped-def]
+    """The rate for the next prediction: this sample's gyroscope when finite, else the last one
+    (zero after a restart)."""
+    w = W[t, j]
+    if math.isfinite(w[0]) and math.isfinite(w[1]) and math.isfinite(w[2]):
+        omega[j, :] = w
+    elif restart:
+        omega[j, :] = 0.0
 
 
-def _mobius_then(a: Array, b: Array) -> Array:
-    """Composition of linear-fractional maps p ↦ (m0 p + m1)/(m2 p + m3): apply a, then b.
+@njit(cache=True)
+def _predict_quaternion(Q, omega, j, T, m):  # type: ignore[no-untyped-def]
+    """m = Q[j] ⊗ [1, ωT/2] (eqs. 1, 4); returns |h|² with h = ωT/2."""
+    hx, hy, hz = 0.5 * T * omega[j, 0], 0.5 * T * omega[j, 1], 0.5 * T * omega[j, 2]
+    w, x, y, z = Q[j, 0], Q[j, 1], Q[j, 2], Q[j, 3]
+    m[0] = w - x * hx - y * hy - z * hz
+    m[1] = x + w * hx + y * hz - z * hy
+    m[2] = y - x * hz + w * hy + z * hx
+    m[3] = z + x * hy - y * hx + w * hz
+    return hx * hx + hy * hy + hz * hz
 
-    Entries are non-negative, so products have no cancellation; each is rescaled (projective maps)
-    so that long products neither overflow nor underflow.
-    """
-    a0, a1, a2, a3 = a
-    b0, b1, b2, b3 = b
-    out = np.stack([b0 * a0 + b1 * a2, b0 * a1 + b1 * a3, b2 * a0 + b3 * a2, b2 * a1 + b3 * a3])
-    return out / out.sum(axis=0)
 
-
-class _IsotropicBatch:
-    """Exact time-vectorised solution of the isotropic recursion for one session.
-
-    1. The covariance recursion p ↦ r(cp + g)/(cp + g + r) (update) or p ↦ cp + g (no update) is a
-       linear-fractional map: all p(t) come from one prefix scan of 2×2 matrices.
-    2. The prediction `Q ⊗ q_t` is right-multiplication by the rate quaternion. In the frame that
-       turns with the gyroscope alone, `x = Q ⊗ D⁻¹` with `D_t = q̂_0 ⊗ … ⊗ q̂_t` (one prefix scan),
-       the prediction is the identity (times √c) and the filter becomes a normalised exponential
-       average of the de-rotated measurements `z = Z ⊗ D⁻¹`:
-       `x_t ∝ (1 − k_t)√c_t x_{t−1} + k_t s_t z_t`.
-    3. Given the renormalisation factors n_t = |…| and the signs s_t this is linear and solved by a
-       weighted cumulative sum. n_t and s_t depend on x_{t−1}; they are found by a fixed-point
-       iteration that contracts with the square of the innovation angle (about 1e−3 per pass for
-       noise of a few degrees: 4 passes). A segment that does not converge is stepped instead.
-    """
-
-    max_passes = 30
-    #: Stop when a pass moves x by less than this; the remaining error is this times the
-    #: contraction factor (≈ 1e−3), far below the 1e−9 agreement with stepping that tests ask.
-    tolerance = 1e-10
-
-    def __init__(self, settings: FilterSettings, g: Array, r: Array) -> None:
-        self.settings, self.g, self.r = settings, g, r
-
-    def run(self, Z: Array, omega: Array, valid: NDArray[np.bool_], T: Array) -> FilterResult:
-        N, n = valid.shape
-        ok = accepted_samples(Z, valid, self.settings.max_norm_error)
-        # Component-first, contiguous per sensor: every vectorised step below runs along time.
-        Zc = np.ascontiguousarray(np.moveaxis(Z, 0, -1))
-        wc = np.ascontiguousarray(np.moveaxis(omega, 0, -1))
-        okc, Tc = np.ascontiguousarray(ok.T), np.ascontiguousarray(T.T)
-        out = {
-            "Q": np.full((n, 4, N), np.nan),
-            "P": np.full((n, N), np.nan),
-            "K": np.full((n, N), np.nan),
-            "innovation": np.full((n, 4, N), np.nan),
-            "S": np.full((n, N), np.nan),
-            "updated": np.zeros((n, N), bool),
-        }
-        restarts = np.zeros(n, np.int64)
+@njit(cache=True)
+def _advance_isotropic(  # type: ignore[no-untyped-def]
+    Z,
+    W,
+    valid,
+    T,
+    g,
+    r,
+    max_gap,
+    tol,
+    Q,
+    p,
+    omega,
+    since,
+    out_Q,
+    out_P,
+    out_K,
+    out_nu,
+    out_S,
+    out_updated,
+    counts,
+):
+    """The scalar recursion p⁻ = p(1 + |h|²) + g, k = p⁻/(p⁻ + r), p = (1 − k)p⁻."""
+    N, n = valid.shape
+    m = np.empty(4)
+    nan = np.nan
+    for t in range(N):
         for j in range(n):
-            part = {key: a[j] for key, a in out.items()}
-            restarts[j] = self._sensor(j, Zc[j], wc[j], okc[j], Tc[j], part)
-        return FilterResult(
-            Q=np.ascontiguousarray(np.moveaxis(out["Q"], -1, 0)),
-            P=np.ascontiguousarray(out["P"].T),
-            K=np.ascontiguousarray(out["K"].T),
-            innovation=np.ascontiguousarray(np.moveaxis(out["innovation"], -1, 0)),
-            S=np.ascontiguousarray(out["S"].T),
-            updated=np.ascontiguousarray(out["updated"].T),
-            missing=np.sum(~valid, axis=0).astype(np.int64),
-            rejected=np.sum(valid & ~ok, axis=0).astype(np.int64),
-            restarts=restarts,
-        )
-
-    def _sensor(
-        self, j: int, Z: Array, w: Array, ok: NDArray[np.bool_], T: Array, out: dict
-    ) -> int:
-        """One sensor: Z `(4, N)`, w `(3, N)` rad/s, ok `(N,)`, T `(N,)`; fills `out` in place."""
-        N = ok.size
-        g, r, limit = self.g[j], self.r[j], self.settings.max_gap_s + _GAP_SLACK_S
-        ticks = np.arange(N)
-
-        # Time since the last accepted sample → restarts and lost ticks.
-        cumT = np.cumsum(T)
-        prev_ok = _shift_right(np.maximum.accumulate(np.where(ok, ticks, -1)), -1)
-        since = cumT - cumT[prev_ok]
-        since[prev_ok < 0] = np.inf
-        fresh = since <= limit
-        restart = ok & ~fresh
-        if not restart.any():
-            return 0
-        update = ok & fresh
-        seg_start = np.maximum.accumulate(np.where(restart, ticks, -1))
-        active = (seg_start >= 0) & (ok | fresh)
-
-        # Angular rate used at each tick: the last accepted finite gyroscope since the restart.
-        has_w = ok & np.all(np.isfinite(w), axis=0)
-        prev_w = _shift_right(np.maximum.accumulate(np.where(has_w, ticks, -1)), -1)
-        use_w = (prev_w >= seg_start) & (prev_w >= 0)
-        h = np.where(use_w, np.take(w, np.maximum(prev_w, 0), axis=1), 0.0)
-        h *= 0.5 * T
-        c = 1.0 + np.einsum("ij,ij->j", h, h)
-
-        # 1. Covariance by a scan of linear-fractional maps.
-        M = np.empty((4, N))
-        np.multiply(c, np.where(update, r, 1.0), out=M[0])
-        M[1] = np.where(update, r * g, g)
-        np.multiply(c, update, out=M[2])
-        M[3] = np.where(update, g + r, 1.0)
-        M[:, restart] = np.array([[0.0], [r], [0.0], [1.0]])
-        Mp = _prefix_scan(M, _mobius_then)
-        p = Mp[1] / Mp[3]
-        p[restart] = r
-        pm = _shift_right(p, np.nan)
-        pm *= c
-        pm += g
-        k = pm / (pm + r)
-        one_minus_k = r / (pm + r)
-
-        # 2. The gyroscope-only rotation D and the de-rotated measurements z.
-        sqrt_c = np.sqrt(c)
-        q_rate = np.empty((4, N))
-        q_rate[0] = 1.0
-        q_rate[1:] = h
-        q_hat = q_rate / sqrt_c
-        D = quat.normalize(_prefix_scan(q_hat, _quat_then), axis=0)
-        z = quat.multiply(Z, quat.conjugate(D, axis=0), axis=0)
-
-        # 3. Each segment between restarts.
-        x = np.empty((4, N))
-        starts = np.flatnonzero(restart)
-        for a, b in zip(starts, np.append(starts[1:], N), strict=True):
-            xs = self._segment(z[:, a:b], update[a:b], k[a:b], one_minus_k[a:b], sqrt_c[a:b])
-            if xs is None:
-                return self._fallback(j, Z, w, ok, T, out)
-            x[:, a:b] = xs
-
-        Q = quat.multiply(x, D, axis=0)
-        Q[:, ~active] = np.nan
-        Qm = quat.multiply(_shift_right(Q, np.nan), q_rate, axis=0)
-        sign = np.where(np.einsum("ij,ij->j", Z, Qm) < 0.0, -1.0, 1.0)
-        nu = Z * sign
-        nu -= Qm
-        nu[:, ~update] = np.nan
-
-        out["Q"][:] = Q
-        out["P"][:] = np.where(active, p, np.nan)
-        out["K"][:] = np.where(update, k, np.nan)
-        out["innovation"][:] = nu
-        out["S"][:] = np.where(update, pm + r, np.nan)
-        out["updated"][:] = update
-        return int(restart.sum())
-
-    def _segment(
-        self,
-        z: Array,
-        update: NDArray[np.bool_],
-        k: Array,
-        one_minus_k: Array,
-        sqrt_c: Array,
-    ) -> Array | None:
-        """De-rotated filter output x `(4, L)` for one segment (its tick 0 is the (re)start).
-
-        Unknowns per tick t ≥ 1: s_t = ±1 and n_t = |α_t x_{t−1} + k_t s_t z_t| (α = (1−k)√c).
-        With Λ_t = n_1⋯n_t and A_t = α_1⋯α_t, the unnormalised y_t = Λ_t x_t obeys
-        y_t = α_t y_{t−1} + k_t s_t Λ_{t−1} z_t, so x_t ∝ Σ_{j≤t} exp(E_j) s_j z_j with
-        E_j = log k_j + log Λ_{j−1} − log A_j (E_0 = 0 for the start, x_0 = z_0/|z_0|).
-        """
-        L = update.size
-        x0 = z[:, 0] / np.linalg.norm(z[:, 0])
-        if L == 1:
-            return x0[:, None]
-        u = update.copy()
-        u[0] = False
-        alpha = np.where(u, one_minus_k * sqrt_c, sqrt_c)
-        alpha[0] = 1.0
-        log_alpha = np.log(alpha)
-        # The exponent E rises by about −log α per tick; a chunk must span less than ~600.
-        chunk = int(min(512, 600.0 // (float(np.max(-log_alpha)) + 1.0)))
-        if chunk < 16:
-            return None
-        nc = -(-L // chunk)
-        Lp = nc * chunk
-
-        # Padded work arrays: padding ticks carry no term (E = −inf) and n = 1.
-        zz = np.zeros((4, Lp))
-        np.copyto(zz[:, :L], z, where=u)
-        kk = np.where(u, k, 0.0)
-        z2 = np.einsum("ij,ij->j", zz[:, :L], zz[:, :L])
-        A2 = np.ones(Lp)
-        A2[:L] = alpha * alpha + kk * kk * z2
-        C2 = np.zeros(Lp)
-        C2[:L] = 2.0 * alpha * kk
-        E0 = np.full(Lp, -np.inf)
-        with np.errstate(divide="ignore"):
-            E0[:L] = np.where(u, np.log(np.where(u, k, 1.0)), -np.inf) - np.cumsum(log_alpha)
-        E0[0] = 0.0
-
-        # Initial guess: each measurement aligned to the previous fused one, and n = α + k|z|.
-        s = np.ones(Lp)
-        idx = np.flatnonzero(u)
-        if idx.size:
-            zu = np.concatenate([x0[:, None], z[:, idx]], axis=1)
-            sign = np.sign(np.einsum("ij,ij->j", zu[:, 1:], zu[:, :-1]))
-            sign[sign == 0.0] = 1.0
-            s[idx] = np.cumprod(sign)
-        log_n = np.zeros(Lp)
-        log_n[:L] = 0.5 * np.log(A2[:L] + C2[:L] * np.sqrt(z2))
-
-        # Work buffers, reused by every pass (fresh large arrays cost page faults).
-        x, x_old, V, diff = (np.empty((4, Lp)) for _ in range(4))
-        E, W = np.empty(Lp), np.empty(Lp)
-        lower = np.tri(nc, k=-1, dtype=bool) if nc > 1 else None
-        for n_pass in range(self.max_passes):
-            np.cumsum(log_n, out=E)
-            E -= log_n
-            E += E0
-            Ec = E.reshape(nc, chunk)
-            B = Ec.max(axis=1)
-            B = B[np.maximum.accumulate(np.where(np.isfinite(B), np.arange(nc), 0))]
-            np.subtract(Ec, B[:, None], out=W.reshape(nc, chunk))
-            np.exp(W, out=W)
-            W *= s
-            np.multiply(zz, W, out=V)
-            V[:, 0] = x0 * W[0]
-            part = x.reshape(4, nc, chunk)
-            np.cumsum(V.reshape(4, nc, chunk), axis=2, out=part)
-            if lower is not None:
-                gap = np.minimum(B[None, :] - B[:, None], 700.0)  # [i, m] = B_m − B_i
-                part += (part[:, :, -1] @ np.where(lower, np.exp(gap), 0.0).T)[:, :, None]
-            norm = np.sqrt(np.einsum("ij,ij->j", x, x))
-            if not np.all(norm > 0.0):  # weights underflowed: leave this segment to stepping
-                return None
-            x /= norm
-            if n_pass > 0:
-                np.subtract(x, x_old, out=diff)
-                if max(-diff.min(), diff.max()) <= self.tolerance:
-                    return x[:, :L].copy()
-            x, x_old = x_old, x
-            d = np.einsum("ij,ij->j", x_old[:, :-1], zz[:, 1:])
-            s[1:] = np.sign(d)
-            s[s == 0.0] = 1.0
-            d *= s[1:]
-            d *= C2[1:]
-            d += A2[1:]
-            log_n[1:] = np.log(d)
-            log_n[1:] *= 0.5
-        return None
-
-    def _fallback(
-        self, j: int, Z: Array, w: Array, ok: NDArray[np.bool_], T: Array, out: dict
-    ) -> int:
-        """Step one sensor tick by tick (a segment the vectorised solution cannot take)."""
-        settings = FilterSettings(
-            G=self.g[j], R=self.r[j], max_gap_s=self.settings.max_gap_s,
-            max_norm_error=self.settings.max_norm_error,
-        )  # fmt: skip
-        res = _step_through(Z.T[:, None], w.T[:, None], ok[:, None], T[:, None], settings)
-        out["Q"][:] = res.Q[:, 0].T
-        out["innovation"][:] = res.innovation[:, 0].T
-        for key in ("P", "K", "S", "updated"):
-            out[key][:] = getattr(res, key)[:, 0]
-        return int(res.restarts[0])
+            ok, norm = _sample(Z, t, j, tol)
+            ok = ok and valid[t, j]
+            if not valid[t, j]:
+                counts[j, 0] += 1
+            elif not ok:
+                counts[j, 1] += 1
+            elapsed = since[j] + T[t, j]
+            fresh = elapsed <= max_gap
+            out_K[t, j] = nan
+            out_S[t, j] = nan
+            out_nu[t, j, :] = nan
+            out_updated[t, j] = False
+            if ok and not fresh:  # (re)start from the measurement: Q = Z/|Z|, p = r
+                for i in range(4):
+                    Q[j, i] = Z[t, j, i] / norm
+                p[j] = r[j]
+                _keep_rate(W, t, j, omega, True)
+                since[j] = 0.0
+                counts[j, 2] += 1
+                out_Q[t, j, :] = Q[j]
+                out_P[t, j] = p[j]
+                continue
+            h2 = _predict_quaternion(Q, omega, j, T[t, j], m)
+            pm = p[j] * (1.0 + h2) + g[j]
+            if ok:
+                z = Z[t, j]
+                sign = -1.0 if z[0] * m[0] + z[1] * m[1] + z[2] * m[2] + z[3] * m[3] < 0.0 else 1.0
+                S = pm + r[j]
+                k = pm / S
+                for i in range(4):
+                    nu = sign * z[i] - m[i]
+                    out_nu[t, j, i] = nu
+                    m[i] += k * nu
+                p[j] = (1.0 - k) * pm
+                _keep_rate(W, t, j, omega, False)
+                since[j] = 0.0
+                out_K[t, j] = k
+                out_S[t, j] = S
+                out_updated[t, j] = True
+            else:
+                p[j] = pm
+                since[j] = elapsed
+            qn = math.sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2] + m[3] * m[3])
+            for i in range(4):
+                Q[j, i] = m[i] / qn
+            if ok or fresh:
+                out_Q[t, j, :] = Q[j]
+                out_P[t, j] = p[j]
+            else:  # not started, or silent for longer than the gap limit
+                out_Q[t, j, :] = nan
+                out_P[t, j] = nan
 
 
-def _shift_right(a: NDArray, fill: float) -> NDArray:
-    """`a` delayed by one tick along its last axis, `fill` at tick 0."""
-    out = np.empty_like(a)
-    out[..., 0] = fill
-    out[..., 1:] = a[..., :-1]
-    return out
+@njit(cache=True)
+def _advance_full(  # type: ignore[no-untyped-def]
+    Z,
+    W,
+    valid,
+    T,
+    G,
+    R,
+    max_gap,
+    tol,
+    Q,
+    P,
+    omega,
+    since,
+    out_Q,
+    out_P,
+    out_K,
+    out_nu,
+    out_S,
+    out_updated,
+    counts,
+):
+    """The general recursion with 4×4 covariances (eqs. 5, 6, 8) for diagonal G and R."""
+    N, n = valid.shape
+    m = np.empty(4)
+    F = np.empty((4, 4))
+    eye = np.eye(4)
+    nu = np.empty(4)
+    nan = np.nan
+    for t in range(N):
+        for j in range(n):
+            ok, norm = _sample(Z, t, j, tol)
+            ok = ok and valid[t, j]
+            if not valid[t, j]:
+                counts[j, 0] += 1
+            elif not ok:
+                counts[j, 1] += 1
+            elapsed = since[j] + T[t, j]
+            fresh = elapsed <= max_gap
+            out_K[t, j] = nan
+            out_S[t, j] = nan
+            out_nu[t, j, :] = nan
+            out_updated[t, j] = False
+            if ok and not fresh:
+                for i in range(4):
+                    Q[j, i] = Z[t, j, i] / norm
+                P[j] = np.diag(R[j])
+                _keep_rate(W, t, j, omega, True)
+                since[j] = 0.0
+                counts[j, 2] += 1
+                out_Q[t, j, :] = Q[j]
+                out_P[t, j] = P[j]
+                continue
+            _predict_quaternion(Q, omega, j, T[t, j], m)
+            hx, hy, hz = (
+                0.5 * T[t, j] * omega[j, 0],
+                0.5 * T[t, j] * omega[j, 1],
+                0.5 * T[t, j] * omega[j, 2],
+            )
+            F[0, 0], F[0, 1], F[0, 2], F[0, 3] = 1.0, -hx, -hy, -hz  # eq. 1
+            F[1, 0], F[1, 1], F[1, 2], F[1, 3] = hx, 1.0, hz, -hy
+            F[2, 0], F[2, 1], F[2, 2], F[2, 3] = hy, -hz, 1.0, hx
+            F[3, 0], F[3, 1], F[3, 2], F[3, 3] = hz, hy, -hx, 1.0
+            Pm = F @ P[j] @ F.T + np.diag(G[j])
+            if ok:
+                z = Z[t, j]
+                sign = -1.0 if z[0] * m[0] + z[1] * m[1] + z[2] * m[2] + z[3] * m[3] < 0.0 else 1.0
+                for i in range(4):
+                    nu[i] = sign * z[i] - m[i]
+                S = Pm + np.diag(R[j])
+                K = np.linalg.solve(S, Pm).T  # P⁻ S⁻¹ (both symmetric)
+                m += K @ nu
+                Pn = (eye - K) @ Pm
+                P[j] = 0.5 * (Pn + Pn.T)
+                _keep_rate(W, t, j, omega, False)
+                since[j] = 0.0
+                out_K[t, j] = K
+                out_S[t, j] = S
+                out_nu[t, j, :] = nu
+                out_updated[t, j] = True
+            else:
+                P[j] = Pm
+                since[j] = elapsed
+            qn = math.sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2] + m[3] * m[3])
+            for i in range(4):
+                Q[j, i] = m[i] / qn
+            if ok or fresh:
+                out_Q[t, j, :] = Q[j]
+                out_P[t, j] = P[j]
+            else:
+                out_Q[t, j, :] = nan
+                out_P[t, j] = nan

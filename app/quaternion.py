@@ -24,6 +24,16 @@ def multiply(p: ArrayLike, q: ArrayLike, axis: int = -1, out: Array | None = Non
     pw, px, py, pz = np.moveaxis(np.asarray(p, dtype=float), axis, 0)
     qw, qx, qy, qz = np.moveaxis(np.asarray(q, dtype=float), axis, 0)
     shape = np.broadcast_shapes(pw.shape, qw.shape)
+    if out is None and np.prod(shape) < 4096:  # small (a live frame): call overhead dominates
+        return np.stack(
+            [
+                pw * qw - px * qx - py * qy - pz * qz,
+                pw * qx + px * qw + py * qz - pz * qy,
+                pw * qy - px * qz + py * qw + pz * qx,
+                pw * qz + px * qy - py * qx + pz * qw,
+            ],
+            axis=axis,
+        )
     if out is None:
         out = np.empty((4, *shape))
         out = np.moveaxis(out, 0, axis)

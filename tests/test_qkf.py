@@ -209,13 +209,27 @@ def test_noise_can_change_between_steps_without_a_restart():
     assert np.all(np.degrees(jump) < 5)
 
 
-def test_extreme_gain_settings_fall_back_to_stepping_with_the_same_result():
+def test_extreme_gains_still_follow_the_equations():
     Z, W, valid = random_session(800, 2, 9)
-    settings = FilterSettings(G=1.0, R=1e-6)  # k ≈ 1: the vectorised solution declines
-    batch = run_batch(Z, W, valid, T60, settings)
-    bank = FilterBank(2, settings)
-    stepped = np.concatenate([bank.step(Z[t], W[t], valid[t], T60).Q for t in range(800)])
-    np.testing.assert_allclose(batch.Q, stepped, atol=1e-12, equal_nan=True)
+    G, R = np.full(4, 1.0), np.full(4, 1e-6)  # k ≈ 1: the filter follows the measurements
+    res = run_batch(Z, W, valid, T60, FilterSettings(G=1.0, R=1e-6))
+    for j in range(2):
+        ref = reference_loop(Z[:, j], W[:, j], valid[:, j], np.full(800, T60), G, R)
+        np.testing.assert_allclose(res.Q[:, j], ref, atol=1e-9, equal_nan=True)
+    fused = res.updated[:, 0]
+    assert np.allclose(np.abs(np.sum(res.Q[fused, 0] * Z[fused, 0], axis=1)), 1.0, atol=1e-5)
+
+
+def test_one_batch_equals_the_same_ticks_fed_in_pieces():
+    Z, W, valid = random_session(900, 3, 12, gap=(300, 50, 2))
+    whole = run_batch(Z, W, valid, T60, FilterSettings())
+    bank = FilterBank(3, FilterSettings())
+    parts = [
+        bank.advance(Z[a : a + 300], W[a : a + 300], valid[a : a + 300], T60) for a in (0, 300, 600)
+    ]
+    np.testing.assert_array_equal(np.concatenate([p.Q for p in parts]), whole.Q)
+    assert (sum(p.missing for p in parts) == whole.missing).all()
+    assert (bank.state.restarts == whole.restarts).all()
 
 
 def test_a_sensor_that_never_sends_stays_empty_and_does_not_disturb_the_others():

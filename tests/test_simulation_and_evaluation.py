@@ -97,7 +97,7 @@ def test_filtering_lowers_every_joint_and_axis_error_like_the_papers_table_1(six
         paper.append(
             np.array(PAPER_TABLE1[joint]["after"]) / np.array(PAPER_TABLE1[joint]["before"])
         )
-    # the mean relative reduction is of the paper's size (paper: 44 % of the error remains)
+    # the mean relative reduction is of the paper's size (paper: 52 % of the error remains)
     assert 0.25 < np.mean(ours) < 0.7 and abs(np.mean(ours) - np.mean(paper)) < 0.2
     for side in ("left", "right"):
         k = result.knee_flexion_rmse_deg[side]

@@ -295,15 +295,22 @@ def run_batch(
 # ------------------------------------------------------------------------------------------------
 
 
-@njit(cache=True)
-def _sample(Z, t, j, tol):  # type: ignore[no-untyped-def]
-    """(accepted, norm) of sample Z[t, j]."""
+@njit(cache=True, inline="always")
+def _begin_tick(Z, valid, T, t, j, tol, max_gap, since, counts):  # type: ignore[no-untyped-def]
+    """Classify sample [t, j]: (accepted, |Z|, fresh = the last accepted sample is recent enough,
+    time since it). Counts missing and rejected samples."""
     z = Z[t, j]
     norm = math.sqrt(z[0] * z[0] + z[1] * z[1] + z[2] * z[2] + z[3] * z[3])
-    return math.isfinite(norm) and abs(norm - 1.0) <= tol, norm
+    ok = valid[t, j] and math.isfinite(norm) and abs(norm - 1.0) <= tol
+    if not valid[t, j]:
+        counts[j, 0] += 1
+    elif not ok:
+        counts[j, 1] += 1
+    elapsed = since[j] + T[t, j]
+    return ok, norm, elapsed <= max_gap, elapsed
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _keep_rate(W, t, j, omega, restart):  # type: ignore[no-untyped-def]
     """The rate for the next prediction: this sample's gyroscope when finite, else the last one
     (zero after a restart)."""
@@ -314,16 +321,42 @@ def _keep_rate(W, t, j, omega, restart):  # type: ignore[no-untyped-def]
         omega[j, :] = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
+def _restart(Z, W, t, j, norm, Q, omega, since, counts):  # type: ignore[no-untyped-def]
+    """Start sensor j from its measurement: Q = Z/|Z| (the caller sets P = R)."""
+    for i in range(4):
+        Q[j, i] = Z[t, j, i] / norm
+    _keep_rate(W, t, j, omega, True)
+    since[j] = 0.0
+    counts[j, 2] += 1
+
+
+@njit(cache=True, inline="always")
 def _predict_quaternion(Q, omega, j, T, m):  # type: ignore[no-untyped-def]
-    """m = Q[j] ⊗ [1, ωT/2] (eqs. 1, 4); returns |h|² with h = ωT/2."""
+    """m = Q[j] ⊗ [1, ωT/2] (eqs. 1, 4); returns h = ωT/2."""
     hx, hy, hz = 0.5 * T * omega[j, 0], 0.5 * T * omega[j, 1], 0.5 * T * omega[j, 2]
     w, x, y, z = Q[j, 0], Q[j, 1], Q[j, 2], Q[j, 3]
     m[0] = w - x * hx - y * hy - z * hz
     m[1] = x + w * hx + y * hz - z * hy
     m[2] = y - x * hz + w * hy + z * hx
     m[3] = z + x * hy - y * hx + w * hz
-    return hx * hx + hy * hy + hz * hz
+    return hx, hy, hz
+
+
+@njit(cache=True, inline="always")
+def _innovation(Z, t, j, m, nu):  # type: ignore[no-untyped-def]
+    """nu = Z − m with Z moved to the hemisphere of the prediction m."""
+    z = Z[t, j]
+    sign = -1.0 if z[0] * m[0] + z[1] * m[1] + z[2] * m[2] + z[3] * m[3] < 0.0 else 1.0
+    for i in range(4):
+        nu[i] = sign * z[i] - m[i]
+
+
+@njit(cache=True, inline="always")
+def _renormalise(m, Q, j):  # type: ignore[no-untyped-def]
+    qn = math.sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2] + m[3] * m[3])
+    for i in range(4):
+        Q[j, i] = m[i] / qn
 
 
 @njit(cache=True)
@@ -350,61 +383,42 @@ def _advance_isotropic(  # type: ignore[no-untyped-def]
 ):
     """The scalar recursion p⁻ = p(1 + |h|²) + g, k = p⁻/(p⁻ + r), p = (1 − k)p⁻."""
     N, n = valid.shape
-    m = np.empty(4)
-    nan = np.nan
+    m, nu = np.empty(4), np.empty(4)
     for t in range(N):
         for j in range(n):
-            ok, norm = _sample(Z, t, j, tol)
-            ok = ok and valid[t, j]
-            if not valid[t, j]:
-                counts[j, 0] += 1
-            elif not ok:
-                counts[j, 1] += 1
-            elapsed = since[j] + T[t, j]
-            fresh = elapsed <= max_gap
-            out_K[t, j] = nan
-            out_S[t, j] = nan
-            out_nu[t, j, :] = nan
-            out_updated[t, j] = False
-            if ok and not fresh:  # (re)start from the measurement: Q = Z/|Z|, p = r
-                for i in range(4):
-                    Q[j, i] = Z[t, j, i] / norm
-                p[j] = r[j]
-                _keep_rate(W, t, j, omega, True)
-                since[j] = 0.0
-                counts[j, 2] += 1
-                out_Q[t, j, :] = Q[j]
-                out_P[t, j] = p[j]
-                continue
-            h2 = _predict_quaternion(Q, omega, j, T[t, j], m)
-            pm = p[j] * (1.0 + h2) + g[j]
-            if ok:
-                z = Z[t, j]
-                sign = -1.0 if z[0] * m[0] + z[1] * m[1] + z[2] * m[2] + z[3] * m[3] < 0.0 else 1.0
-                S = pm + r[j]
-                k = pm / S
-                for i in range(4):
-                    nu = sign * z[i] - m[i]
-                    out_nu[t, j, i] = nu
-                    m[i] += k * nu
-                p[j] = (1.0 - k) * pm
-                _keep_rate(W, t, j, omega, False)
-                since[j] = 0.0
-                out_K[t, j] = k
-                out_S[t, j] = S
-                out_updated[t, j] = True
-            else:
-                p[j] = pm
-                since[j] = elapsed
-            qn = math.sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2] + m[3] * m[3])
+            ok, norm, fresh, elapsed = _begin_tick(Z, valid, T, t, j, tol, max_gap, since, counts)
+            out_K[t, j] = np.nan
+            out_S[t, j] = np.nan
             for i in range(4):
-                Q[j, i] = m[i] / qn
-            if ok or fresh:
-                out_Q[t, j, :] = Q[j]
-                out_P[t, j] = p[j]
-            else:  # not started, or silent for longer than the gap limit
-                out_Q[t, j, :] = nan
-                out_P[t, j] = nan
+                out_nu[t, j, i] = np.nan
+            out_updated[t, j] = False
+            if ok and not fresh:
+                _restart(Z, W, t, j, norm, Q, omega, since, counts)
+                p[j] = r[j]
+            else:
+                hx, hy, hz = _predict_quaternion(Q, omega, j, T[t, j], m)
+                pm = p[j] * (1.0 + hx * hx + hy * hy + hz * hz) + g[j]
+                if ok:
+                    _innovation(Z, t, j, m, nu)
+                    k = pm / (pm + r[j])
+                    for i in range(4):
+                        m[i] += k * nu[i]
+                    p[j] = (1.0 - k) * pm
+                    _keep_rate(W, t, j, omega, False)
+                    since[j] = 0.0
+                    out_K[t, j] = k
+                    out_S[t, j] = pm + r[j]
+                    out_updated[t, j] = True
+                    for i in range(4):
+                        out_nu[t, j, i] = nu[i]
+                else:
+                    p[j] = pm
+                    since[j] = elapsed
+                _renormalise(m, Q, j)
+            lost = not (ok or fresh)  # not started, or silent for longer than the gap limit
+            for i in range(4):
+                out_Q[t, j, i] = np.nan if lost else Q[j, i]
+            out_P[t, j] = np.nan if lost else p[j]
 
 
 @njit(cache=True)
@@ -431,71 +445,42 @@ def _advance_full(  # type: ignore[no-untyped-def]
 ):
     """The general recursion with 4×4 covariances (eqs. 5, 6, 8) for diagonal G and R."""
     N, n = valid.shape
-    m = np.empty(4)
-    F = np.empty((4, 4))
-    eye = np.eye(4)
-    nu = np.empty(4)
-    nan = np.nan
+    m, nu = np.empty(4), np.empty(4)
+    F, eye = np.empty((4, 4)), np.eye(4)
     for t in range(N):
         for j in range(n):
-            ok, norm = _sample(Z, t, j, tol)
-            ok = ok and valid[t, j]
-            if not valid[t, j]:
-                counts[j, 0] += 1
-            elif not ok:
-                counts[j, 1] += 1
-            elapsed = since[j] + T[t, j]
-            fresh = elapsed <= max_gap
-            out_K[t, j] = nan
-            out_S[t, j] = nan
-            out_nu[t, j, :] = nan
+            ok, norm, fresh, elapsed = _begin_tick(Z, valid, T, t, j, tol, max_gap, since, counts)
+            out_K[t, j] = out_S[t, j] = np.nan
+            out_nu[t, j, :] = np.nan
             out_updated[t, j] = False
             if ok and not fresh:
-                for i in range(4):
-                    Q[j, i] = Z[t, j, i] / norm
+                _restart(Z, W, t, j, norm, Q, omega, since, counts)
                 P[j] = np.diag(R[j])
-                _keep_rate(W, t, j, omega, True)
-                since[j] = 0.0
-                counts[j, 2] += 1
-                out_Q[t, j, :] = Q[j]
-                out_P[t, j] = P[j]
-                continue
-            _predict_quaternion(Q, omega, j, T[t, j], m)
-            hx, hy, hz = (
-                0.5 * T[t, j] * omega[j, 0],
-                0.5 * T[t, j] * omega[j, 1],
-                0.5 * T[t, j] * omega[j, 2],
-            )
-            F[0, 0], F[0, 1], F[0, 2], F[0, 3] = 1.0, -hx, -hy, -hz  # eq. 1
-            F[1, 0], F[1, 1], F[1, 2], F[1, 3] = hx, 1.0, hz, -hy
-            F[2, 0], F[2, 1], F[2, 2], F[2, 3] = hy, -hz, 1.0, hx
-            F[3, 0], F[3, 1], F[3, 2], F[3, 3] = hz, hy, -hx, 1.0
-            Pm = F @ P[j] @ F.T + np.diag(G[j])
-            if ok:
-                z = Z[t, j]
-                sign = -1.0 if z[0] * m[0] + z[1] * m[1] + z[2] * m[2] + z[3] * m[3] < 0.0 else 1.0
-                for i in range(4):
-                    nu[i] = sign * z[i] - m[i]
-                S = Pm + np.diag(R[j])
-                K = np.linalg.solve(S, Pm).T  # P⁻ S⁻¹ (both symmetric)
-                m += K @ nu
-                Pn = (eye - K) @ Pm
-                P[j] = 0.5 * (Pn + Pn.T)
-                _keep_rate(W, t, j, omega, False)
-                since[j] = 0.0
-                out_K[t, j] = K
-                out_S[t, j] = S
-                out_nu[t, j, :] = nu
-                out_updated[t, j] = True
             else:
-                P[j] = Pm
-                since[j] = elapsed
-            qn = math.sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2] + m[3] * m[3])
-            for i in range(4):
-                Q[j, i] = m[i] / qn
+                hx, hy, hz = _predict_quaternion(Q, omega, j, T[t, j], m)
+                F[0, 0], F[0, 1], F[0, 2], F[0, 3] = 1.0, -hx, -hy, -hz  # eq. 1
+                F[1, 0], F[1, 1], F[1, 2], F[1, 3] = hx, 1.0, hz, -hy
+                F[2, 0], F[2, 1], F[2, 2], F[2, 3] = hy, -hz, 1.0, hx
+                F[3, 0], F[3, 1], F[3, 2], F[3, 3] = hz, hy, -hx, 1.0
+                Pm = F @ P[j] @ F.T + np.diag(G[j])
+                if ok:
+                    _innovation(Z, t, j, m, nu)
+                    S = Pm + np.diag(R[j])
+                    K = np.linalg.solve(S, Pm).T  # P⁻ S⁻¹ (both symmetric)
+                    m += K @ nu
+                    Pn = (eye - K) @ Pm
+                    P[j] = 0.5 * (Pn + Pn.T)
+                    _keep_rate(W, t, j, omega, False)
+                    since[j] = 0.0
+                    out_K[t, j], out_S[t, j], out_updated[t, j] = K, S, True
+                    out_nu[t, j, :] = nu
+                else:
+                    P[j] = Pm
+                    since[j] = elapsed
+                _renormalise(m, Q, j)
             if ok or fresh:
                 out_Q[t, j, :] = Q[j]
                 out_P[t, j] = P[j]
             else:
-                out_Q[t, j, :] = nan
-                out_P[t, j] = nan
+                out_Q[t, j, :] = np.nan
+                out_P[t, j] = np.nan

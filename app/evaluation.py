@@ -103,8 +103,12 @@ def read_recordings(
     say = progress or (lambda _msg: None)
     out = {}
     for i, seg in enumerate(SEGMENTS, start=1):
-        out[seg] = session.read_sensor(seg)
-        say(f"read {seg} ({out[seg].rows} samples) [{i}/{len(SEGMENTS)}]")
+        rec = out[seg] = session.read_sensor(seg)
+        skipped = ""
+        if rec.bad_lines:
+            no, why = rec.bad_lines[0]
+            skipped = f"; skipped {len(rec.bad_lines)} bad line(s), first: line {no}: {why}"
+        say(f"read {seg} ({rec.rows} samples{skipped}) [{i}/{len(SEGMENTS)}]")
     return out
 
 

@@ -109,3 +109,28 @@ def test_a_session_without_reference_cannot_be_scored(session, tmp_path):
 def test_python_dash_m_app_shows_help():
     out = legcap("--help")
     assert out.returncode == 0 and "simulate" in out.stdout and "evaluate" in out.stdout
+
+
+def test_a_bad_line_in_a_sensor_file_is_skipped_and_reported(session, tmp_path):
+    import shutil
+
+    copy = tmp_path / "badline"
+    shutil.copytree(session, copy)
+    lines = (copy / "thigh_left.csv").read_text().splitlines(keepends=True)
+    lines[40] = "41,12345,not-a-number,0,0,0,0,0,0\n"
+    (copy / "thigh_left.csv").write_text("".join(lines))
+    out = legcap("evaluate", str(copy), "--json")
+    assert out.returncode == 0, out.stderr
+    assert "skipped 1 bad line(s), first: line 41: a field is not a number" in out.stderr
+    assert json.loads(out.stdout)["frames_scored"]["knee_left"] > 0
+
+
+def test_a_sensor_file_that_is_not_a_dot_export_is_one_clear_error(session, tmp_path):
+    import shutil
+
+    copy = tmp_path / "garbage"
+    shutil.copytree(session, copy)
+    (copy / "pelvis.csv").write_text("hello,world\n1,2\n")
+    out = legcap("evaluate", str(copy))
+    assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1
+    assert "pelvis.csv: not a DOT export" in out.stderr

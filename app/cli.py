@@ -40,6 +40,11 @@ def _progress(quiet: bool):  # type: ignore[no-untyped-def]
     return say
 
 
+def _warn(message: str) -> None:
+    """Shown even with --quiet or --json: the user must know when data was skipped."""
+    print(f"legcap: warning: {message}", file=sys.stderr, flush=True)
+
+
 def _base_config(args: argparse.Namespace) -> Config:
     return load_config(Path(args.config)) if args.config else load_config()
 
@@ -101,7 +106,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
     session = read_session(Path(args.session), _base_config(args))
     cfg = _noise_overrides(session.config, args)
-    result = evaluate(session, cfg, progress=_progress(args.quiet or args.json))
+    result = evaluate(session, cfg, progress=_progress(args.quiet or args.json), warn=_warn)
     if args.json:
         print(json.dumps(result.to_json()))
     else:
@@ -115,7 +120,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from app.formats.session import read_session
 
     session = read_session(DEMO_SESSION, load_config())
-    result = evaluate(session, progress=_progress(args.quiet))
+    result = evaluate(session, progress=_progress(args.quiet), warn=_warn)
     print(
         f"legcap demo: the bundled simulated pedalling session ({DEMO_SESSION.name}, "
         f"{result.samples} ticks at {session.config.rate_hz:g} Hz)\n"

@@ -98,17 +98,17 @@ def process_session(
 
 
 def read_recordings(
-    session: Session, progress: Progress | None = None
+    session: Session, progress: Progress | None = None, warn: Progress | None = None
 ) -> dict[str, SensorRecording]:
+    """Every sensor file of a session; skipped bad lines are reported through `warn`."""
     say = progress or (lambda _msg: None)
     out = {}
     for i, seg in enumerate(SEGMENTS, start=1):
         rec = out[seg] = session.read_sensor(seg)
-        skipped = ""
-        if rec.bad_lines:
+        if rec.bad_lines and warn is not None:
             no, why = rec.bad_lines[0]
-            skipped = f"; skipped {len(rec.bad_lines)} bad line(s), first: line {no}: {why}"
-        say(f"read {seg} ({rec.rows} samples{skipped}) [{i}/{len(SEGMENTS)}]")
+            warn(f"{rec.path}: skipped {len(rec.bad_lines)} bad line(s), first: line {no}: {why}")
+        say(f"read {seg} ({rec.rows} samples) [{i}/{len(SEGMENTS)}]")
     return out
 
 
@@ -199,6 +199,7 @@ def evaluate(
     config: Config | None = None,
     progress: Progress | None = None,
     recordings: dict[str, SensorRecording] | None = None,
+    warn: Progress | None = None,
 ) -> Evaluation:
     """Score a session that has a reference; `config` overrides the session's (e.g. G, R)."""
     from app.errors import UserError
@@ -209,7 +210,7 @@ def evaluate(
         raise UserError(
             f"{session.path}: has no reference (session.yaml: reference), nothing to score"
         )
-    recordings = recordings or read_recordings(session, progress)
+    recordings = recordings or read_recordings(session, progress, warn)
     run = process_session(recordings, config, progress)
     ticks = _reference_ticks(reference, run.aligned, common_clock_origin(recordings))
     has_ref = ticks >= 0

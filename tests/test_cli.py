@@ -121,7 +121,10 @@ def test_a_bad_line_in_a_sensor_file_is_skipped_and_reported(session, tmp_path):
     (copy / "thigh_left.csv").write_text("".join(lines))
     out = legcap("evaluate", str(copy), "--json")
     assert out.returncode == 0, out.stderr
-    assert "skipped 1 bad line(s), first: line 41: a field is not a number" in out.stderr
+    assert (
+        "thigh_left.csv: skipped 1 bad line(s), first: line 41: a field is not a number"
+        in out.stderr
+    )
     assert json.loads(out.stdout)["frames_scored"]["knee_left"] > 0
 
 

@@ -113,3 +113,195 @@ def align(
         sample_time_us=sample_t,
         duplicates=duplicates,
     )
+
+
+# ------------------------------------------------------------------------------------------------
+# Streaming alignment (live and replay)
+# ------------------------------------------------------------------------------------------------
+
+#: How long a tick waits for a sensor's sample before it is emitted without it (s). BLE delivers
+#: the five sensors' notifications up to a few tens of ms apart; 100 ms covers that with margin
+#: while a complete tick (all sensors in) is emitted at once, without waiting.
+DEFAULT_LATENESS_S = 0.1
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One sensor sample as it enters the pipeline.
+
+    sensor: index in the pipeline's segment order; time_us: the sensor's sample clock, unwrapped
+    (µs); quat: `(4,)` w,x,y,z; gyr_rad_s: `(3,)` body-frame rate (NaN when the sensor sends none);
+    host_time_s: when it arrived (the receiving clock, s).
+    """
+
+    sensor: int
+    time_us: int
+    quat: NDArray[np.float64]
+    gyr_rad_s: NDArray[np.float64]
+    host_time_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One tick of the common clock: each sensor's sample or a missing mark.
+
+    tick: index from the stream's first tick; time_us: its session-clock time; Z `(n, 4)`,
+    omega `(n, 3)` (NaN where missing), valid `(n,)`, T `(n,)` interval between the sensor's samples
+    at this and the previous tick (nominal when one is missing), s.
+    """
+
+    tick: int
+    time_us: float
+    Z: NDArray[np.float64]
+    omega: NDArray[np.float64]
+    valid: NDArray[np.bool_]
+    T: NDArray[np.float64]
+
+
+@dataclass
+class SensorCounters:
+    """Per-sensor stream health: samples received, ticks missing, samples that arrived out of
+    order (earlier than that sensor's previous one), duplicates (a second sample on one tick),
+    late (after their tick was emitted: not filtered, still recorded)."""
+
+    received: int = 0
+    missing: int = 0
+    out_of_order: int = 0
+    duplicates: int = 0
+    late: int = 0
+
+
+class StreamAligner:
+    """Per-sensor samples in (in any order across sensors), one `Frame` per tick out.
+
+    A tick is emitted as soon as every sensor has a sample for it, or when the stream has moved
+    `lateness_s` past it (judged on the session clock by the newest sample of any sensor, or by
+    `flush_until`): then the sensors without a sample are marked missing.
+    """
+
+    def __init__(
+        self,
+        n_sensors: int,
+        rate_hz: float,
+        *,
+        offsets_us: NDArray[np.float64] | None = None,
+        lateness_s: float = DEFAULT_LATENESS_S,
+    ) -> None:
+        self.n = n_sensors
+        self.period_us = 1e6 / rate_hz
+        self.lateness_us = lateness_s * 1e6
+        self.offsets_us = (
+            np.zeros(n_sensors) if offsets_us is None else np.asarray(offsets_us, float)
+        )
+        self.counters = [SensorCounters() for _ in range(n_sensors)]
+        self._t0: float | None = None
+        self._next_tick = 0  # the first tick not yet emitted
+        self._pending: dict[int, dict[int, Sample]] = {}
+        self._newest_us = -np.inf
+        self._last_time_us = np.full(n_sensors, -np.inf)  # per sensor, for out-of-order
+        self._prev_sample_us = np.full(n_sensors, np.nan)  # at the previous emitted tick
+
+    @property
+    def t0_us(self) -> float | None:
+        """Session-clock time of tick 0 (the first sample seen), or None before any sample."""
+        return self._t0
+
+    def push(self, sample: Sample) -> list[Frame]:
+        """Add a sample; returns the frames it completes (possibly none)."""
+        c = self.counters[sample.sensor]
+        c.received += 1
+        t = float(sample.time_us) + self.offsets_us[sample.sensor]
+        if t < self._last_time_us[sample.sensor]:
+            c.out_of_order += 1
+        self._last_time_us[sample.sensor] = max(self._last_time_us[sample.sensor], t)
+        if self._t0 is None:
+            self._t0 = t
+        k = round((t - self._t0) / self.period_us)
+        if k < self._next_tick:
+            c.late += 1
+            return []
+        slot = self._pending.setdefault(k, {})
+        if sample.sensor in slot:
+            c.duplicates += 1
+        else:
+            slot[sample.sensor] = sample
+        self._newest_us = max(self._newest_us, t)
+        return self._emit_ready()
+
+    def flush_until(self, session_time_us: float) -> list[Frame]:
+        """Emit every tick that is `lateness` older than `session_time_us` (a quiet stream)."""
+        self._newest_us = max(self._newest_us, session_time_us)
+        return self._emit_ready()
+
+    def flush(self) -> list[Frame]:
+        """Emit everything still pending (end of stream)."""
+        frames = []
+        while self._pending:
+            frames.append(self._emit(self._next_tick))
+        return frames
+
+    def _emit_ready(self) -> list[Frame]:
+        frames = []
+        while self._t0 is not None:
+            k = self._next_tick
+            slot = self._pending.get(k)
+            complete = slot is not None and len(slot) == self.n
+            overdue = self._t0 + k * self.period_us + self.lateness_us <= self._newest_us
+            if not (complete or (overdue and self._pending)):
+                break
+            frames.append(self._emit(k))
+        return frames
+
+    def _emit(self, k: int) -> Frame:
+        slot = self._pending.pop(k, {})
+        n = self.n
+        Z, omega = np.full((n, 4), np.nan), np.full((n, 3), np.nan)
+        valid = np.zeros(n, bool)
+        T = np.full(n, self.period_us * 1e-6)
+        for j in range(n):
+            s = slot.get(j)
+            if s is None:
+                self.counters[j].missing += 1
+                self._prev_sample_us[j] = np.nan
+                continue
+            Z[j], omega[j], valid[j] = s.quat, s.gyr_rad_s, True
+            t = float(s.time_us) + self.offsets_us[j]
+            if np.isfinite(self._prev_sample_us[j]):
+                T[j] = (t - self._prev_sample_us[j]) * 1e-6
+            self._prev_sample_us[j] = t
+        self._next_tick = k + 1
+        assert self._t0 is not None
+        return Frame(k, self._t0 + k * self.period_us, Z, omega, valid, T)
+
+
+class ClockUnwrapper:
+    """A sensor's uint32 µs sample clock → a monotonic µs clock.
+
+    A forward step modulo 2³² is a normal advance (a wrap every 71.6 minutes included). A backward
+    jump of more than `reboot_tolerance_us` means the sensor restarted its clock (a reboot): a new
+    clock segment begins, placed one period after the last sample, since the time the reboot took is
+    unknown. Smaller backward steps (a sample out of order) are returned as they are.
+    """
+
+    def __init__(self, period_us: float, wrap: int = WRAP_US, reboot_tolerance_us: float = 1e6):
+        self.period_us, self.wrap, self.tolerance = period_us, wrap, reboot_tolerance_us
+        self._last_raw: int | None = None
+        self._last_out = 0
+        self.segments = 0
+
+    def __call__(self, raw: int) -> int:
+        if self._last_raw is None:
+            self._last_raw, self._last_out = raw, raw
+            return raw
+        step = (raw - self._last_raw) % self.wrap
+        if step > self.wrap // 2:  # backwards
+            back = self.wrap - step
+            if back > self.tolerance:
+                self.segments += 1
+                self._last_raw = raw
+                self._last_out = self._last_out + round(self.period_us)
+                return self._last_out
+            return self._last_out - back
+        self._last_raw = raw
+        self._last_out += step
+        return self._last_out

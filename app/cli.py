@@ -134,6 +134,56 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_replay(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from app.evaluation import read_recordings
+    from app.formats.session import read_session
+    from app.pipeline import Pipeline
+    from app.recorder import SessionRecorder
+    from app.sources.replay import ReplaySource
+    from app.status import TerminalStatus
+
+    if args.duration is not None and args.duration <= 0:
+        raise UserError(f"--duration: expected seconds > 0, got {args.duration:g}")
+    session = read_session(Path(args.session), _base_config(args))
+    say = _progress(args.quiet)
+    recordings = read_recordings(session, say, _warn)
+    source = ReplaySource(recordings, session.config, speed=args.speed, loop=args.loop)
+    recorder = None
+    if args.record:
+        recorder = SessionRecorder(
+            Path(args.record), session.config, source=f"legcap replay {session.path}"
+        ).open()
+    pipeline = Pipeline(source, session.config, recorder=recorder)
+    status = TerminalStatus(quiet=args.quiet)
+    pipeline.add_sink(status)
+    say(
+        f"replaying {session.path} ({source.duration_s:.1f} s) at {args.speed:g}×"
+        + (", looping" if args.loop else "")
+        + (f", recording to {args.record}" if args.record else "")
+        + " — Ctrl-C stops"
+    )
+    asyncio.run(_run_until_signal(pipeline, args.duration))
+    print(status.summary(pipeline))
+    return 0
+
+
+async def _run_until_signal(pipeline, duration: float | None) -> None:  # type: ignore[no-untyped-def]
+    """Run a pipeline; SIGINT/SIGTERM end it cleanly (the recording is finalised)."""
+    import asyncio
+    import signal
+
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, pipeline.stop)
+    try:
+        await pipeline.run(duration)
+    finally:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.remove_signal_handler(sig)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(
         prog="legcap", description="Lower-limb posture capture with five Xsens DOT sensors."
@@ -166,6 +216,15 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--R", metavar="r", help="measurement noise: a number or four comma-separated")
     e.add_argument("--json", action="store_true", help="print one JSON object")
     e.set_defaults(func=cmd_evaluate)
+
+    r = sub.add_parser("replay", parents=[common], help="play a session through the live pipeline")
+    r.add_argument("session", metavar="SESSION", help="session folder")
+    r.add_argument("--speed", type=float, default=1.0, help="playback speed, 0.25–8 (default 1)")
+    r.add_argument("--loop", action="store_true", help="start again at the end")
+    r.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    r.add_argument("--no-dashboard", action="store_true", help="terminal status only")
+    r.add_argument("--record", metavar="DIR", help="record the stream into a new session folder")
+    r.set_defaults(func=cmd_replay)
     return p
 
 

@@ -240,11 +240,12 @@ def parse_config_mapping(
     _mapping(data, at, allowed, "session file" if in_session else "configuration file")
     cfg = base
     if "rate_hz" in data:
-        rate = _number(data["rate_hz"], at / "rate_hz", positive=True, what="a rate in Hz")
-        if rate not in DOT_RATES_HZ:
-            raise (at / "rate_hz").fail(
-                f"one of the DOT output rates {', '.join(map(str, DOT_RATES_HZ))} (Hz)", rate
-            )
+        # Any rate is accepted for recordings (imported data may be 100 Hz); live acquisition
+        # checks for DOT_RATES_HZ itself.
+        what = "a rate in Hz, > 0 and at most 1000"
+        rate = _number(data["rate_hz"], at / "rate_hz", positive=True, what=what)
+        if rate > 1000:
+            raise (at / "rate_hz").fail(what, rate)
         cfg = replace(cfg, rate_hz=rate)
     if "sensors" in data:
         sensors_at = at / "sensors"

@@ -41,3 +41,54 @@ def rmse(estimate: ArrayLike, reference: ArrayLike) -> float:
     """RMSE of a scalar series (NaN when empty)."""
     e = np.asarray(estimate, float) - np.asarray(reference, float)
     return float(np.sqrt(np.mean(e * e))) if e.size else float("nan")
+
+
+class RunningStatistics:
+    """Statistics the live path keeps without a reference (cheap per frame, O(sensors)).
+
+    Per sensor: the number of updates, the mean normalised innovation squared (≈ 4 when G and R
+    describe the data), and the RMS angle between the raw and the filtered orientation (rad).
+    Per joint: the RMS distance between the raw and the filtered position (m).
+    """
+
+    def __init__(self, n_sensors: int, n_joints: int) -> None:
+        self.updates = np.zeros(n_sensors, np.int64)
+        self._nis_sum = np.zeros(n_sensors)
+        self._angle_sq = np.zeros(n_sensors)
+        self._angle_n = np.zeros(n_sensors, np.int64)
+        self._joint_sq = np.zeros(n_joints)
+        self._joint_n = np.zeros(n_joints, np.int64)
+
+    def update(
+        self,
+        nis: Array,
+        angle_raw_filtered: Array,
+        joint_raw: Array,
+        joint_filtered: Array,
+    ) -> None:
+        """nis, angle `(n,)` (NaN where not updated / missing); joints `(J, 3)` (NaN missing)."""
+        ok = np.isfinite(nis)
+        self.updates += ok
+        self._nis_sum[ok] += nis[ok]
+        ok = np.isfinite(angle_raw_filtered)
+        self._angle_sq[ok] += angle_raw_filtered[ok] ** 2
+        self._angle_n += ok
+        d = np.linalg.norm(joint_raw - joint_filtered, axis=-1)
+        ok = np.isfinite(d)
+        self._joint_sq[ok] += d[ok] ** 2
+        self._joint_n += ok
+
+    @property
+    def mean_nis(self) -> Array:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return self._nis_sum / self.updates
+
+    @property
+    def rms_angle_raw_filtered(self) -> Array:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.sqrt(self._angle_sq / self._angle_n)
+
+    @property
+    def rms_joint_raw_filtered(self) -> Array:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.sqrt(self._joint_sq / self._joint_n)

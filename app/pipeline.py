@@ -1,0 +1,234 @@
+"""The one asyncio pipeline that replayed, emulated and live sensors all feed:
+
+    source → (recorder) → aligner → filter bank → kinematics → statistics → sinks
+
+The recorder taps each sample before alignment, so a late sample is never lost to the file. Sinks
+(the terminal status, the dashboard) get frames through a bounded hand-over each: the pipeline
+never waits for a sink; a sink that lags loses its oldest frames (counted), never the pipeline's.
+Parameter changes (noise, body model) may come from other threads; they apply at the next frame.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+from collections.abc import AsyncIterator, Awaitable, Callable
+from dataclasses import dataclass, replace
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from app import quaternion as quat
+from app.alignment import DEFAULT_LATENESS_S, Frame, Sample, SensorCounters, StreamAligner
+from app.clock import Clock, MonotonicClock
+from app.config import JOINTS, SEGMENTS, BodyModel, Config, Noise
+from app.evaluation import filter_settings
+from app.kinematics import joint_angles, joint_positions, segment_orientations
+from app.qkf import FilterBank, FilterResult
+from app.recorder import SessionRecorder
+from app.sources.replay import Discontinuity
+from app.statistics import RunningStatistics
+
+Array = NDArray[np.float64]
+
+
+class Source(Protocol):
+    config: Config
+
+    def samples(self) -> AsyncIterator[Sample | Discontinuity]: ...
+
+
+@dataclass(frozen=True)
+class PipelineFrame:
+    """What sinks receive for one tick (arrays in SEGMENTS / JOINTS order, SI units).
+
+    valid `(5,)`; q_raw, q_filtered `(5, 4)` segment orientations (NaN where missing);
+    positions_raw, positions_filtered `(6, 3)` in frame C (m); angles: joint angles (rad) from the
+    filtered orientations; filter: the bank's output for this tick; health: per-sensor counters.
+    """
+
+    tick: int
+    time_s: float
+    valid: NDArray[np.bool_]
+    q_raw: Array
+    q_filtered: Array
+    positions_raw: Array
+    positions_filtered: Array
+    angles: dict[str, float]
+    filter: FilterResult
+    health: tuple[SensorCounters, ...]
+    body: BodyModel
+
+
+Consumer = Callable[[PipelineFrame], Awaitable[None] | None]
+
+
+class BoundedHandover:
+    """A sink's inbox of at most `maxsize` frames; when full the oldest is dropped (counted)."""
+
+    def __init__(self, consumer: Consumer, maxsize: int = 4) -> None:
+        self.consumer = consumer
+        self.queue: asyncio.Queue[PipelineFrame | None] = asyncio.Queue(maxsize)
+        self.dropped = 0
+        self.delivered = 0
+
+    def offer(self, frame: PipelineFrame | None) -> None:
+        while True:
+            try:
+                self.queue.put_nowait(frame)
+                return
+            except asyncio.QueueFull:
+                self.queue.get_nowait()
+                self.dropped += 1
+
+    async def run(self) -> None:
+        while (frame := await self.queue.get()) is not None:
+            result = self.consumer(frame)
+            if asyncio.iscoroutine(result):
+                await result
+            self.delivered += 1
+
+
+class Pipeline:
+    """Runs one source through the data path until the source ends, a duration passes, or
+    `stop()` is called."""
+
+    def __init__(
+        self,
+        source: Source,
+        config: Config,
+        *,
+        recorder: SessionRecorder | None = None,
+        lateness_s: float = DEFAULT_LATENESS_S,
+        clock: Clock | None = None,
+    ) -> None:
+        self.source, self.config, self.recorder = source, config, recorder
+        self.clock = clock or MonotonicClock()
+        self.lateness_s = lateness_s
+        self.handovers: list[BoundedHandover] = []
+        self.frames = 0
+        self.samples = 0
+        self.statistics = RunningStatistics(len(SEGMENTS), len(JOINTS))
+        self._lock = threading.Lock()
+        self._pending: dict[str, Any] = {}
+        self._stop = asyncio.Event()
+        self._reset()
+
+    def _reset(self) -> None:
+        cfg = self.config
+        offsets = np.array([cfg.sensors[s].clock_offset_us for s in SEGMENTS])
+        self.aligner = StreamAligner(
+            len(SEGMENTS), cfg.rate_hz, offsets_us=offsets, lateness_s=self.lateness_s
+        )
+        self.bank = FilterBank(len(SEGMENTS), filter_settings(cfg))
+        self._mounting = cfg.mountings()
+
+    # -- controls (thread-safe) ----------------------------------------------------------------
+    def add_sink(self, consumer: Consumer, maxsize: int = 4) -> BoundedHandover:
+        handover = BoundedHandover(consumer, maxsize)
+        self.handovers.append(handover)
+        return handover
+
+    def set_noise(self, G: Noise | None = None, R: Noise | None = None) -> None:
+        with self._lock:
+            if G is not None:
+                self._pending["G"] = G
+            if R is not None:
+                self._pending["R"] = R
+
+    def set_body(self, body: BodyModel) -> None:
+        with self._lock:
+            self._pending["body"] = body
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    # -- running -------------------------------------------------------------------------------
+    async def run(self, duration_s: float | None = None) -> None:
+        sink_tasks = [asyncio.create_task(h.run()) for h in self.handovers]
+        start = self.clock.now()
+        stream = self.source.samples()
+        try:
+            async for item in stream:
+                if isinstance(item, Discontinuity):
+                    self._emit(self.aligner.flush())
+                    self._reset()
+                    continue
+                self.samples += 1
+                if self.recorder is not None:
+                    self.recorder.write(item)
+                    self.recorder.maybe_flush(self.clock.now())
+                self._emit(self.aligner.push(item))
+                if self._stop.is_set():
+                    break
+                if duration_s is not None and self.clock.now() - start >= duration_s:
+                    break
+            self._emit(self.aligner.flush())
+        finally:
+            await stream.aclose()  # type: ignore[attr-defined]
+            if self.recorder is not None:
+                self.recorder.close()
+            for h in self.handovers:
+                h.offer(None)
+            await asyncio.gather(*sink_tasks)
+
+    def _apply_pending(self) -> None:
+        with self._lock:
+            pending, self._pending = self._pending, {}
+        if not pending:
+            return
+        flt = self.config.filter
+        if "G" in pending or "R" in pending:
+            flt = replace(flt, G=pending.get("G", flt.G), R=pending.get("R", flt.R))
+            self.bank.set_noise(flt.G, flt.R)
+        body = pending.get("body", self.config.body)
+        self.config = replace(self.config, filter=flt, body=body)
+        if self.recorder is not None:
+            event = {"t_s": self.frames / self.config.rate_hz, "kind": "parameters"}
+            event.update(
+                {
+                    k: (list(v) if isinstance(v, tuple) else v)
+                    for k, v in pending.items()
+                    if k != "body"
+                }
+            )
+            if "body" in pending:
+                event["body"] = {
+                    "thigh_length_m": dict(body.thigh_length_m),
+                    "shank_length_m": dict(body.shank_length_m),
+                }
+            self.recorder.add_event(event)
+
+    def _emit(self, frames: list[Frame]) -> None:
+        for f in frames:
+            self._apply_pending()
+            res = self.bank.step(f.Z, f.omega, f.valid, f.T)
+            ok = res.updated[0] | (res.restarts > 0)
+            z_raw = np.where(ok[:, None], quat.normalize(f.Z), np.nan)
+            q_raw = segment_orientations(z_raw, self._mounting)
+            q_f = segment_orientations(res.Q[0], self._mounting)
+            body = self.config.body
+            p_raw, p_f = joint_positions(q_raw, body), joint_positions(q_f, body)
+            self.statistics.update(
+                res.normalized_innovation_squared[0],
+                quat.angle_between(q_raw, q_f),
+                p_raw,
+                p_f,
+            )
+            frame = PipelineFrame(
+                tick=f.tick,
+                time_s=f.tick / self.config.rate_hz,
+                valid=f.valid,
+                q_raw=q_raw,
+                q_filtered=q_f,
+                positions_raw=p_raw,
+                positions_filtered=p_f,
+                angles={k: float(v) for k, v in joint_angles(q_f).items()},
+                filter=res,
+                health=tuple(replace(c) for c in self.aligner.counters),
+                body=body,
+            )
+            self.frames += 1
+            for h in self.handovers:
+                h.offer(frame)

@@ -1,0 +1,58 @@
+"""A terminal sink for the pipeline: a status line a second, and a summary at the end."""
+
+from __future__ import annotations
+
+import sys
+import time
+from typing import TextIO
+
+import numpy as np
+
+from app.config import SEGMENTS
+
+
+class TerminalStatus:
+    """Prints the playhead, knee/hip flexion and per-sensor loss (degrees on screen)."""
+
+    def __init__(self, *, quiet: bool = False, stream: TextIO | None = None, every_s: float = 1.0):
+        self.quiet, self.stream, self.every_s = quiet, stream or sys.stderr, every_s
+        self._last = -np.inf
+        self.last_frame = None
+
+    def __call__(self, frame) -> None:  # type: ignore[no-untyped-def]
+        self.last_frame = frame
+        now = time.monotonic()
+        if self.quiet or now - self._last < self.every_s:
+            return
+        self._last = now
+        a = {k: np.degrees(v) for k, v in frame.angles.items()}
+        loss = " ".join(
+            f"{seg}:{100 * c.missing / max(1, c.missing + c.received - c.late - c.duplicates):.0f}%"
+            for seg, c in zip(SEGMENTS, frame.health, strict=True)
+        )
+        print(
+            f"t = {frame.time_s:7.2f} s  knee L {a['knee_flexion_left']:6.1f}° R "
+            f"{a['knee_flexion_right']:6.1f}°  hip L {a['hip_flexion_left']:6.1f}° R "
+            f"{a['hip_flexion_right']:6.1f}°  missing {loss}",
+            file=self.stream,
+            flush=True,
+        )
+
+    def summary(self, pipeline) -> str:  # type: ignore[no-untyped-def]
+        lines = [
+            f"{pipeline.frames} frames from {pipeline.samples} samples "
+            f"({pipeline.frames / pipeline.config.rate_hz:.1f} s of stream)",
+            f"{'sensor':<12} {'received':>9} {'missing':>8} {'late':>5} {'dupl.':>5} {'out of order':>12}",
+        ]
+        for seg, c in zip(SEGMENTS, pipeline.aligner.counters, strict=True):
+            lines.append(
+                f"{seg:<12} {c.received:>9} {c.missing:>8} {c.late:>5} {c.duplicates:>5} {c.out_of_order:>12}"
+            )
+        dropped = sum(h.dropped for h in pipeline.handovers)
+        if dropped:
+            lines.append(f"display frames dropped (slow sink): {dropped}")
+        if pipeline.recorder is not None:
+            lines.append(
+                f"recorded {sum(pipeline.recorder.rows_written)} samples to {pipeline.recorder.path}"
+            )
+        return "\n".join(lines)

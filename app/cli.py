@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import NoReturn
 
 from app import __version__
-from app.config import Config, load_config, parse_noise_option
+from app.config import Config, load_config, parse_mounting_option, parse_noise_option
 from app.errors import UserError
 from app.qkf import steady_gain
 
@@ -184,6 +184,96 @@ async def _run_until_signal(pipeline, duration: float | None) -> None:  # type: 
             loop.remove_signal_handler(sig)
 
 
+def _pairs(items: list[str] | None, option: str) -> dict[str, str]:
+    out = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key or not value:
+            raise UserError(f"{option} {item}: expected NAME=VALUE")
+        out[key] = value
+    return out
+
+
+def cmd_import(args: argparse.Namespace) -> int:
+    out = Path(args.out_dir)
+    if out.exists():
+        raise UserError(
+            f"{out}: already exists; choose a new folder (sessions are never overwritten)"
+        )
+    say = _progress(args.quiet)
+    if args.qmt:
+        from app.importers.qmt import import_qmt
+
+        if args.files:
+            raise UserError("import: give either DOT CSV files or --qmt FILE, not both")
+        path, fits = import_qmt(Path(args.qmt), out, progress=say)
+        for seg, fit in fits.items():
+            say(f"{seg}: gyroscope frame → quaternion frame {fit.angle_deg:.1f}°, {fit}")
+        print(path)
+        return 0
+    from app.importers.dot_files import import_dot_files, resolve_mapping
+
+    if len(args.files) != 5:
+        raise UserError(
+            f"import: expected five DOT CSV files (one per segment), got {len(args.files)}"
+        )
+    files = [Path(f) for f in args.files]
+    for f in files:
+        if not f.is_file():
+            raise UserError(f"{f}: file not found")
+    mapping = resolve_mapping(files, _pairs(args.map, "--map"))
+    mountings = {
+        seg: parse_mounting_option(seg, text)
+        for seg, text in _pairs(args.mounting, "--mounting").items()
+    }
+    print("file → segment:")
+    for seg, f in mapping.items():
+        print(f"  {f.name:<40} → {seg}")
+    if not args.yes:
+        if not sys.stdin.isatty():
+            raise UserError("import: confirm the mapping above with --yes (or fix it with --map)")
+        if input("Import with this mapping? [y/N] ").strip().lower() not in ("y", "yes"):
+            raise UserError("import: cancelled; nothing written")
+    path = import_dot_files(mapping, out, _base_config(args), mountings=mountings, progress=say)
+    print(path)
+    return 0
+
+
+def cmd_inspect(args: argparse.Namespace) -> int:
+    from app.formats.dotcsv import read_dot_csv, summarize
+    from app.formats.session import read_session
+
+    path = Path(args.path)
+    if path.is_dir():
+        session = read_session(path, _base_config(args))
+        report = {
+            "format": "legcap-session/1",
+            "recording": session.recording.get("state"),
+            "sensors": {seg: summarize(session.read_sensor(seg)) for seg in session.config.sensors},
+        }
+    elif path.is_file():
+        report = summarize(read_dot_csv(path))
+    else:
+        raise UserError(f"{path}: no such file or folder")
+    if args.json:
+        print(json.dumps(report))
+        return 0
+    rows = report["sensors"].items() if "sensors" in report else [(path.name, report)]
+    if "sensors" in report:
+        print(f"{path}: {report['format']}, recording {report['recording']}")
+    print(
+        f"{'':<14} {'producer':<17} {'tag':<12} {'rate Hz':>7} {'rows':>7} {'missing':>7} "
+        f"{'gaps':>5} {'bad':>4} {'duration s':>10}"
+    )
+    for name, r in rows:
+        print(
+            f"{name:<14} {r['producer']:<17} {str(r['device_tag'])[:12]:<12} {r['rate_hz']:>7.3g} "
+            f"{r['rows']:>7} {r['missing_samples']:>7} {len(r['gaps']):>5} {r['bad_lines']:>4} "
+            f"{r['duration_s']:>10.2f}"
+        )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(
         prog="legcap", description="Lower-limb posture capture with five Xsens DOT sensors."
@@ -225,6 +315,31 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-dashboard", action="store_true", help="terminal status only")
     r.add_argument("--record", metavar="DIR", help="record the stream into a new session folder")
     r.set_defaults(func=cmd_replay)
+
+    i = sub.add_parser(
+        "inspect", parents=[common], help="describe a DOT CSV file or a session folder"
+    )
+    i.add_argument("path", metavar="PATH", help="a CSV file or a session folder")
+    i.add_argument("--json", action="store_true", help="print one JSON object")
+    i.set_defaults(func=cmd_inspect)
+
+    m = sub.add_parser(
+        "import", parents=[common], help="build a session from DOT CSV files or a qmt .mat"
+    )
+    m.add_argument("out_dir", metavar="OUT_DIR", help="session folder to create (must not exist)")
+    m.add_argument("files", metavar="FILE", nargs="*", help="five DOT CSV exports, one per segment")
+    m.add_argument(
+        "--map", action="append", metavar="FILE=SEGMENT", help="file → segment (repeatable)"
+    )
+    m.add_argument(
+        "--mounting",
+        action="append",
+        metavar="SEGMENT=w,x,y,z",
+        help="sensor mounting (repeatable)",
+    )
+    m.add_argument("--qmt", metavar="FILE.mat", help="import the qmt full-body recording instead")
+    m.add_argument("--yes", action="store_true", help="accept the guessed file → segment mapping")
+    m.set_defaults(func=cmd_import)
     return p
 
 

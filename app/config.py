@@ -202,6 +202,17 @@ def parse_noise_option(text: str, option: str) -> Noise:
     return parse_noise(parts if len(parts) > 1 else parts[0], _Where("command line", (option,)))
 
 
+def parse_mounting_option(segment: str, text: str) -> tuple[float, float, float, float]:
+    """`--mounting thigh_left=0,0,1,0` → a unit quaternion for that segment."""
+    if segment not in SEGMENTS:
+        raise UserError(f"--mounting {segment}=…: expected one of {', '.join(SEGMENTS)}")
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise UserError(f"--mounting {segment}={text}: expected four numbers w,x,y,z") from None
+    return _unit_quaternion(values, _Where("command line", ("--mounting", segment)))
+
+
 def _sensor(value: Any, at: _Where, *, in_session: bool) -> dict[str, Any]:
     if isinstance(value, str) and in_session:
         return {"file": value}  # shorthand: `pelvis: pelvis.csv`

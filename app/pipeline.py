@@ -25,7 +25,7 @@ from app.clock import Clock, MonotonicClock
 from app.config import JOINTS, SEGMENTS, BodyModel, Config, Noise
 from app.evaluation import filter_settings
 from app.kinematics import joint_angles, joint_positions, segment_orientations
-from app.qkf import FilterBank, FilterResult
+from app.qkf import FilterBank, FilterResult, warm_up
 from app.recorder import SessionRecorder
 from app.sources.replay import Discontinuity
 from app.statistics import RunningStatistics
@@ -113,6 +113,7 @@ class Pipeline:
         self._lock = threading.Lock()
         self._pending: dict[str, Any] = {}
         self._stop = asyncio.Event()
+        warm_up()  # no compile pause at the first frame
         self._reset()
 
     def _reset(self) -> None:

@@ -484,3 +484,9 @@ def _advance_full(  # type: ignore[no-untyped-def]
             else:
                 out_Q[t, j, :] = np.nan
                 out_P[t, j] = np.nan
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) both kernels now, not at the first live tick."""
+    for G in (1e-6, (1e-6, 1e-6, 2e-6, 2e-6)):
+        FilterBank(1, FilterSettings(G=G)).step([[1.0, 0, 0, 0]], [[0.0, 0, 0]], [True], 1 / 60)

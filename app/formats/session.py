@@ -49,11 +49,11 @@ REFERENCE_JOINTS: tuple[str, ...] = ("knee_left", "knee_right", "ankle_left", "a
 @dataclass(frozen=True)
 class SensorSamples:
     """Samples to write for one sensor: time_us `(N,)` sample clock (µs, int), quat `(N, 4)`
-    w,x,y,z, gyr_rad_s `(N, 3)` body-frame rate (rad/s)."""
+    w,x,y,z, gyr_rad_s `(N, 3)` body-frame rate (rad/s), or None for a sensor without one."""
 
     time_us: NDArray[np.int64]
     quat: NDArray[np.float64]
-    gyr_rad_s: NDArray[np.float64]
+    gyr_rad_s: NDArray[np.float64] | None
 
 
 @dataclass(frozen=True)
@@ -215,9 +215,12 @@ def write_session(
             t = np.asarray(s.time_us, dtype=np.int64)
             pc = 1 + np.round((t - t[0]) * config.rate_hz / 1e6).astype(np.int64)
             tag = (device_tags or {}).get(seg) or config.sensors[seg].device_tag or seg
+            gyr = s.gyr_rad_s
+            if gyr is not None and not np.isfinite(gyr).any():
+                gyr = None
             with open(tmp / f"{seg}.csv", "w", encoding="utf-8", newline="\n") as fh:
-                fh.write(session_csv_header(tag, config.rate_hz, now))
-                fh.write(format_session_rows(pc, t, s.quat, s.gyr_rad_s))
+                fh.write(session_csv_header(tag, config.rate_hz, now, gyro=gyr is not None))
+                fh.write(format_session_rows(pc, t, s.quat, gyr))
         doc: dict[str, Any] = {"format": FORMAT}
         doc.update(config_to_mapping(config, in_session=True))
         if reference is not None:

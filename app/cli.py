@@ -206,9 +206,7 @@ def cmd_import(args: argparse.Namespace) -> int:
 
         if args.files:
             raise UserError("import: give either DOT CSV files or --qmt FILE, not both")
-        path, fits = import_qmt(Path(args.qmt), out, progress=say)
-        for seg, fit in fits.items():
-            say(f"{seg}: gyroscope frame → quaternion frame {fit.angle_deg:.1f}°, {fit}")
+        path, _fits = import_qmt(Path(args.qmt), out, progress=say)  # reports each fit
         print(path)
         return 0
     from app.importers.dot_files import import_dot_files, resolve_mapping

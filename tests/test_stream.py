@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import json
 import os
 import signal
 import subprocess
@@ -328,10 +329,17 @@ def test_after_sigkill_the_recording_reads_back_with_at_most_a_second_lost(sessi
             proc.kill()
             proc.wait(10)
         log.close()
-    back = read_session(out)
-    assert back.recording["state"] == "in_progress"
+    inspected = subprocess.run(
+        [sys.executable, "-m", "app", "inspect", str(out), "--json"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    )
+    assert inspected.returncode == 0, inspected.stderr
+    report = json.loads(inspected.stdout)
+    assert report["recording"] == "in_progress"
     for seg in SEGMENTS:
-        r = back.read_sensor(seg)
+        r = report["sensors"][seg]
         # 60 Hz, 3 % loss; everything older than ~1 s before the kill must be there
-        assert r.rows >= (elapsed - 1.0) * 60 * 0.9, (seg, r.rows, elapsed)
-        assert len(r.bad_lines) <= 1  # at most the torn last line
+        assert r["rows"] >= (elapsed - 1.0) * 60 * 0.9, (seg, r, elapsed)
+        assert r["bad_lines"] <= 1  # at most the torn last line, ignored and counted

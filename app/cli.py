@@ -272,6 +272,76 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_scan(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from app.ble.acquisition import read_tag, scan
+
+    async def run() -> list[tuple]:
+        found = await scan(args.timeout)
+        rows = []
+        for d in found:
+            tag = ""
+            if args.details:  # one connection at a time
+                try:
+                    tag = await read_tag(d.device)
+                except Exception as exc:
+                    tag = f"(no answer: {type(exc).__name__})"
+            rows.append((d.address, d.name or "", d.rssi, tag))
+        return rows
+
+    try:
+        rows = asyncio.run(run())
+    except Exception as exc:
+        raise UserError(
+            f"scan: Bluetooth is not available here ({type(exc).__name__}: {exc})"
+        ) from None
+    if not rows:
+        print("no Xsens/Movella DOT found")
+    for address, name, rssi, tag in rows:
+        print(f"{address}  {name:<12} {rssi if rssi is not None else '':>4} dBm  {tag}")
+    return 0
+
+
+def cmd_live(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from app.ble.acquisition import DotSource
+    from app.pipeline import Pipeline
+    from app.recorder import SessionRecorder
+    from app.status import TerminalStatus
+
+    if args.duration is not None and args.duration <= 0:
+        raise UserError(f"--duration: expected seconds > 0, got {args.duration:g}")
+    cfg = _base_config(args)
+    say = _progress(args.quiet)
+    scanner = client = None
+    if args.emulate == "inprocess":
+        from app.ble.emulated import EmulatedClient, EmulatedScanner, emulated_set
+
+        dots = emulated_set(rate_hz=int(cfg.rate_hz))
+        sensors = {seg: replace(cfg.sensors[seg], address=d.address) for seg, d in dots.items()}
+        cfg = replace(cfg, sensors=sensors)
+        scanner, client = EmulatedScanner, EmulatedClient
+        say("five emulated DOTs (in process) streaming simulated pedalling")
+    source = DotSource(cfg, scanner=scanner, client_factory=client)
+    recorder = None
+    if args.record:
+        recorder = SessionRecorder(Path(args.record), cfg, source="legcap live").open()
+    pipeline = Pipeline(source, cfg, recorder=recorder)
+    status = TerminalStatus(quiet=args.quiet)
+    pipeline.add_sink(status)
+    asyncio.run(_run_until_signal(pipeline, args.duration))
+    print(status.summary(pipeline))
+    for h in source.health:
+        battery = "?" if h.battery_percent is None else h.battery_percent
+        print(
+            f"{h.segment:<12} {h.address or 'not found':<18} connects {h.connects}, "
+            f"rejected notifications {h.rejected}, battery {battery} %"
+        )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(
         prog="legcap", description="Lower-limb posture capture with five Xsens DOT sensors."
@@ -313,6 +383,23 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-dashboard", action="store_true", help="terminal status only")
     r.add_argument("--record", metavar="DIR", help="record the stream into a new session folder")
     r.set_defaults(func=cmd_replay)
+
+    sc = sub.add_parser("scan", parents=[common], help="list nearby DOTs")
+    sc.add_argument("--timeout", type=float, default=5.0, help="scan time, s (default 5)")
+    sc.add_argument("--details", action="store_true", help="connect one at a time to read tags")
+    sc.set_defaults(func=cmd_scan)
+
+    lv = sub.add_parser(
+        "live", parents=[common], help="stream the configured DOTs through the pipeline"
+    )
+    lv.add_argument(
+        "--emulate", nargs="?", const="inprocess", choices=["inprocess"],
+        help="five emulated DOTs (in process) instead of real ones",
+    )  # fmt: skip
+    lv.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    lv.add_argument("--no-dashboard", action="store_true", help="terminal status only")
+    lv.add_argument("--record", metavar="DIR", help="record into a new session folder")
+    lv.set_defaults(func=cmd_live)
 
     i = sub.add_parser(
         "inspect", parents=[common], help="describe a DOT CSV file or a session folder"

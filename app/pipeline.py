@@ -156,15 +156,14 @@ class Pipeline:
                     self._emit(self.aligner.flush())
                     self._reset()
                     continue
-                self.samples += 1
-                if self.recorder is not None:
-                    self.recorder.write(item)
-                    self.recorder.maybe_flush(self.clock.now())
-                self._emit(self.aligner.push(item))
+                self._take(item)
                 if self._stop.is_set():
                     break
                 if duration_s is not None and self.clock.now() - start >= duration_s:
                     break
+            drain = getattr(self.source, "drain", None)  # live sources: what had already arrived
+            for item in await drain() if drain is not None else []:
+                self._take(item)
             self._emit(self.aligner.flush())
         finally:
             await stream.aclose()  # type: ignore[attr-defined]
@@ -173,6 +172,13 @@ class Pipeline:
             for h in self.handovers:
                 h.offer(None)
             await asyncio.gather(*sink_tasks)
+
+    def _take(self, sample: Sample) -> None:
+        self.samples += 1
+        if self.recorder is not None:
+            self.recorder.write(sample)
+            self.recorder.maybe_flush(self.clock.now())
+        self._emit(self.aligner.push(sample))
 
     def _apply_pending(self) -> None:
         with self._lock:

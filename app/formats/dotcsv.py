@@ -21,7 +21,7 @@ Quirks every producer or a crash can leave, all handled: a UTF-8 BOM, CRLF or CR
 trailing newline, header values and data rows padded with empty fields, ", " separators, blank
 lines, a torn last line (a partial row), a bad line anywhere (skipped and listed in `bad_lines`),
 a Latin-1 copyright sign (a file re-saved by a spreadsheet). A `nan` cell is a missing value, not
-a bad line (our session files write `nan` gyroscope cells for a sensor without one); an infinity
+a bad line (the recorder writes `nan` gyroscope cells for a sensor that sends none); an infinity
 or a counter that is not a whole number is a bad line.
 
 The sample clock (conventions.md "Time base") is a uint32 µs counter (PC SDK: µs / 100): a step
@@ -49,6 +49,7 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from app import __version__
+from app.config import DOT_RATES_HZ  # a rate inferred from the samples snaps to these
 from app.errors import UserError
 
 WRAP_US = 2**32  # SampleTimeFine is a uint32
@@ -57,8 +58,6 @@ PC_SDK_TICK_US = 100
 #: A backward clock step longer than this (µs) is a reboot, shorter ones are lines out of order.
 #: One second is 60 samples at 60 Hz: far more than any reordering, far less than a boot takes.
 REBOOT_BACKSTEP_US = 1_000_000
-#: Output rates a DOT can be set to (Hz, §3.2); a rate inferred from the samples snaps to these.
-DOT_RATES_HZ = (1.0, 4.0, 10.0, 12.0, 15.0, 20.0, 30.0, 60.0, 120.0)
 #: The column row must appear within this many lines (every known header has at most 11).
 HEADER_SCAN_LINES = 40
 

@@ -1,0 +1,1 @@
+"""Live acquisition from Xsens/Movella DOT sensors over Bluetooth Low Energy."""

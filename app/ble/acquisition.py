@@ -1,0 +1,352 @@
+"""Live acquisition from Xsens DOT sensors with bleak, as a source for the pipeline.
+
+What field tools get wrong (field_notes.md) and how this module avoids it:
+
+- several connects at once make BlueZ answer "Operation already in progress": scan once, keep the
+  `BLEDevice` objects, and connect one sensor at a time under one lock; stream in parallel after;
+- reconnects that double the callbacks: every connection is a new `BleakClient` whose
+  notifications are armed exactly once, after the connect, and never on an old client;
+- silent loss: every sensor's samples go through the pipeline's aligner, which counts missing,
+  late and duplicate samples; malformed notifications are counted here, with one log line each;
+- a lost sensor never stops the others: each runs in its own task and reconnects with backoff.
+
+The notification order follows the spec: subscribe to the payload characteristic first, then
+write the start command (Custom mode 3: quaternion + gyroscope, the two inputs of the paper's
+filter).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from collections import deque
+from collections.abc import AsyncIterator, Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from app.alignment import ClockUnwrapper, Sample
+from app.ble import protocol as dot
+from app.clock import Clock, MonotonicClock
+from app.config import SEGMENTS, Config
+from app.errors import UserError
+
+log = logging.getLogger("legcap.ble")
+
+#: Backoff between reconnect attempts (s): doubles from the first to the last value.
+RECONNECT_BACKOFF_S = (0.5, 8.0)
+#: A connect that takes longer is given up (the other sensors wait for the connect lock meanwhile).
+CONNECT_TIMEOUT_S = 10.0
+
+
+@dataclass(frozen=True)
+class Discovered:
+    """A DOT seen in an advertisement: its address, name, signal strength and bleak's device."""
+
+    address: str
+    name: str | None
+    rssi: int | None
+    device: Any
+
+
+@dataclass
+class SensorHealth:
+    """What the dashboard shows per sensor (connected, battery, …); samples/s and loss come from
+    the pipeline's counters."""
+
+    segment: str
+    address: str | None = None
+    connected: bool = False
+    samples: int = 0
+    rejected: int = 0  # malformed notifications
+    connects: int = 0
+    battery_percent: int | None = None
+    charging: bool | None = None
+    firmware: str | None = None
+    last_sample_s: float | None = None  # host clock
+    clock: str = "host"  # "host": mapped from receive times; "synced": the DOT sync clock
+
+
+async def scan(timeout_s: float = 5.0, scanner: Any = None) -> list[Discovered]:
+    """DOTs from advertisements alone (name "Xsens DOT"/"Movella DOT" or manufacturer id 2182)."""
+    if scanner is None:
+        from bleak import BleakScanner as scanner
+    found = await scanner.discover(timeout=timeout_s, return_adv=True)
+    out = []
+    for device, adv in found.values():
+        name = adv.local_name or getattr(device, "name", None)
+        if dot.is_dot_advertisement(name, adv.manufacturer_data.keys()):
+            out.append(Discovered(device.address, name, adv.rssi, device))
+    return sorted(out, key=lambda d: d.address)
+
+
+class HostClockMapping:
+    """A sensor's sample clock → the host clock (µs), for sensors that are not DOT-synced.
+
+    The offset is the smallest (host − sensor) time over the last `window_s`: the sample that
+    travelled fastest shows the clock difference plus the shortest transport delay, and a window
+    follows a slow drift of the sensor's crystal.
+    """
+
+    def __init__(self, window_s: float = 10.0) -> None:
+        self.window_us = window_s * 1e6
+        self._recent: deque[tuple[float, float]] = deque()  # (host µs, host − sensor µs)
+        self._min: deque[tuple[float, float]] = deque()  # monotonic queue of the window's minimum
+
+    def __call__(self, sensor_us: int, host_s: float) -> int:
+        host_us = host_s * 1e6
+        d = host_us - sensor_us
+        while self._min and self._min[-1][1] >= d:
+            self._min.pop()
+        self._min.append((host_us, d))
+        while self._min[0][0] < host_us - self.window_us:
+            self._min.popleft()
+        return round(sensor_us + self._min[0][1])
+
+
+class DotLink:
+    """One sensor: connect, configure, stream, and reconnect with backoff until stopped."""
+
+    def __init__(
+        self,
+        index: int,
+        segment: str,
+        device: Any,
+        *,
+        rate_hz: int,
+        emit: Callable[[Sample], None],
+        connect_lock: asyncio.Lock,
+        clock: Clock,
+        client_factory: Any,
+        host_clock: bool = True,
+    ) -> None:
+        self.index, self.segment, self.device = index, segment, device
+        self.rate_hz, self.emit, self.lock, self.clock = rate_hz, emit, connect_lock, clock
+        self.client_factory = client_factory
+        self.health = SensorHealth(segment, address=getattr(device, "address", None))
+        self.health.clock = "host" if host_clock else "synced"
+        self._unwrap = ClockUnwrapper(1e6 / rate_hz)
+        self._map = HostClockMapping() if host_clock else None
+        self._disconnected = asyncio.Event()
+
+    async def run(self, stop: asyncio.Event) -> None:
+        backoff = RECONNECT_BACKOFF_S[0]
+        while not stop.is_set():
+            client = None
+            try:
+                async with self.lock:  # one connect at a time, across all sensors
+                    self._disconnected.clear()
+                    client = self.client_factory(self.device, disconnected_callback=self._on_lost)
+                    await self._connect(client)
+                await self._start(client)
+                self.health.connected = True
+                self.health.connects += 1
+                backoff = RECONNECT_BACKOFF_S[0]
+                log.info("%s: streaming from %s", self.segment, self.health.address)
+                await _first(stop.wait(), self._disconnected.wait())
+            except Exception as exc:  # a sensor that fails never takes the others down
+                log.warning(
+                    "%s (%s): %s: %s", self.segment, self.health.address, type(exc).__name__, exc
+                )
+            finally:
+                self.health.connected = False
+                if client is not None:
+                    await self._close(client, stopping=stop.is_set())
+            if not stop.is_set():
+                log.info("%s: reconnecting in %.1f s", self.segment, backoff)
+                await _first(stop.wait(), self.clock.sleep(backoff))
+                backoff = min(2 * backoff, RECONNECT_BACKOFF_S[1])
+
+    async def _connect(self, client: Any) -> None:
+        """`client.connect()`, given up after CONNECT_TIMEOUT_S on the pipeline's clock."""
+        connecting = asyncio.ensure_future(client.connect())
+        timer = asyncio.ensure_future(self.clock.sleep(CONNECT_TIMEOUT_S))
+        await asyncio.wait({connecting, timer}, return_when=asyncio.FIRST_COMPLETED)
+        timer.cancel()
+        if not connecting.done():
+            connecting.cancel()
+            await asyncio.gather(connecting, return_exceptions=True)
+            raise TimeoutError(f"no answer to connect within {CONNECT_TIMEOUT_S:g} s")
+        connecting.result()
+
+    async def _start(self, client: Any) -> None:
+        info = dot.parse_device_info(bytes(await client.read_gatt_char(dot.DEVICE_INFO)))
+        self.health.firmware = info.firmware
+        control = bytes(await client.read_gatt_char(dot.DEVICE_CONTROL))
+        write = dot.device_control_write(control, output_rate_hz=self.rate_hz)
+        await client.write_gatt_char(dot.DEVICE_CONTROL, write, response=True)
+        self._battery(None, await client.read_gatt_char(dot.BATTERY))
+        await client.start_notify(dot.BATTERY, self._battery)
+        # Subscribe first, then start: the order the spec asks for.
+        await client.start_notify(dot.MEDIUM_PAYLOAD, self._on_measurement)
+        start = dot.start_measurement(dot.PayloadMode.CUSTOM_MODE_3)
+        await client.write_gatt_char(dot.MEASUREMENT_CONTROL, start, response=True)
+
+    async def _close(self, client: Any, *, stopping: bool) -> None:
+        try:
+            if getattr(client, "is_connected", False):
+                if stopping:
+                    stop = dot.stop_measurement(dot.PayloadMode.CUSTOM_MODE_3)
+                    await client.write_gatt_char(dot.MEASUREMENT_CONTROL, stop, response=True)
+                    await client.stop_notify(dot.MEDIUM_PAYLOAD)
+                await client.disconnect()
+        except Exception as exc:
+            log.debug("%s: while closing: %s", self.segment, exc)
+
+    def _on_lost(self, _client: Any) -> None:
+        log.warning("%s (%s): disconnected", self.segment, self.health.address)
+        self._disconnected.set()
+
+    def _battery(self, _char: Any, data: bytes | bytearray) -> None:
+        try:
+            b = dot.parse_battery(bytes(data))
+        except dot.PayloadError as exc:
+            log.warning("%s: battery value rejected: %s", self.segment, exc)
+            return
+        self.health.battery_percent, self.health.charging = b.level_percent, b.charging
+
+    def _on_measurement(self, _char: Any, data: bytes | bytearray) -> None:
+        now = self.clock.now()
+        try:
+            m = dot.parse_measurement(dot.PayloadMode.CUSTOM_MODE_3, bytes(data))
+        except dot.PayloadError as exc:
+            self.health.rejected += 1
+            log.warning(
+                "%s: notification rejected (%d so far): %s", self.segment, self.health.rejected, exc
+            )
+            return
+        t = self._unwrap(m.timestamp_us)
+        if self._map is not None:
+            t = self._map(t, now)
+        self.health.samples += 1
+        self.health.last_sample_s = now
+        self.emit(
+            Sample(self.index, t, np.asarray(m.quat, float), np.asarray(m.gyr_rad_s, float), now)
+        )
+
+
+async def _first(*aws: Any) -> None:
+    """Wait until the first of several awaitables finishes; cancel the rest."""
+    tasks = [asyncio.ensure_future(a) for a in aws]
+    try:
+        await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        for t in tasks:
+            t.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+
+
+class DotSource:
+    """The configured DOTs as one stream of samples for the pipeline.
+
+    Scans once, matches the configured sensors by address (or by tag, read from each unmatched
+    DOT one at a time), reports configured sensors that were not found, then runs one `DotLink`
+    per sensor.
+    """
+
+    def __init__(
+        self,
+        config: Config,
+        *,
+        scanner: Any = None,
+        client_factory: Any = None,
+        clock: Clock | None = None,
+        scan_timeout_s: float = 5.0,
+        host_clock: bool = True,
+    ) -> None:
+        if config.rate_hz not in (1, 4, 10, 12, 15, 20, 30, 60):
+            raise UserError(
+                f"rate_hz: a DOT streams at 1–60 Hz (1, 4, 10, 12, 15, 20, 30, 60), got {config.rate_hz:g}"
+            )
+        self.config = config
+        self.scanner, self.client_factory = scanner, client_factory
+        self.clock = clock or MonotonicClock()
+        self.scan_timeout_s, self.host_clock = scan_timeout_s, host_clock
+        self.links: list[DotLink] = []
+        self.not_found: list[str] = []
+
+    @property
+    def health(self) -> list[SensorHealth]:
+        by_segment = {link.segment: link.health for link in self.links}
+        return [by_segment.get(seg, SensorHealth(seg)) for seg in SEGMENTS]
+
+    async def _match(self) -> dict[str, Discovered]:
+        found = await scan(self.scan_timeout_s, self.scanner)
+        log.info("found %d DOT(s): %s", len(found), ", ".join(d.address for d in found))
+        by_address = {d.address.upper(): d for d in found}
+        matched: dict[str, Discovered] = {}
+        wanted_tags: dict[str, str] = {}
+        for seg in SEGMENTS:
+            s = self.config.sensors[seg]
+            if s.address and s.address.upper() in by_address:
+                matched[seg] = by_address.pop(s.address.upper())
+            elif s.device_tag and not s.address:
+                wanted_tags[s.device_tag] = seg
+        for d in list(by_address.values()):  # tags are not advertised: ask each DOT in turn
+            if not wanted_tags:
+                break
+            try:
+                tag = await read_tag(d.device, self.client_factory)
+            except Exception as exc:
+                log.warning("%s: could not read its tag: %s", d.address, exc)
+                continue
+            if tag in wanted_tags:
+                matched[wanted_tags.pop(tag)] = d
+        self.not_found = [seg for seg in SEGMENTS if seg not in matched]
+        for seg in self.not_found:
+            s = self.config.sensors[seg]
+            log.warning(
+                "configured sensor not found: %s (%s)", seg, s.address or f"tag {s.device_tag}"
+            )
+        if not matched:
+            raise UserError(
+                "no configured DOT found (are they on, charged and not connected elsewhere?)"
+            )
+        return matched
+
+    async def samples(self) -> AsyncIterator[Sample]:
+        matched = await self._match()
+        self._queue: asyncio.Queue[Sample] = asyncio.Queue()
+        lock, self._stop = asyncio.Lock(), asyncio.Event()
+        factory = self.client_factory
+        if factory is None:
+            from bleak import BleakClient as factory
+        self.links = [
+            DotLink(
+                SEGMENTS.index(seg), seg, matched[seg].device, rate_hz=int(self.config.rate_hz),
+                emit=self._queue.put_nowait, connect_lock=lock, clock=self.clock,
+                client_factory=factory, host_clock=self.host_clock,
+            )
+            for seg in SEGMENTS if seg in matched
+        ]  # fmt: skip
+        self._tasks = [asyncio.create_task(link.run(self._stop)) for link in self.links]
+        try:
+            while True:
+                yield await self._queue.get()
+        finally:
+            await self.drain()
+
+    async def drain(self) -> list[Sample]:
+        """Stop every link (measurement stopped, disconnected) and return the samples that had
+        arrived but were not yet taken: at the end of a session they still belong in the file."""
+        if not hasattr(self, "_stop"):
+            return []
+        self._stop.set()
+        await asyncio.gather(*self._tasks, return_exceptions=True)
+        rest = []
+        while not self._queue.empty():
+            rest.append(self._queue.get_nowait())
+        return rest
+
+
+async def read_tag(device: Any, client_factory: Any = None) -> str:
+    """Connect, read the Device Control tag, disconnect (used one DOT at a time)."""
+    if client_factory is None:
+        from bleak import BleakClient as client_factory
+    client = client_factory(device)
+    await client.connect()
+    try:
+        return dot.parse_device_control(bytes(await client.read_gatt_char(dot.DEVICE_CONTROL))).tag
+    finally:
+        await client.disconnect()

@@ -1,0 +1,247 @@
+"""Emulated Xsens DOTs, in process, behind the same interface as bleak.
+
+A device model streams byte-exact Custom mode 3 notifications (app.ble.protocol) from a motion
+source at the configured rate, with injectable faults: packet loss, disconnect/reconnect windows,
+wrong-length packets, delayed or reordered delivery, a draining battery, a reboot (the sample
+clock back to 0), a sensor that never answers. `EmulatedScanner` and `EmulatedClient` offer the
+part of bleak's `BleakScanner`/`BleakClient` API that app.ble.acquisition uses, so
+`legcap live --emulate` runs the unmodified acquisition code on five emulated sensors. (The
+emulated BlueZ of app.ble.bluez_emulator runs the same code through real bleak.)
+"""
+
+from __future__ import annotations
+
+import asyncio
+import random
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from types import SimpleNamespace
+from typing import Any, ClassVar
+
+import numpy as np
+
+from app.ble import protocol as dot
+from app.clock import Clock, MonotonicClock
+from app.config import SEGMENTS
+
+
+@dataclass
+class Faults:
+    """What can go wrong with one emulated DOT (times on the emulator's clock, s)."""
+
+    loss: float = 0.0  # probability that a notification is not delivered
+    disconnects: list[tuple[float, float]] = field(default_factory=list)  # (start, duration)
+    malformed_every: int = 0  # every n-th notification is cut short (0: never)
+    max_delay_s: float = 0.0  # deliver each notification up to this late (reorders them)
+    battery_drain_per_min: float = 0.0  # percentage points
+    reboot_at_s: float | None = None  # the sample clock restarts at 0
+    unreachable: bool = False  # never answers a connect
+
+
+class EmulatedDot:
+    """One DOT: its identity, its motion (quaternion + gyroscope per sample) and its faults."""
+
+    def __init__(
+        self,
+        address: str,
+        tag: str,
+        quat: np.ndarray,
+        gyr_rad_s: np.ndarray,
+        *,
+        rate_hz: int = 60,
+        faults: Faults | None = None,
+        clock_start_us: int = 0,
+        seed: int = 0,
+        clock: Clock | None = None,
+    ) -> None:
+        self.address, self.tag = address, tag
+        self.clock = clock or MonotonicClock()
+        self.quat, self.gyr_deg_s = quat, np.degrees(gyr_rad_s)
+        self.rate_hz = rate_hz
+        self.faults = faults or Faults()
+        self.clock_start_us = clock_start_us
+        self.battery = 87.0
+        self.rng = random.Random(seed)
+        self.client: EmulatedClient | None = None
+        self.sent = 0  # notifications generated while measuring (before loss)
+        self.delivered = 0
+        self.lost = 0
+        self._t0: float | None = None
+
+    def down(self, t: float) -> bool:
+        return any(a <= t < a + d for a, d in self.faults.disconnects)
+
+    def notification(self, k: int, t: float) -> bytes:
+        """The k-th sample's Custom mode 3 notification at emulator time t."""
+        i = k % self.quat.shape[0]
+        reboot = self.faults.reboot_at_s
+        clock_us = self.clock_start_us + round(k * 1e6 / self.rate_hz)
+        if reboot is not None and t >= reboot:
+            clock_us = round((t - reboot) * 1e6)
+        data = dot.encode_custom_mode_3(clock_us, self.quat[i], self.gyr_deg_s[i])
+        n = self.faults.malformed_every
+        if n and k % n == n - 1:
+            data = data[:17]
+        return data
+
+
+class EmulatedClient:
+    """The subset of `bleak.BleakClient` used by app.ble.acquisition, on an `EmulatedDot`."""
+
+    #: address → device, filled by `emulated_set` (the emulated radio neighbourhood)
+    registry: ClassVar[dict[str, EmulatedDot]] = {}
+
+    def __init__(self, device: Any, disconnected_callback: Callable | None = None, **_: Any):
+        address = device if isinstance(device, str) else device.address
+        self.dot = self.registry[address]
+        self.address = address
+        self._on_disconnect = disconnected_callback
+        self._connected = False
+        self._callbacks: dict[str, list[Callable]] = {}
+        self._task: asyncio.Task | None = None
+        self._late: set[asyncio.Task] = set()  # delayed deliveries in flight
+        self.clock = self.dot.clock
+
+    @property
+    def is_connected(self) -> bool:
+        return self._connected
+
+    async def connect(self, **_: Any) -> bool:
+        d = self.dot
+        if d.faults.unreachable:
+            await self.clock.sleep(3600.0)  # the caller's timeout ends this
+        if d.down(self._now()):
+            raise ConnectionError(f"{self.address}: device not reachable")
+        self._connected = True
+        d.client = self
+        return True
+
+    async def disconnect(self) -> bool:
+        self._drop(notify=False)
+        return True
+
+    async def read_gatt_char(self, uuid: str) -> bytearray:
+        d = self.dot
+        if uuid == dot.DEVICE_INFO:
+            return bytearray(dot.encode_device_info(address=d.address, firmware="2.4.0"))
+        if uuid == dot.DEVICE_CONTROL:
+            return bytearray(dot.encode_device_control(tag=d.tag, output_rate_hz=d.rate_hz))
+        if uuid == dot.BATTERY:
+            return bytearray(dot.encode_battery(int(d.battery), charging=False))
+        raise KeyError(uuid)
+
+    async def write_gatt_char(self, uuid: str, data: bytes, response: bool | None = None) -> None:
+        if uuid == dot.MEASUREMENT_CONTROL:
+            if data == dot.start_measurement(dot.PayloadMode.CUSTOM_MODE_3):
+                if self._task is None:
+                    self._task = asyncio.create_task(self._stream())
+            elif data[:2] == b"\x01\x00" and self._task is not None:
+                self._task.cancel()
+                self._task = None
+        elif uuid == dot.DEVICE_CONTROL:
+            self.dot.rate_hz = (
+                dot.parse_device_control(bytes(data)).output_rate_hz or self.dot.rate_hz
+            )
+
+    async def start_notify(self, uuid: str, callback: Callable) -> None:
+        self._callbacks.setdefault(uuid, []).append(callback)
+
+    async def stop_notify(self, uuid: str) -> None:
+        self._callbacks.pop(uuid, None)
+
+    def _now(self) -> float:
+        d = self.dot
+        if d._t0 is None:
+            d._t0 = self.clock.now()
+        return self.clock.now() - d._t0
+
+    def _drop(self, *, notify: bool) -> None:
+        if self._task is not None:
+            self._task.cancel()
+            self._task = None
+        for task in self._late:
+            task.cancel()
+        self._late.clear()
+        was = self._connected
+        self._connected = False
+        self._callbacks.clear()
+        if notify and was and self._on_disconnect is not None:
+            self._on_disconnect(self)
+
+    async def _deliver_later(self, delay: float, data: bytes) -> None:
+        await self.clock.sleep(delay)
+        if self._connected:
+            self._deliver(dot.MEDIUM_PAYLOAD, data)
+
+    def _deliver(self, uuid: str, data: bytes) -> None:
+        for cb in list(self._callbacks.get(uuid, [])):
+            cb(None, bytearray(data))
+
+    async def _stream(self) -> None:
+        d = self.dot
+        period = 1.0 / d.rate_hz
+        start = self._now()
+        k0 = k = round(start * d.rate_hz)  # the sensor's clock kept running while disconnected
+        while True:
+            t = self._now()
+            if d.down(t):
+                self._drop(notify=True)
+                return
+            data = d.notification(k, t)
+            d.sent += 1
+            if d.rng.random() < d.faults.loss:
+                d.lost += 1
+            elif d.faults.max_delay_s > 0:
+                delay = d.rng.uniform(0, d.faults.max_delay_s)
+                self._late.add(asyncio.create_task(self._deliver_later(delay, data)))
+                d.delivered += 1
+            else:
+                self._deliver(dot.MEDIUM_PAYLOAD, data)
+                d.delivered += 1
+            if d.faults.battery_drain_per_min:
+                d.battery = max(0.0, d.battery - d.faults.battery_drain_per_min * period / 60)
+            k += 1
+            await self.clock.sleep(start + (k - k0) * period - self._now())
+
+
+class EmulatedScanner:
+    """`BleakScanner.discover(return_adv=True)` over the registered emulated DOTs."""
+
+    @staticmethod
+    async def discover(timeout: float = 5.0, *, return_adv: bool = False, **_: Any) -> dict:
+        await asyncio.sleep(0)
+        out = {}
+        for address in EmulatedClient.registry:
+            device = SimpleNamespace(address=address, name="Xsens DOT")
+            adv = SimpleNamespace(
+                local_name="Xsens DOT", rssi=-60, manufacturer_data={dot.MANUFACTURER_ID: b"\x00"}
+            )
+            out[address] = (device, adv)
+        return out
+
+
+def emulated_set(
+    *,
+    seconds: float = 60.0,
+    seed: int = 0,
+    rate_hz: int = 60,
+    faults: dict[str, Faults] | None = None,
+    clock: Clock | None = None,
+) -> dict[str, EmulatedDot]:
+    """Five emulated DOTs (addresses D4:22:CD:00:00:01…05, tags = segment names) streaming a
+    simulated pedalling session, registered for `EmulatedClient` / `EmulatedScanner`."""
+    from app.sources.simulator import SimulationSettings, simulate
+
+    sim = simulate(SimulationSettings(seconds=seconds, seed=seed, rate_hz=float(rate_hz)))
+    EmulatedClient.registry.clear()
+    dots = {}
+    for j, seg in enumerate(SEGMENTS):
+        address = f"D4:22:CD:00:00:{j + 1:02X}"
+        d = EmulatedDot(
+            address, seg, sim.q_meas[:, j], sim.gyr_meas[:, j], rate_hz=rate_hz,
+            faults=(faults or {}).get(seg), clock_start_us=int(sim.time_us[0]), seed=seed + j,
+            clock=clock,
+        )  # fmt: skip
+        EmulatedClient.registry[address] = d
+        dots[seg] = d
+    return dots

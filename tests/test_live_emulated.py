@@ -1,0 +1,140 @@
+"""The live path on five in-process emulated DOTs: loss accounting, reconnects, bad sensors.
+
+Everything runs on a virtual clock, so 15 s of streaming take well under a second.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import subprocess
+import sys
+from dataclasses import replace
+
+import pytest
+
+from app.ble.acquisition import DotSource
+from app.ble.emulated import EmulatedClient, EmulatedScanner, Faults, emulated_set
+from app.clock import VirtualClock
+from app.config import SEGMENTS, load_config
+from app.pipeline import Pipeline
+from app.recorder import SessionRecorder
+from conftest import ROOT
+
+
+def run_live(
+    faults=None, seconds=15.0, record=None, extra_unknown=False, unconfigured=(), absent=()
+):
+    clock = VirtualClock()
+    dots = emulated_set(seconds=30, seed=1, faults=faults, clock=clock)
+    cfg = load_config()
+    sensors = {
+        seg: replace(cfg.sensors[seg], address=None if seg in unconfigured else d.address)
+        for seg, d in dots.items()
+    }
+    cfg = replace(cfg, sensors=sensors)
+    for seg in absent:  # switched off, out of range
+        del EmulatedClient.registry[dots[seg].address]
+    if extra_unknown:  # a DOT nearby that is not ours
+        stranger = next(iter(dots.values()))
+        EmulatedClient.registry["D4:22:CD:00:00:99"] = stranger
+    source = DotSource(
+        cfg, scanner=EmulatedScanner, client_factory=EmulatedClient, clock=clock, scan_timeout_s=0.1
+    )
+    recorder = SessionRecorder(record, cfg, source="test").open() if record else None
+    pipeline = Pipeline(source, cfg, recorder=recorder, clock=clock)
+    frames = []
+    pipeline.add_sink(frames.append, maxsize=10**6)
+    asyncio.run(pipeline.run(duration_s=seconds))
+    return dots, source, pipeline, frames
+
+
+def test_loss_and_a_five_second_disconnect_are_all_accounted_for(tmp_path):
+    faults = {seg: Faults(loss=0.02) for seg in SEGMENTS}
+    faults["thigh_left"] = Faults(loss=0.02, disconnects=[(3.0, 5.0)])
+    dots, source, pipeline, frames = run_live(faults, seconds=15.0, record=tmp_path / "rec")
+    health = {h.segment: h for h in source.health}
+    assert health["thigh_left"].connects == 2 and health["pelvis"].connects == 1
+    for j, seg in enumerate(SEGMENTS):
+        d, c = dots[seg], pipeline.aligner.counters[j]
+        assert d.sent == d.delivered + d.lost
+        assert c.received == d.delivered == health[seg].samples  # nothing vanished on the way
+        assert c.duplicates == 0 and c.late == 0
+    # The recorded files show every lost sample as missing (legcap inspect's count).
+    out = subprocess.run([sys.executable, "-m", "app", "inspect", str(tmp_path / "rec"), "--json"],
+                         cwd=ROOT, capture_output=True, text=True)  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    report = json.loads(out.stdout)["sensors"]
+    for seg in SEGMENTS:
+        d, r = dots[seg], report[seg]
+        assert r["rows"] == d.delivered
+        span = r["rows"] + r["missing_samples"]
+        assert r["missing_samples"] == span - d.delivered
+    gap = report["thigh_left"]["gaps"]
+    assert max(n for _, n in gap) >= 5 * 60  # the disconnect: at least 5 s of ticks missing
+    for seg in SEGMENTS:
+        if seg != "thigh_left":  # every lost packet is a missing sample (bar one at either end)
+            assert dots[seg].lost - 2 <= report[seg]["missing_samples"] <= dots[seg].lost
+
+
+def test_a_reconnect_never_doubles_the_notifications():
+    faults = {"shank_right": Faults(disconnects=[(2.0, 1.0), (5.0, 1.0), (8.0, 1.0)])}
+    dots, source, pipeline, frames = run_live(faults, seconds=12.0)
+    j = SEGMENTS.index("shank_right")
+    assert source.health[j].connects == 4
+    c = pipeline.aligner.counters[j]
+    assert c.duplicates == 0 and c.received == dots["shank_right"].delivered
+
+
+def test_a_malformed_notification_is_counted_and_the_stream_goes_on(caplog):
+    faults = {"pelvis": Faults(malformed_every=100)}
+    with caplog.at_level(logging.WARNING, logger="legcap.ble"):
+        dots, source, pipeline, frames = run_live(faults, seconds=5.0)
+    pelvis = source.health[0]
+    assert pelvis.rejected == dots["pelvis"].delivered // 100 > 0
+    assert pelvis.samples == dots["pelvis"].delivered - pelvis.rejected
+    rejections = [r for r in caplog.records if "notification rejected" in r.getMessage()]
+    assert len(rejections) == pelvis.rejected and "pelvis" in rejections[0].getMessage()
+
+
+def test_a_sensor_that_never_answers_and_an_unknown_dot_do_not_stop_the_others(caplog):
+    faults = {"shank_left": Faults(unreachable=True)}
+    with caplog.at_level(logging.WARNING, logger="legcap.ble"):
+        dots, source, pipeline, frames = run_live(faults, seconds=25.0, extra_unknown=True)
+    j = SEGMENTS.index("shank_left")
+    assert source.health[j].connects == 0 and pipeline.aligner.counters[j].received == 0
+    others = [pipeline.aligner.counters[i].received for i in range(5) if i != j]
+    # the rest streamed; the one queued behind the silent sensor waited one connect timeout
+    assert min(others) > (25 - 10 - 1) * 60 and max(others) > 24 * 60
+    assert any("no answer to connect" in r.getMessage() for r in caplog.records)
+
+
+def test_a_configured_sensor_missing_nearby_is_reported_and_the_rest_stream(caplog):
+    with caplog.at_level(logging.WARNING, logger="legcap.ble"):
+        dots, source, pipeline, frames = run_live(seconds=3.0, absent=("thigh_right",))
+    assert source.not_found == ["thigh_right"]
+    assert any("configured sensor not found: thigh_right" in r.getMessage() for r in caplog.records)
+    assert pipeline.aligner.counters[0].received > 150
+
+
+def test_a_sensor_configured_by_tag_is_found_by_asking_each_dot_in_turn():
+    dots, source, pipeline, frames = run_live(seconds=3.0, unconfigured=("thigh_right", "pelvis"))
+    assert source.not_found == []
+    by_segment = {h.segment: h.address for h in source.health}
+    assert by_segment["thigh_right"] == dots["thigh_right"].address
+    assert by_segment["pelvis"] == dots["pelvis"].address
+
+
+def test_legcap_live_emulate_runs_the_whole_live_path():
+    out = subprocess.run([sys.executable, "-m", "app", "live", "--emulate", "--duration", "3", "--quiet"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert "frames from" in out.stdout and "pelvis" in out.stdout
+    assert "connects 1" in out.stdout
+
+
+@pytest.fixture(autouse=True)
+def _clean_registry():
+    yield
+    EmulatedClient.registry.clear()

@@ -7,6 +7,7 @@ other failure is a bug: one line too, and `--debug` shows the traceback.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import time
@@ -15,7 +16,7 @@ from pathlib import Path
 from typing import NoReturn
 
 from app import __version__
-from app.config import Config, load_config, parse_mounting_option, parse_noise_option
+from app.config import SEGMENTS, Config, load_config, parse_mounting_option, parse_noise_option
 from app.errors import UserError
 from app.qkf import steady_gain
 
@@ -324,14 +325,30 @@ def cmd_live(args: argparse.Namespace) -> int:
         cfg = replace(cfg, sensors=sensors)
         scanner, client = EmulatedScanner, EmulatedClient
         say("five emulated DOTs (in process) streaming simulated pedalling")
-    source = DotSource(cfg, scanner=scanner, client_factory=client)
-    recorder = None
-    if args.record:
-        recorder = SessionRecorder(Path(args.record), cfg, source="legcap live").open()
-    pipeline = Pipeline(source, cfg, recorder=recorder)
-    status = TerminalStatus(quiet=args.quiet)
-    pipeline.add_sink(status)
-    asyncio.run(_run_until_signal(pipeline, args.duration))
+    with contextlib.ExitStack() as stack:
+        if args.emulate == "bluez":
+            import os
+
+            from app.ble.bluez_emulator import EmulatorProcess
+            from app.ble.private_bus import private_bus
+
+            bus = stack.enter_context(private_bus())
+            emulator = stack.enter_context(EmulatorProcess(bus, 5))
+            os.environ["DBUS_SYSTEM_BUS_ADDRESS"] = bus  # bleak's BlueZ backend talks to it
+            sensors = {
+                seg: replace(cfg.sensors[seg], address=emulator.addresses[j])
+                for j, seg in enumerate(SEGMENTS)
+            }
+            cfg = replace(cfg, sensors=sensors)
+            say(f"five emulated DOTs behind an emulated BlueZ on a private D-Bus ({bus})")
+        source = DotSource(cfg, scanner=scanner, client_factory=client)
+        recorder = None
+        if args.record:
+            recorder = SessionRecorder(Path(args.record), cfg, source="legcap live").open()
+        pipeline = Pipeline(source, cfg, recorder=recorder)
+        status = TerminalStatus(quiet=args.quiet)
+        pipeline.add_sink(status)
+        asyncio.run(_run_until_signal(pipeline, args.duration))
     print(status.summary(pipeline))
     for h in source.health:
         battery = "?" if h.battery_percent is None else h.battery_percent
@@ -393,8 +410,9 @@ def build_parser() -> argparse.ArgumentParser:
         "live", parents=[common], help="stream the configured DOTs through the pipeline"
     )
     lv.add_argument(
-        "--emulate", nargs="?", const="inprocess", choices=["inprocess"],
-        help="five emulated DOTs (in process) instead of real ones",
+        "--emulate", nargs="?", const="inprocess", choices=["inprocess", "bluez"],
+        help="five emulated DOTs instead of real ones: in process, or (=bluez) behind an emulated "
+        "BlueZ on a private D-Bus, through real bleak",
     )  # fmt: skip
     lv.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     lv.add_argument("--no-dashboard", action="store_true", help="terminal status only")

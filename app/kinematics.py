@@ -92,14 +92,23 @@ def hip_angles(q_pelvis: ArrayLike, q_thigh: ArrayLike, side: str) -> tuple[Arra
 
 def joint_angles(q_segment: ArrayLike) -> dict[str, Array]:
     """Knee flexion and hip flexion/abduction per leg (rad), from `(..., 5, 4)` segment
-    orientations. Keys: knee_flexion_<side>, hip_flexion_<side>, hip_abduction_<side>."""
+    orientations. Keys: knee_flexion_<side>, hip_flexion_<side>, hip_abduction_<side>.
+
+    The same angles as `knee_flexion` and `hip_angles`, from one rotation matrix per segment
+    (cheap enough for every live frame).
+    """
     q = np.asarray(q_segment, dtype=float)
-    qp = q[..., _SEG["pelvis"], :]
+    R = quat.as_matrix(q)  # (..., 5, 3, 3)
+    x = R[..., :, 0]  # each segment's x-axis in the navigation frame
     out: dict[str, Array] = {}
     for side in ("left", "right"):
-        qt, qs = q[..., _SEG[f"thigh_{side}"], :], q[..., _SEG[f"shank_{side}"], :]
-        out[f"knee_flexion_{side}"] = knee_flexion(qt, qs)
-        out[f"hip_flexion_{side}"], out[f"hip_abduction_{side}"] = hip_angles(qp, qt, side)
+        t, sh = _SEG[f"thigh_{side}"], _SEG[f"shank_{side}"]
+        e = np.einsum("...ji,...j->...i", R[..., t, :, :], x[..., sh, :])  # shank x in thigh
+        d = np.einsum("...ji,...j->...i", R[..., 0, :, :], x[..., t, :])  # thigh x in pelvis
+        out[f"knee_flexion_{side}"] = np.arctan2(-e[..., 2], e[..., 0])
+        out[f"hip_flexion_{side}"] = np.arctan2(d[..., 0], -d[..., 2])
+        a = np.arcsin(np.clip(d[..., 1], -1.0, 1.0))
+        out[f"hip_abduction_{side}"] = a if side == "left" else -a
     return out
 
 

@@ -91,8 +91,8 @@ class BoundedHandover:
 
 
 class Pipeline:
-    """Runs one source through the data path until the source ends, a duration passes, or
-    `stop()` is called."""
+    """Runs one source through the data path until the source ends, `duration_s` passes (from
+    the first sample, so connecting does not count), or `stop()` is called."""
 
     def __init__(
         self,
@@ -148,7 +148,7 @@ class Pipeline:
     # -- running -------------------------------------------------------------------------------
     async def run(self, duration_s: float | None = None) -> None:
         sink_tasks = [asyncio.create_task(h.run()) for h in self.handovers]
-        start = self.clock.now()
+        start: float | None = None  # the duration counts from the first sample (after connecting)
         stream = self.source.samples()
         try:
             async for item in stream:
@@ -159,6 +159,8 @@ class Pipeline:
                 self._take(item)
                 if self._stop.is_set():
                     break
+                if start is None:
+                    start = self.clock.now()
                 if duration_s is not None and self.clock.now() - start >= duration_s:
                     break
             drain = getattr(self.source, "drain", None)  # live sources: what had already arrived
@@ -213,10 +215,10 @@ class Pipeline:
             res = self.bank.step(f.Z, f.omega, f.valid, f.T)
             ok = res.updated[0] | (res.restarts > 0)
             z_raw = np.where(ok[:, None], quat.normalize(f.Z), np.nan)
-            q_raw = segment_orientations(z_raw, self._mounting)
-            q_f = segment_orientations(res.Q[0], self._mounting)
+            # raw and filtered through the kinematics together: half the per-frame overhead
+            q_raw, q_f = segment_orientations(np.stack([z_raw, res.Q[0]]), self._mounting)
             body = self.config.body
-            p_raw, p_f = joint_positions(q_raw, body), joint_positions(q_f, body)
+            p_raw, p_f = joint_positions(np.stack([q_raw, q_f]), body)
             self.statistics.update(
                 res.normalized_innovation_squared[0],
                 quat.angle_between(q_raw, q_f),

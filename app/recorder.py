@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import heapq
 import os
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import replace
 from datetime import UTC, datetime
 from pathlib import Path
@@ -60,6 +61,8 @@ class SessionRecorder:
         self._events_dirty = False
         self._last_flush = -np.inf
         self.rows_written = [0] * len(SEGMENTS)
+        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="legcap-fsync")
+        self._fsync: Future | None = None
         self._recording: dict[str, Any] = {}
 
     # -- lifecycle -----------------------------------------------------------------------------
@@ -90,7 +93,8 @@ class SessionRecorder:
         if not self._files:
             return
         self._write_held(until_us=None)
-        self._sync()
+        self._sync(wait=True)
+        self._executor.shutdown()
         for fh in self._files:
             fh.close()
         self._files = []
@@ -145,10 +149,19 @@ class SessionRecorder:
                 self._files[j].write("".join(lines))
                 self.rows_written[j] += len(lines)
 
-    def _sync(self) -> None:
+    def _sync(self, wait: bool = False) -> None:
+        """Hand the lines to the OS, and have them reach the disk (fsync) in a helper thread so
+        that a slow disk never stalls the event loop; `wait` for that (at the end)."""
         for fh in self._files:
             fh.flush()
-            os.fsync(fh.fileno())
+        if self._fsync is not None and not self._fsync.done():
+            if not wait:
+                return  # the previous fsync is still running: the next flush catches up
+            self._fsync.result()
+        descriptors = [fh.fileno() for fh in self._files]
+        self._fsync = self._executor.submit(lambda: [os.fsync(fd) for fd in descriptors])
+        if wait:
+            self._fsync.result()
 
     def _write_yaml(self) -> None:
         doc: dict[str, Any] = {"format": FORMAT}

@@ -138,3 +138,26 @@ def test_legcap_live_emulate_runs_the_whole_live_path():
 def _clean_registry():
     yield
     EmulatedClient.registry.clear()
+
+
+def test_heading_reset_reverts_an_earlier_reset_first():
+    clock = VirtualClock()
+    dots = emulated_set(seconds=10, seed=2, clock=clock)
+    cfg = load_config()
+    cfg = replace(
+        cfg, sensors={s: replace(cfg.sensors[s], address=d.address) for s, d in dots.items()}
+    )
+    source = DotSource(
+        cfg, scanner=EmulatedScanner, client_factory=EmulatedClient, clock=clock, scan_timeout_s=0.1
+    )
+
+    async def run():
+        stream = source.samples()
+        for _ in range(300):  # every sensor connected and streaming
+            await stream.__anext__()
+        await source.heading_reset()
+        await source.heading_reset()
+        await stream.aclose()
+
+    asyncio.run(run())
+    assert all(d.heading_resets == 2 for d in dots.values())

@@ -129,6 +129,7 @@ class DotLink:
         self._unwrap = ClockUnwrapper(1e6 / rate_hz)
         self._map = HostClockMapping() if host_clock else None
         self._disconnected = asyncio.Event()
+        self._client: Any = None  # the connected client while streaming
 
     async def run(self, stop: asyncio.Event) -> None:
         backoff = RECONNECT_BACKOFF_S[0]
@@ -140,6 +141,7 @@ class DotLink:
                     client = self.client_factory(self.device, disconnected_callback=self._on_lost)
                     await self._connect(client)
                 await self._start(client)
+                self._client = client
                 self.health.connected = True
                 self.health.connects += 1
                 backoff = RECONNECT_BACKOFF_S[0]
@@ -151,12 +153,31 @@ class DotLink:
                 )
             finally:
                 self.health.connected = False
+                self._client = None
                 if client is not None:
                     await self._close(client, stopping=stop.is_set())
             if not stop.is_set():
                 log.info("%s: reconnecting in %.1f s", self.segment, backoff)
                 await _first(stop.wait(), self.clock.sleep(backoff))
                 backoff = min(2 * backoff, RECONNECT_BACKOFF_S[1])
+
+    async def heading_reset(self) -> None:
+        """Zero this sensor's heading (while measuring); a reset already applied is reverted
+        first, as the DOT requires."""
+        client = self._client
+        if client is None or not getattr(client, "is_connected", False):
+            raise ConnectionError(f"{self.segment}: not connected")
+        state = dot.parse_orientation_reset_control(
+            bytes(await client.read_gatt_char(dot.ORIENTATION_RESET_CONTROL))
+        )
+        if state == dot.HeadingStatus.HEADING:
+            await client.write_gatt_char(
+                dot.ORIENTATION_RESET_CONTROL, dot.heading_revert(), response=True
+            )
+        await client.write_gatt_char(
+            dot.ORIENTATION_RESET_CONTROL, dot.heading_reset(), response=True
+        )
+        log.info("%s: heading reset", self.segment)
 
     async def _connect(self, client: Any) -> None:
         """`client.connect()`, given up after CONNECT_TIMEOUT_S on the pipeline's clock."""
@@ -185,14 +206,17 @@ class DotLink:
 
     async def _close(self, client: Any, *, stopping: bool) -> None:
         try:
-            if getattr(client, "is_connected", False):
-                if stopping:
-                    stop = dot.stop_measurement(dot.PayloadMode.CUSTOM_MODE_3)
-                    await client.write_gatt_char(dot.MEASUREMENT_CONTROL, stop, response=True)
-                    await client.stop_notify(dot.MEDIUM_PAYLOAD)
-                await client.disconnect()
+            if stopping and getattr(client, "is_connected", False):
+                stop = dot.stop_measurement(dot.PayloadMode.CUSTOM_MODE_3)
+                await client.write_gatt_char(dot.MEASUREMENT_CONTROL, stop, response=True)
+                await client.stop_notify(dot.MEDIUM_PAYLOAD)
         except Exception as exc:
-            log.debug("%s: while closing: %s", self.segment, exc)
+            log.debug("%s: while stopping: %s", self.segment, exc)
+        try:
+            # Always: after a lost link bleak still holds the client's own D-Bus connection.
+            await client.disconnect()
+        except Exception as exc:
+            log.debug("%s: while disconnecting: %s", self.segment, exc)
 
     def _on_lost(self, _client: Any) -> None:
         log.warning("%s (%s): disconnected", self.segment, self.health.address)
@@ -326,6 +350,14 @@ class DotSource:
                 yield await self._queue.get()
         finally:
             await self.drain()
+
+    async def heading_reset(self) -> None:
+        """Zero the heading of every connected sensor (one line per sensor that refuses)."""
+        for link in self.links:
+            try:
+                await link.heading_reset()
+            except Exception as exc:
+                log.warning("%s: heading reset failed: %s", link.segment, exc)
 
     async def drain(self) -> list[Sample]:
         """Stop every link (measurement stopped, disconnected) and return the samples that had

@@ -61,6 +61,8 @@ class EmulatedDot:
         self.faults = faults or Faults()
         self.clock_start_us = clock_start_us
         self.battery = 87.0
+        self.heading = dot.HeadingStatus.NONE
+        self.heading_resets = 0
         self.rng = random.Random(seed)
         self.client: EmulatedClient | None = None
         self.sent = 0  # notifications generated while measuring (before loss)
@@ -128,6 +130,8 @@ class EmulatedClient:
             return bytearray(dot.encode_device_control(tag=d.tag, output_rate_hz=d.rate_hz))
         if uuid == dot.BATTERY:
             return bytearray(dot.encode_battery(int(d.battery), charging=False))
+        if uuid == dot.ORIENTATION_RESET_CONTROL:
+            return bytearray(dot.encode_orientation_reset_control(d.heading))
         raise KeyError(uuid)
 
     async def write_gatt_char(self, uuid: str, data: bytes, response: bool | None = None) -> None:
@@ -138,6 +142,15 @@ class EmulatedClient:
             elif data[:2] == b"\x01\x00" and self._task is not None:
                 self._task.cancel()
                 self._task = None
+        elif uuid == dot.ORIENTATION_RESET_CONTROL:
+            command = dot.parse_orientation_reset_control(bytes(data))
+            if (
+                command == dot.HeadingStatus.HEADING
+                and self.dot.heading == dot.HeadingStatus.HEADING
+            ):
+                return  # the DOT ignores a second reset until it is reverted
+            self.dot.heading = command
+            self.dot.heading_resets += command == dot.HeadingStatus.HEADING
         elif uuid == dot.DEVICE_CONTROL:
             self.dot.rate_hz = (
                 dot.parse_device_control(bytes(data)).output_rate_hz or self.dot.rate_hz

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import logging
 import sys
 import time
 from dataclasses import replace
@@ -449,6 +450,12 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     debug = "--debug" in argv
+    # Sensor events (disconnects, rejected packets) as one line each; details with --debug.
+    logging.basicConfig(
+        level=logging.DEBUG if debug else logging.WARNING, format="legcap: %(message)s"
+    )
+    if not debug:
+        logging.getLogger("bleak").setLevel(logging.ERROR)
     try:
         args = build_parser().parse_args(argv)
         return int(args.func(args))

@@ -12,10 +12,13 @@ Everything is vectorised over any leading axes and propagates NaN (a missing sen
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from app import quaternion as quat
+from app.compiled import njit
 from app.config import JOINTS, SEGMENTS, BodyModel
 
 Array = NDArray[np.float64]
@@ -134,3 +137,99 @@ def thigh_from_hip_angles(
 def shank_from_knee_angle(q_thigh: ArrayLike, flexion: ArrayLike) -> Array:
     """Inverse of `knee_flexion` for a pure flexion: the shank segment orientation."""
     return quat.multiply(q_thigh, quat.from_axis_angle(np.eye(3)[1], flexion))
+
+
+# ------------------------------------------------------------------------------------------------
+# One live frame, compiled: the same equations as above for a handful of poses (raw, filtered),
+# where numpy's per-call overhead would cost more than the arithmetic.
+# ------------------------------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def _frame_kernel(q_sensor, mounting, lengths, hips, q_segment, positions, angles):  # type: ignore[no-untyped-def]
+    K = q_sensor.shape[0]
+    R = np.empty((5, 3, 3))
+    for k in range(K):
+        for s in range(5):
+            a, b = q_sensor[k, s], mounting[s]
+            w = a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3]  # q_segment = q_sensor ⊗ m
+            x = a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2]
+            y = a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1]
+            z = a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0]
+            q_segment[k, s, 0], q_segment[k, s, 1], q_segment[k, s, 2], q_segment[k, s, 3] = (
+                w,
+                x,
+                y,
+                z,
+            )
+            R[s, 0, 0], R[s, 0, 1], R[s, 0, 2] = (
+                1 - 2 * (y * y + z * z),
+                2 * (x * y - w * z),
+                2 * (x * z + w * y),
+            )
+            R[s, 1, 0], R[s, 1, 1], R[s, 1, 2] = (
+                2 * (x * y + w * z),
+                1 - 2 * (x * x + z * z),
+                2 * (y * z - w * x),
+            )
+            R[s, 2, 0], R[s, 2, 1], R[s, 2, 2] = (
+                2 * (x * z - w * y),
+                2 * (y * z + w * x),
+                1 - 2 * (x * x + y * y),
+            )
+        for side in range(
+            2
+        ):  # 0 left, 1 right; SEGMENTS: pelvis, thigh_l, thigh_r, shank_l, shank_r
+            t, sh = 1 + side, 3 + side
+            d = np.empty(3)  # thigh x in C: R_pᵀ R_t[:, 0]
+            e = np.empty(3)  # shank x in C, and in the thigh frame
+            ee = np.empty(3)
+            for i in range(3):
+                d[i] = R[0, 0, i] * R[t, 0, 0] + R[0, 1, i] * R[t, 1, 0] + R[0, 2, i] * R[t, 2, 0]
+                e[i] = (
+                    R[0, 0, i] * R[sh, 0, 0] + R[0, 1, i] * R[sh, 1, 0] + R[0, 2, i] * R[sh, 2, 0]
+                )
+                ee[i] = (
+                    R[t, 0, i] * R[sh, 0, 0] + R[t, 1, i] * R[sh, 1, 0] + R[t, 2, i] * R[sh, 2, 0]
+                )
+            nan_p = 0.0 * (d[0] + d[1] + d[2])  # a missing pelvis makes the hips missing too
+            for i in range(3):
+                positions[k, side, i] = hips[side, i] + nan_p
+                positions[k, 2 + side, i] = hips[side, i] + lengths[side] * d[i]
+                positions[k, 4 + side, i] = positions[k, 2 + side, i] + lengths[2 + side] * e[i]
+            a = math.asin(min(1.0, max(-1.0, d[1]))) if d[1] == d[1] else np.nan
+            angles[k, 3 * side + 0] = math.atan2(-ee[2], ee[0])  # knee flexion
+            angles[k, 3 * side + 1] = math.atan2(d[0], -d[2])  # hip flexion
+            angles[k, 3 * side + 2] = a if side == 0 else -a  # hip abduction
+
+
+#: Order of `frame_kinematics`' angles.
+FRAME_ANGLES = tuple(
+    f"{name}_{side}"
+    for side in ("left", "right")
+    for name in ("knee_flexion", "hip_flexion", "hip_abduction")
+)
+
+
+def frame_kinematics(
+    q_sensor: ArrayLike, mounting: ArrayLike, body: BodyModel
+) -> tuple[Array, Array, Array]:
+    """Segment orientations `(K, 5, 4)`, joint positions `(K, 6, 3)` (m, frame C) and angles
+    `(K, 6)` (rad, FRAME_ANGLES order) for K sensor poses `(K, 5, 4)`: `segment_orientations`,
+    `joint_positions` and `joint_angles` in one compiled call, for the live path."""
+    q = np.ascontiguousarray(q_sensor, dtype=float)
+    lengths = np.array(
+        [
+            body.thigh_length_m["left"],
+            body.thigh_length_m["right"],
+            body.shank_length_m["left"],
+            body.shank_length_m["right"],
+        ]
+    )
+    hips = np.array([body.hip_position_m["left"], body.hip_position_m["right"]], dtype=float)
+    K = q.shape[0]
+    q_segment, positions, angles = np.empty((K, 5, 4)), np.empty((K, 6, 3)), np.empty((K, 6))
+    _frame_kernel(
+        q, np.ascontiguousarray(mounting, dtype=float), lengths, hips, q_segment, positions, angles
+    )
+    return q_segment, positions, angles

@@ -11,6 +11,7 @@ Parameter changes (noise, body model) may come from other threads; they apply at
 from __future__ import annotations
 
 import asyncio
+import copy
 import threading
 from collections.abc import AsyncIterator, Awaitable, Callable
 from dataclasses import dataclass, replace
@@ -24,7 +25,7 @@ from app.alignment import DEFAULT_LATENESS_S, Frame, Sample, SensorCounters, Str
 from app.clock import Clock, MonotonicClock
 from app.config import JOINTS, SEGMENTS, BodyModel, Config, Noise
 from app.evaluation import filter_settings
-from app.kinematics import joint_angles, joint_positions, segment_orientations
+from app.kinematics import FRAME_ANGLES, frame_kinematics
 from app.qkf import FilterBank, FilterResult, warm_up
 from app.recorder import SessionRecorder
 from app.sources.replay import Discontinuity
@@ -215,10 +216,10 @@ class Pipeline:
             res = self.bank.step(f.Z, f.omega, f.valid, f.T)
             ok = res.updated[0] | (res.restarts > 0)
             z_raw = np.where(ok[:, None], quat.normalize(f.Z), np.nan)
-            # raw and filtered through the kinematics together: half the per-frame overhead
-            q_raw, q_f = segment_orientations(np.stack([z_raw, res.Q[0]]), self._mounting)
             body = self.config.body
-            p_raw, p_f = joint_positions(np.stack([q_raw, q_f]), body)
+            (q_raw, q_f), (p_raw, p_f), angles = frame_kinematics(
+                np.stack([z_raw, res.Q[0]]), self._mounting, body
+            )
             self.statistics.update(
                 res.normalized_innovation_squared[0],
                 quat.angle_between(q_raw, q_f),
@@ -233,9 +234,9 @@ class Pipeline:
                 q_filtered=q_f,
                 positions_raw=p_raw,
                 positions_filtered=p_f,
-                angles={k: float(v) for k, v in joint_angles(q_f).items()},
+                angles=dict(zip(FRAME_ANGLES, angles[1].tolist(), strict=True)),
                 filter=res,
-                health=tuple(replace(c) for c in self.aligner.counters),
+                health=tuple(copy.copy(c) for c in self.aligner.counters),
                 body=body,
             )
             self.frames += 1

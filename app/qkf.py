@@ -31,13 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-try:
-    from numba import njit
-except ImportError:  # pragma: no cover - numba is a dependency; this keeps the code usable without
-
-    def njit(*args, **kwargs):  # type: ignore[no-untyped-def]
-        return args[0] if args and callable(args[0]) else (lambda f: f)
-
+from app.compiled import njit
 
 Array = NDArray[np.float64]
 

@@ -6,7 +6,13 @@ kinematics → statistics → a sink, with the recorder writing every sample —
 duplicates (target 0), memory growth, the CPU share of one core (target under 10 %) and the
 longest event-loop stall seen by a 5 ms probe task (target under 5 ms).
 
+With `--emulate inprocess` the emulated DOTs run inside this process (their CPU is counted too);
+with `--emulate bluez` they run in the emulated BlueZ, another process, reached through real bleak
+and a private D-Bus (the CPU is then this process's alone: acquisition with bleak, filter,
+kinematics, recorder).
+
     python bench/bench_live.py                  # in-process emulated DOTs, 10 minutes
+    python bench/bench_live.py --emulate bluez  # emulated BlueZ + real bleak
     python bench/bench_live.py --minutes 1
 """
 
@@ -34,36 +40,56 @@ def rss_mb() -> float:
         return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
-async def probe(stop: asyncio.Event, stalls: list[float]) -> None:
-    """Sleep 5 ms at a time; the overshoot is how long the loop was busy elsewhere."""
+async def probe(start: asyncio.Event, stop: asyncio.Event, stalls: list[float]) -> None:
+    """Sleep 5 ms at a time; the overshoot is how long the loop was busy elsewhere. Starts with
+    the first frame: connecting (bleak's service discovery) is not the streaming path."""
+    await start.wait()
     while not stop.is_set():
         t = time.perf_counter()
         await asyncio.sleep(0.005)
         stalls.append(time.perf_counter() - t - 0.005)
 
 
-async def run(minutes: float, out: Path) -> dict:
-    dots = emulated_set(seconds=60, seed=3)
+async def _release_bleak_manager() -> None:
+    """Close bleak's per-loop D-Bus connection (it never does; bleak 3.1 internals)."""
+    from bleak.backends.bluezdbus import manager as bluez_manager
+
+    manager = bluez_manager._global_instances.pop(asyncio.get_running_loop(), None)
+    if manager is not None and manager._bus is not None:
+        manager._bus.disconnect()
+
+
+async def run(
+    minutes: float, out: Path, bus: str | None = None, addresses: list[str] | None = None
+) -> dict:
+    """One run; with `bus` the DOTs are the emulated BlueZ's and bleak is real."""
+    if bus is None:
+        dots = emulated_set(seconds=60, seed=3)
+        addresses = [dots[s].address for s in SEGMENTS]
+    assert addresses is not None
     cfg = load_config()
-    cfg = replace(
-        cfg, sensors={s: replace(cfg.sensors[s], address=d.address) for s, d in dots.items()}
-    )
-    source = DotSource(
-        cfg, scanner=EmulatedScanner, client_factory=EmulatedClient, scan_timeout_s=0.1
-    )
+    sensors = {
+        s: replace(cfg.sensors[s], address=a) for s, a in zip(SEGMENTS, addresses, strict=True)
+    }
+    cfg = replace(cfg, sensors=sensors)
+    if bus is None:
+        source = DotSource(
+            cfg, scanner=EmulatedScanner, client_factory=EmulatedClient, scan_timeout_s=0.1
+        )
+    else:
+        source = DotSource(cfg, scan_timeout_s=1.0)
     recorder = SessionRecorder(out, cfg, source="bench_live").open()
     pipeline = Pipeline(source, cfg, recorder=recorder)
-    frames = [0]
-    pipeline.add_sink(lambda f: frames.__setitem__(0, frames[0] + 1), maxsize=8)
-    stop, stalls = asyncio.Event(), []
-    probe_task = asyncio.create_task(probe(stop, stalls))
+    streaming, stop, stalls = asyncio.Event(), asyncio.Event(), []
+    pipeline.add_sink(lambda _frame: streaming.set(), maxsize=8)
+    probe_task = asyncio.create_task(probe(streaming, stop, stalls))
     rss0, cpu0, wall0 = rss_mb(), time.process_time(), time.monotonic()
-    rss_after_1min = None
+    rss_settled = None
 
     async def watch_memory() -> None:
-        nonlocal rss_after_1min
+        nonlocal rss_settled
         await asyncio.sleep(min(60.0, minutes * 30))
-        rss_after_1min = rss_mb()
+        rss_settled = rss_mb()
 
     mem_task = asyncio.create_task(watch_memory())
     await pipeline.run(duration_s=minutes * 60)
@@ -72,19 +98,28 @@ async def run(minutes: float, out: Path) -> dict:
     await probe_task
     mem_task.cancel()
     rss1 = rss_mb()
+    if bus is None:
+        sent = {s: dots[s].delivered for s in SEGMENTS}
+    else:
+        from app.ble.bluez_emulator import EmulatorControl
+
+        async with EmulatorControl(bus) as control:
+            counts = await control.sent_counts()
+        sent = {s: counts[a] for s, a in zip(SEGMENTS, addresses, strict=True)}
+        await _release_bleak_manager()
     back = read_session(out)
-    recorded = {seg: back.read_sensor(seg).rows for seg in SEGMENTS}
     counters = dict(zip(SEGMENTS, pipeline.aligner.counters, strict=True))
     stalls.sort()
     return {
         "minutes": minutes,
-        "sent": {s: d.delivered for s, d in dots.items()},
+        "emulation": "in-process" if bus is None else "emulated BlueZ + bleak",
+        "sent": sent,
         "received": {s: counters[s].received for s in SEGMENTS},
-        "recorded": recorded,
+        "recorded": {s: back.read_sensor(s).rows for s in SEGMENTS},
         "duplicates": sum(c.duplicates for c in counters.values()),
         "frames": pipeline.frames,
         "rss_start_mb": rss0,
-        "rss_growth_after_first_minute_mb": rss1 - (rss_after_1min or rss0),
+        "rss_growth_after_first_minute_mb": rss1 - (rss_settled or rss0),
         "cpu_percent_of_one_core": 100 * cpu / wall,
         "loop_stall_max_ms": 1e3 * stalls[-1],
         "loop_stall_p99_ms": 1e3 * stalls[int(0.99 * (len(stalls) - 1))],
@@ -94,15 +129,24 @@ async def run(minutes: float, out: Path) -> dict:
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--minutes", type=float, default=10.0)
+    p.add_argument("--emulate", choices=["inprocess", "bluez"], default="inprocess")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        r = asyncio.run(run(args.minutes, Path(tmp) / "rec"))
+        if args.emulate == "bluez":
+            from app.ble.bluez_emulator import EmulatorProcess
+            from app.ble.private_bus import private_bus
+
+            with private_bus() as bus, EmulatorProcess(bus, 5) as emulator:
+                os.environ["DBUS_SYSTEM_BUS_ADDRESS"] = bus
+                r = asyncio.run(run(args.minutes, Path(tmp) / "rec", bus, emulator.addresses))
+        else:
+            r = asyncio.run(run(args.minutes, Path(tmp) / "rec"))
     if args.json:
         print(json.dumps(r))
         return 0
     same = r["sent"] == r["received"] == r["recorded"]
-    print(f"live path, five in-process emulated DOTs at 60 Hz, {r['minutes']:g} min:")
+    print(f"live path, five DOTs at 60 Hz ({r['emulation']}), {r['minutes']:g} min:")
     for seg in SEGMENTS:
         print(
             f"  {seg:<12} sent {r['sent'][seg]:>7}  received {r['received'][seg]:>7}  recorded {r['recorded'][seg]:>7}"

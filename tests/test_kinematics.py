@@ -127,3 +127,22 @@ def test_the_standing_thigh_points_down_with_its_y_axis_to_the_left():
     np.testing.assert_allclose(R[:, 0], -Z, atol=1e-15)
     np.testing.assert_allclose(R[:, 1], Y, atol=1e-15)
     np.testing.assert_allclose(R[:, 2], X, atol=1e-15)  # z anterior when standing
+
+
+def test_the_compiled_live_frame_agrees_with_the_vectorised_kinematics():
+    from app.kinematics import FRAME_ANGLES, frame_kinematics
+
+    rng = np.random.default_rng(5)
+    q = quat.normalize(rng.normal(size=(3, 5, 4)))
+    q[1, 3] = np.nan  # a missing left shank
+    q[2, 0] = np.nan  # a missing pelvis
+    mounting = quat.normalize(rng.normal(size=(5, 4)))
+    q_seg, positions, angles = frame_kinematics(q, mounting, BODY)
+    reference = segment_orientations(q, mounting)
+    np.testing.assert_allclose(q_seg, reference, atol=1e-15)
+    np.testing.assert_allclose(positions, joint_positions(reference, BODY), atol=1e-14)
+    expected = joint_angles(reference)
+    np.testing.assert_allclose(
+        angles, np.stack([expected[k] for k in FRAME_ANGLES], axis=-1), atol=1e-12
+    )
+    assert np.isnan(positions[2]).all() and np.isnan(positions[1, JOINTS.index("ankle_left")]).all()

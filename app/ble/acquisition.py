@@ -130,6 +130,7 @@ class DotLink:
         self._map = HostClockMapping() if host_clock else None
         self._disconnected = asyncio.Event()
         self._client: Any = None  # the connected client while streaming
+        self._closing = False
 
     async def run(self, stop: asyncio.Event) -> None:
         backoff = RECONNECT_BACKOFF_S[0]
@@ -205,6 +206,7 @@ class DotLink:
         await client.write_gatt_char(dot.MEASUREMENT_CONTROL, start, response=True)
 
     async def _close(self, client: Any, *, stopping: bool) -> None:
+        self._closing = stopping
         try:
             if stopping and getattr(client, "is_connected", False):
                 stop = dot.stop_measurement(dot.PayloadMode.CUSTOM_MODE_3)
@@ -219,7 +221,8 @@ class DotLink:
             log.debug("%s: while disconnecting: %s", self.segment, exc)
 
     def _on_lost(self, _client: Any) -> None:
-        log.warning("%s (%s): disconnected", self.segment, self.health.address)
+        if not self._closing:  # our own disconnect at the end is no news
+            log.warning("%s (%s): disconnected", self.segment, self.health.address)
         self._disconnected.set()
 
     def _battery(self, _char: Any, data: bytes | bytearray) -> None:

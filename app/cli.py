@@ -305,6 +305,12 @@ def cmd_scan(args: argparse.Namespace) -> int:
     return 0
 
 
+HOST_TIME_BASE = (
+    "host receive times: each sensor's clock offset is the shortest receive delay of the "
+    "last 10 s (no DOT sync)"
+)
+
+
 def cmd_live(args: argparse.Namespace) -> int:
     import asyncio
 
@@ -345,7 +351,9 @@ def cmd_live(args: argparse.Namespace) -> int:
         source = DotSource(cfg, scanner=scanner, client_factory=client)
         recorder = None
         if args.record:
-            recorder = SessionRecorder(Path(args.record), cfg, source="legcap live").open()
+            recorder = SessionRecorder(
+                Path(args.record), cfg, source="legcap live", time_base=HOST_TIME_BASE
+            ).open()
         pipeline = Pipeline(source, cfg, recorder=recorder)
         status = TerminalStatus(quiet=args.quiet)
         pipeline.add_sink(status)

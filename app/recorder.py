@@ -44,6 +44,7 @@ class SessionRecorder:
         flush_interval_s: float = 0.5,
         hold_s: float = 0.25,
         device_tags: dict[str, str] | None = None,
+        time_base: str | None = None,
     ) -> None:
         self.path = Path(path)
         # The recorder names the files itself, whatever the source session called them.
@@ -51,6 +52,7 @@ class SessionRecorder:
         self.config = replace(config, sensors=sensors)
         self.flush_interval_s, self.hold_us = flush_interval_s, hold_s * 1e6
         self._source = source
+        self._time_base = time_base  # how the samples' times were put on one clock
         self._tags = device_tags or {}
         self._heaps: list[list[tuple[int, int, str]]] = [[] for _ in SEGMENTS]
         self._seq = 0
@@ -85,6 +87,8 @@ class SessionRecorder:
             fh.flush()
             self._files.append(fh)
         self._recording = {"state": "in_progress", "started": started, "source": self._source}
+        if self._time_base:
+            self._recording["time_base"] = self._time_base
         self._write_yaml()
         return self
 

@@ -12,6 +12,7 @@ import subprocess
 import sys
 from dataclasses import replace
 
+import numpy as np
 import pytest
 
 from app.ble.acquisition import DotSource
@@ -42,7 +43,11 @@ def run_live(
     source = DotSource(
         cfg, scanner=EmulatedScanner, client_factory=EmulatedClient, clock=clock, scan_timeout_s=0.1
     )
-    recorder = SessionRecorder(record, cfg, source="test").open() if record else None
+    recorder = (
+        SessionRecorder(record, cfg, source="test", time_base="host receive times").open()
+        if record
+        else None
+    )
     pipeline = Pipeline(source, cfg, recorder=recorder, clock=clock)
     frames = []
     pipeline.add_sink(frames.append, maxsize=10**6)
@@ -66,6 +71,9 @@ def test_loss_and_a_five_second_disconnect_are_all_accounted_for(tmp_path):
                          cwd=ROOT, capture_output=True, text=True)  # fmt: skip
     assert out.returncode == 0, out.stderr
     report = json.loads(out.stdout)["sensors"]
+    from app.formats.session import read_session
+
+    assert read_session(tmp_path / "rec").recording["time_base"] == "host receive times"
     for seg in SEGMENTS:
         d, r = dots[seg], report[seg]
         assert r["rows"] == d.delivered
@@ -161,3 +169,26 @@ def test_heading_reset_reverts_an_earlier_reset_first():
 
     asyncio.run(run())
     assert all(d.heading_resets == 2 for d in dots.values())
+
+
+def test_a_sensor_reboot_starts_a_new_clock_segment_and_streaming_goes_on():
+    faults = {"shank_left": Faults(reboot_at_s=4.0)}
+    dots, source, pipeline, frames = run_live(faults, seconds=8.0)
+    j = SEGMENTS.index("shank_left")
+    link = next(link for link in source.links if link.segment == "shank_left")
+    assert link._unwrap.segments == 1  # the clock went back to 0: a reboot, not a 71-minute wrap
+    c = pipeline.aligner.counters[j]
+    assert c.received == dots["shank_left"].delivered and c.late == 0
+    assert c.missing < 10  # the host-time mapping keeps the sensor on the common clock
+    assert all(np.isfinite(f.q_filtered[j]).all() for f in frames[-60:])
+
+
+def test_delayed_and_reordered_notifications_are_placed_on_their_ticks():
+    faults = {"thigh_right": Faults(max_delay_s=0.05)}
+    dots, source, pipeline, frames = run_live(faults, seconds=6.0)
+    c = pipeline.aligner.counters[SEGMENTS.index("thigh_right")]
+    assert c.out_of_order > 0  # they did arrive out of order …
+    assert c.received == dots["thigh_right"].delivered and c.late == 0
+    # … and still found their ticks (lateness deadline 100 ms); the host-time mapping may move
+    # once or twice while it learns the shortest delay, which can put two samples on one tick.
+    assert c.duplicates <= 2 and c.missing <= 5

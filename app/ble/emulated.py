@@ -185,6 +185,9 @@ class EmulatedClient:
         await self.clock.sleep(delay)
         if self._connected:
             self._deliver(dot.MEDIUM_PAYLOAD, data)
+            self.dot.delivered += 1
+        else:
+            self.dot.lost += 1  # still in the air when the link went down
 
     def _deliver(self, uuid: str, data: bytes) -> None:
         for cb in list(self._callbacks.get(uuid, [])):
@@ -207,7 +210,6 @@ class EmulatedClient:
             elif d.faults.max_delay_s > 0:
                 delay = d.rng.uniform(0, d.faults.max_delay_s)
                 self._late.add(asyncio.create_task(self._deliver_later(delay, data)))
-                d.delivered += 1
             else:
                 self._deliver(dot.MEDIUM_PAYLOAD, data)
                 d.delivered += 1

@@ -311,6 +311,12 @@ HOST_TIME_BASE = (
 )
 
 
+SYNC_TIME_BASE = (
+    "DOT sync: the synced sensors share the root's clock, mapped to host time as one; a sensor "
+    "whose sync failed uses its own host mapping (see each sensor's health)"
+)
+
+
 def cmd_live(args: argparse.Namespace) -> int:
     import asyncio
 
@@ -348,11 +354,12 @@ def cmd_live(args: argparse.Namespace) -> int:
             }
             cfg = replace(cfg, sensors=sensors)
             say(f"five emulated DOTs behind an emulated BlueZ on a private D-Bus ({bus})")
-        source = DotSource(cfg, scanner=scanner, client_factory=client)
+        source = DotSource(cfg, scanner=scanner, client_factory=client, sync=args.sync)
         recorder = None
         if args.record:
+            time_base = SYNC_TIME_BASE if args.sync else HOST_TIME_BASE
             recorder = SessionRecorder(
-                Path(args.record), cfg, source="legcap live", time_base=HOST_TIME_BASE
+                Path(args.record), cfg, source="legcap live", time_base=time_base
             ).open()
         pipeline = Pipeline(source, cfg, recorder=recorder)
         status = TerminalStatus(quiet=args.quiet)
@@ -363,7 +370,7 @@ def cmd_live(args: argparse.Namespace) -> int:
         battery = "?" if h.battery_percent is None else h.battery_percent
         print(
             f"{h.segment:<12} {h.address or 'not found':<18} connects {h.connects}, "
-            f"rejected notifications {h.rejected}, battery {battery} %"
+            f"rejected notifications {h.rejected}, battery {battery} %, clock {h.clock}"
         )
     return 0
 
@@ -423,6 +430,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="five emulated DOTs instead of real ones: in process, or (=bluez) behind an emulated "
         "BlueZ on a private D-Bus, through real bleak",
     )  # fmt: skip
+    lv.add_argument("--sync", action="store_true", help="run the DOT sync procedure first (~15 s)")
     lv.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     lv.add_argument("--no-dashboard", action="store_true", help="terminal status only")
     lv.add_argument("--record", metavar="DIR", help="record into a new session folder")

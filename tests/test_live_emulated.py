@@ -25,7 +25,13 @@ from conftest import ROOT
 
 
 def run_live(
-    faults=None, seconds=15.0, record=None, extra_unknown=False, unconfigured=(), absent=()
+    faults=None,
+    seconds=15.0,
+    record=None,
+    extra_unknown=False,
+    unconfigured=(),
+    absent=(),
+    sync=False,
 ):
     clock = VirtualClock()
     dots = emulated_set(seconds=30, seed=1, faults=faults, clock=clock)
@@ -41,8 +47,9 @@ def run_live(
         stranger = next(iter(dots.values()))
         EmulatedClient.registry["D4:22:CD:00:00:99"] = stranger
     source = DotSource(
-        cfg, scanner=EmulatedScanner, client_factory=EmulatedClient, clock=clock, scan_timeout_s=0.1
-    )
+        cfg, scanner=EmulatedScanner, client_factory=EmulatedClient, clock=clock,
+        scan_timeout_s=0.1, sync=sync,
+    )  # fmt: skip
     recorder = (
         SessionRecorder(record, cfg, source="test", time_base="host receive times").open()
         if record
@@ -192,3 +199,28 @@ def test_delayed_and_reordered_notifications_are_placed_on_their_ticks():
     # … and still found their ticks (lateness deadline 100 ms); the host-time mapping may move
     # once or twice while it learns the shortest delay, which can put two samples on one tick.
     assert c.duplicates <= 2 and c.missing <= 5
+
+
+@pytest.mark.parametrize("sync", [False, True])
+def test_the_dot_sync_puts_all_sensors_on_the_root_clock(tmp_path, sync):
+    # Receive delays jitter by up to 10 ms; with sync one host mapping serves the shared clock,
+    # so all five sensors stamp a tick with the same time.
+    faults = {seg: Faults(max_delay_s=0.01) for seg in SEGMENTS}
+    dots, source, pipeline, frames = run_live(
+        faults, seconds=5.0, record=tmp_path / "rec", sync=sync
+    )
+    assert [h.clock for h in source.health] == (["synced"] * 5 if sync else ["host"] * 5)
+    from app.formats.dotcsv import WRAP_US
+    from app.formats.session import read_session
+
+    back = read_session(tmp_path / "rec")
+    stamps = [set((back.read_sensor(seg).time_us % WRAP_US).tolist()) for seg in SEGMENTS]
+    shared = len(set.intersection(*stamps)) / min(len(t) for t in stamps)
+    root = dots["pelvis"]  # the first sensor is the root
+    if sync:
+        assert all(d.synced and d.clock_start_us == root.clock_start_us for d in dots.values())
+        assert shared > 0.9, shared
+    else:
+        assert not any(d.synced for d in dots.values())
+        assert len({d.clock_start_us for d in dots.values()}) == 5
+    assert all(c.received > 250 for c in pipeline.aligner.counters)

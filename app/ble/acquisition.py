@@ -38,6 +38,8 @@ log = logging.getLogger("legcap.ble")
 RECONNECT_BACKOFF_S = (0.5, 8.0)
 #: A connect that takes longer is given up (the other sensors wait for the connect lock meanwhile).
 CONNECT_TIMEOUT_S = 10.0
+#: After StartSync the sensors need ≈ 12 s, disconnected, to agree on the root's clock (§3.5).
+SYNC_WAIT_S = 14.0
 
 
 @dataclass(frozen=True)
@@ -65,7 +67,7 @@ class SensorHealth:
     charging: bool | None = None
     firmware: str | None = None
     last_sample_s: float | None = None  # host clock
-    clock: str = "host"  # "host": mapped from receive times; "synced": the DOT sync clock
+    clock: str = "host"  # "host": its clock mapped by receive times; "synced": the shared DOT clock
 
 
 async def scan(timeout_s: float = 5.0, scanner: Any = None) -> list[Discovered]:
@@ -119,15 +121,15 @@ class DotLink:
         connect_lock: asyncio.Lock,
         clock: Clock,
         client_factory: Any,
-        host_clock: bool = True,
+        synced_clock: HostClockMapping | None = None,
     ) -> None:
         self.index, self.segment, self.device = index, segment, device
         self.rate_hz, self.emit, self.lock, self.clock = rate_hz, emit, connect_lock, clock
         self.client_factory = client_factory
         self.health = SensorHealth(segment, address=getattr(device, "address", None))
-        self.health.clock = "host" if host_clock else "synced"
         self._unwrap = ClockUnwrapper(1e6 / rate_hz)
-        self._map = HostClockMapping() if host_clock else None
+        self._map = HostClockMapping()  # this sensor's own clock → host time
+        self._synced_clock = synced_clock  # shared by the sensors a DOT sync succeeded on
         self._disconnected = asyncio.Event()
         self._client: Any = None  # the connected client while streaming
         self._closing = False
@@ -195,6 +197,8 @@ class DotLink:
     async def _start(self, client: Any) -> None:
         info = dot.parse_device_info(bytes(await client.read_gatt_char(dot.DEVICE_INFO)))
         self.health.firmware = info.firmware
+        if self._synced_clock is not None and self.health.clock == "host":
+            await self._check_sync(client)
         control = bytes(await client.read_gatt_char(dot.DEVICE_CONTROL))
         write = dot.device_control_write(control, output_rate_hz=self.rate_hz)
         await client.write_gatt_char(dot.DEVICE_CONTROL, write, response=True)
@@ -204,6 +208,24 @@ class DotLink:
         await client.start_notify(dot.MEDIUM_PAYLOAD, self._on_measurement)
         start = dot.start_measurement(dot.PayloadMode.CUSTOM_MODE_3)
         await client.write_gatt_char(dot.MEASUREMENT_CONTROL, start, response=True)
+
+    async def _check_sync(self, client: Any) -> None:
+        """After a DOT sync: read its acknowledgement; on success this sensor's clock is the
+        shared one (one host mapping for all synced sensors keeps their µs timing)."""
+        try:
+            reply = dot.parse_sync_reply(bytes(await client.read_gatt_char(dot.MESSAGE_ACK)))
+        except Exception as exc:
+            self.health.clock = f"host (sync not confirmed: {exc})"
+            log.warning("%s: sync not confirmed (%s); using host receive times", self.segment, exc)
+            return
+        if reply.rid == dot.SyncId.ACK and reply.code == dot.SyncResult.SUCCESS:
+            self.health.clock = "synced"
+            self._map = self._synced_clock  # type: ignore[assignment]
+        else:
+            self.health.clock = f"host (sync failed: code {reply.code:#04x})"
+            log.warning(
+                "%s: sync failed (code %#04x); using host receive times", self.segment, reply.code
+            )
 
     async def _close(self, client: Any, *, stopping: bool) -> None:
         self._closing = stopping
@@ -244,8 +266,7 @@ class DotLink:
             )
             return
         t = self._unwrap(m.timestamp_us)
-        if self._map is not None:
-            t = self._map(t, now)
+        t = self._map(t, now)
         self.health.samples += 1
         self.health.last_sample_s = now
         self.emit(
@@ -280,7 +301,7 @@ class DotSource:
         client_factory: Any = None,
         clock: Clock | None = None,
         scan_timeout_s: float = 5.0,
-        host_clock: bool = True,
+        sync: bool = False,
     ) -> None:
         if config.rate_hz not in (1, 4, 10, 12, 15, 20, 30, 60):
             raise UserError(
@@ -289,7 +310,7 @@ class DotSource:
         self.config = config
         self.scanner, self.client_factory = scanner, client_factory
         self.clock = clock or MonotonicClock()
-        self.scan_timeout_s, self.host_clock = scan_timeout_s, host_clock
+        self.scan_timeout_s, self.sync = scan_timeout_s, sync
         self.links: list[DotLink] = []
         self.not_found: list[str] = []
 
@@ -339,11 +360,15 @@ class DotSource:
         factory = self.client_factory
         if factory is None:
             from bleak import BleakClient as factory
+        synced_clock = None
+        if self.sync:
+            await self._synchronize(matched, factory)
+            synced_clock = HostClockMapping()
         self.links = [
             DotLink(
                 SEGMENTS.index(seg), seg, matched[seg].device, rate_hz=int(self.config.rate_hz),
                 emit=self._queue.put_nowait, connect_lock=lock, clock=self.clock,
-                client_factory=factory, host_clock=self.host_clock,
+                client_factory=factory, synced_clock=synced_clock,
             )
             for seg in SEGMENTS if seg in matched
         ]  # fmt: skip
@@ -353,6 +378,45 @@ class DotSource:
                 yield await self._queue.get()
         finally:
             await self.drain()
+
+    async def _synchronize(self, matched: dict[str, Discovered], factory: Any) -> None:
+        """The DOT sync procedure (xsens_dot_ble_and_csv.md §3.5): one sensor at a time, stop an
+        old sync, set the output rate (fixed once synced), send StartSync with the root's MAC (the
+        first sensor), disconnect so that all hear the root; after SYNC_WAIT_S the links connect
+        and read each sensor's acknowledgement (`DotLink._check_sync`)."""
+        root_mac = None
+        for seg in SEGMENTS:
+            if seg not in matched:
+                continue
+            client = factory(matched[seg].device)
+            try:
+                await client.connect()
+                info = dot.parse_device_info(bytes(await client.read_gatt_char(dot.DEVICE_INFO)))
+                root_mac = root_mac or info.mac
+                await client.write_gatt_char(
+                    dot.MESSAGE_CONTROL, dot.get_sync_status(), response=True
+                )
+                if dot.parse_sync_status(bytes(await client.read_gatt_char(dot.MESSAGE_ACK))):
+                    await client.write_gatt_char(
+                        dot.MESSAGE_CONTROL, dot.stop_sync(), response=True
+                    )
+                control = bytes(await client.read_gatt_char(dot.DEVICE_CONTROL))
+                rate = dot.device_control_write(control, output_rate_hz=int(self.config.rate_hz))
+                await client.write_gatt_char(dot.DEVICE_CONTROL, rate, response=True)
+                await client.write_gatt_char(
+                    dot.MESSAGE_CONTROL, dot.start_sync(root_mac), response=True
+                )
+                await self.clock.sleep(0.8)
+                log.info("%s: sync started (root %s)", seg, root_mac)
+            except Exception as exc:
+                log.warning("%s: could not start the sync: %s: %s", seg, type(exc).__name__, exc)
+            finally:
+                try:
+                    await client.disconnect()
+                except Exception as exc:
+                    log.debug("%s: while disconnecting: %s", seg, exc)
+        log.info("waiting %.0f s for the sensors to synchronise", SYNC_WAIT_S)
+        await self.clock.sleep(SYNC_WAIT_S)
 
     async def heading_reset(self) -> None:
         """Zero the heading of every connected sensor (one line per sensor that refuses)."""

@@ -63,12 +63,18 @@ class EmulatedDot:
         self.battery = 87.0
         self.heading = dot.HeadingStatus.NONE
         self.heading_resets = 0
+        self.synced = False
+        self.sync_root: str | None = None  # StartSync received with this root MAC …
+        self.sync_started_at: float | None = None  # … at this emulator time
+        self.ack = b""  # the message service's last acknowledgement (0x7002)
         self.rng = random.Random(seed)
         self.client: EmulatedClient | None = None
         self.sent = 0  # notifications generated while measuring (before loss)
         self.delivered = 0
         self.lost = 0
-        self._t0: float | None = None
+        # Emulator time 0 for this device; one epoch for a set, so that the sensors sample at the
+        # same instants (as DOTs do, synced or not).
+        self.epoch = self.clock.now()
 
     def down(self, t: float) -> bool:
         return any(a <= t < a + d for a, d in self.faults.disconnects)
@@ -116,6 +122,15 @@ class EmulatedClient:
             raise ConnectionError(f"{self.address}: device not reachable")
         self._connected = True
         d.client = self
+        if d.sync_root is not None and d.sync_started_at is not None:
+            # The sensors agree on the root's clock while disconnected, in about 12 s.
+            if self._now() - d.sync_started_at >= 12.0:
+                root = next(o for o in self.registry.values() if o.address == d.sync_root)
+                d.clock_start_us, d.synced = root.clock_start_us, True
+                d.ack = dot.encode_sync_ack(dot.SyncResult.SUCCESS)
+            else:
+                d.ack = dot.encode_sync_ack(dot.SyncResult.START_TIMING_ERROR)
+            d.sync_root = d.sync_started_at = None
         return True
 
     async def disconnect(self) -> bool:
@@ -132,6 +147,8 @@ class EmulatedClient:
             return bytearray(dot.encode_battery(int(d.battery), charging=False))
         if uuid == dot.ORIENTATION_RESET_CONTROL:
             return bytearray(dot.encode_orientation_reset_control(d.heading))
+        if uuid == dot.MESSAGE_ACK:
+            return bytearray(d.ack)
         raise KeyError(uuid)
 
     async def write_gatt_char(self, uuid: str, data: bytes, response: bool | None = None) -> None:
@@ -142,6 +159,16 @@ class EmulatedClient:
             elif data[:2] == b"\x01\x00" and self._task is not None:
                 self._task.cancel()
                 self._task = None
+        elif uuid == dot.MESSAGE_CONTROL:
+            m = dot.parse_message(bytes(data))
+            d = self.dot
+            if m.rid == dot.SyncId.GET_SYNC_STATUS:
+                d.ack = dot.encode_sync_status(d.synced)
+            elif m.rid == dot.SyncId.STOP_SYNC:
+                d.synced = False
+                d.ack = dot.encode_stop_sync_result(True)
+            elif m.rid == dot.SyncId.START_SYNC:
+                d.sync_root, d.sync_started_at = dot.parse_start_sync(bytes(data)), self._now()
         elif uuid == dot.ORIENTATION_RESET_CONTROL:
             command = dot.parse_orientation_reset_control(bytes(data))
             if (
@@ -163,10 +190,7 @@ class EmulatedClient:
         self._callbacks.pop(uuid, None)
 
     def _now(self) -> float:
-        d = self.dot
-        if d._t0 is None:
-            d._t0 = self.clock.now()
-        return self.clock.now() - d._t0
+        return self.clock.now() - self.dot.epoch
 
     def _drop(self, *, notify: bool) -> None:
         if self._task is not None:
@@ -254,7 +278,8 @@ def emulated_set(
         address = f"D4:22:CD:00:00:{j + 1:02X}"
         d = EmulatedDot(
             address, seg, sim.q_meas[:, j], sim.gyr_meas[:, j], rate_hz=rate_hz,
-            faults=(faults or {}).get(seg), clock_start_us=int(sim.time_us[0]), seed=seed + j,
+            faults=(faults or {}).get(seg), seed=seed + j,
+            clock_start_us=int(sim.time_us[0]) + 1_234_567 * j,  # unsynced: clocks differ
             clock=clock,
         )  # fmt: skip
         EmulatedClient.registry[address] = d

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import copy
+import gc
 import threading
 from collections.abc import AsyncIterator, Awaitable, Callable
 from dataclasses import dataclass, replace
@@ -148,6 +149,11 @@ class Pipeline:
 
     # -- running -------------------------------------------------------------------------------
     async def run(self, duration_s: float | None = None) -> None:
+        # Everything loaded so far (numpy, scipy, numba, the recordings) lives for the whole run:
+        # keep it out of the garbage collector's full passes, which otherwise stall the loop for
+        # tens of ms every few seconds.
+        gc.collect()
+        gc.freeze()
         sink_tasks = [asyncio.create_task(h.run()) for h in self.handovers]
         start: float | None = None  # the duration counts from the first sample (after connecting)
         stream = self.source.samples()

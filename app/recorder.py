@@ -2,8 +2,8 @@
 
 The recorder takes every sample as it arrives, before alignment, so a sample that comes too late
 for the filter still reaches the file. Each sensor's CSV is append-only: lines are written in
-sample-time order after a short hold (to put stragglers back in order), flushed and fsync'ed at
-least every `flush_interval_s`. session.yaml says `recording.state: in_progress` until `close()`;
+sample-time order after a short hold (to put stragglers back in order), by a writer thread that
+appends, flushes and fsyncs them at least every `flush_interval_s`. session.yaml says `recording.state: in_progress` until `close()`;
 after a crash (even SIGKILL) the folder reads back with at most the last second missing and the
 torn last line ignored and counted by the reader.
 """
@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import heapq
 import os
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 from datetime import UTC, datetime
 from pathlib import Path
@@ -63,8 +63,8 @@ class SessionRecorder:
         self._events_dirty = False
         self._last_flush = -np.inf
         self.rows_written = [0] * len(SEGMENTS)
-        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="legcap-fsync")
-        self._fsync: Future | None = None
+        # One writer thread: jobs run in order, so the files stay append-only and in order.
+        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="legcap-recorder")
         self._recording: dict[str, Any] = {}
 
     # -- lifecycle -----------------------------------------------------------------------------
@@ -96,8 +96,7 @@ class SessionRecorder:
         """Write everything held, and mark the session complete."""
         if not self._files:
             return
-        self._write_held(until_us=None)
-        self._sync(wait=True)
+        self._write_held(until_us=None, wait=True)
         self._executor.shutdown()
         for fh in self._files:
             fh.close()
@@ -139,33 +138,32 @@ class SessionRecorder:
             return
         self._last_flush = now_s
         self._write_held(until_us=True)
-        self._sync()
         if self._events_dirty:
             self._write_yaml()
 
-    def _write_held(self, until_us: bool | None) -> None:
+    def _write_held(self, until_us: bool | None, wait: bool = False) -> None:
+        """Hand the lines due to the writer thread, which appends, flushes and fsyncs them: the
+        event loop never touches the files (a write waits while the file is being fsync'ed)."""
+        batch = []
         for j, heap in enumerate(self._heaps):
             limit = self._newest_us[j] - self.hold_us if until_us else np.inf
             lines = []
             while heap and heap[0][0] <= limit:
                 lines.append(heapq.heappop(heap)[2])
             if lines:
-                self._files[j].write("".join(lines))
+                batch.append((self._files[j], "".join(lines)))
                 self.rows_written[j] += len(lines)
-
-    def _sync(self, wait: bool = False) -> None:
-        """Hand the lines to the OS, and have them reach the disk (fsync) in a helper thread so
-        that a slow disk never stalls the event loop; `wait` for that (at the end)."""
-        for fh in self._files:
-            fh.flush()
-        if self._fsync is not None and not self._fsync.done():
-            if not wait:
-                return  # the previous fsync is still running: the next flush catches up
-            self._fsync.result()
-        descriptors = [fh.fileno() for fh in self._files]
-        self._fsync = self._executor.submit(lambda: [os.fsync(fd) for fd in descriptors])
+        job = self._executor.submit(self._append, batch, list(self._files))
         if wait:
-            self._fsync.result()
+            job.result()
+
+    @staticmethod
+    def _append(batch: list[tuple[Any, str]], files: list[Any]) -> None:
+        for fh, text in batch:
+            fh.write(text)
+        for fh in files:
+            fh.flush()
+            os.fsync(fh.fileno())
 
     def _write_yaml(self) -> None:
         doc: dict[str, Any] = {"format": FORMAT}

@@ -9,7 +9,8 @@ default, i.e. 36000 ticks × 5 = 180000 sensor-samples):
    frame by the true orientation (plus noise) → samples/s, the time summed over the sensors;
 3. filterpy's `KalmanFilter(dim_x=4, dim_z=4)` running legcap's model (F = right-multiplication by
    [1, ωT/2], H = I, Q = g·I, R = r·I) on a slice of every sensor → samples/s;
-4. the live path: `FilterBank.step` + `segment_orientations` + `joint_positions`, tick by tick,
+4. the live path as the pipeline runs it: `FilterBank.step` + `frame_kinematics` (raw and
+   filtered poses), tick by tick,
    CPU time per tick (`time.process_time`) → mean and p99 per tick and the share of one core at
    60 Hz.
 
@@ -44,7 +45,7 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from app.config import SEGMENTS, Config
-from app.kinematics import joint_positions, segment_orientations
+from app.kinematics import frame_kinematics
 from app.qkf import FilterBank, FilterSettings, run_batch
 from app.sources.simulator import Simulation, SimulationSettings, simulate
 
@@ -222,12 +223,12 @@ def live_cost(sim: Simulation, ticks: int, config: Config) -> LiveCost:
     warm = FilterBank(len(SEGMENTS), SETTINGS)
     for t in range(min(ticks, round(RATE_HZ))):
         res = warm.step(sim.q_meas[t], sim.gyr_meas[t], sim.received[t], T_S)
-        joint_positions(segment_orientations(res.Q, mounting), body)
+        frame_kinematics(np.stack([sim.q_meas[t], res.Q[0]]), mounting, body)
     cost = np.empty(ticks)
     for t in range(ticks):
         t0 = time.process_time()
         res = bank.step(sim.q_meas[t], sim.gyr_meas[t], sim.received[t], T_S)
-        joint_positions(segment_orientations(res.Q, mounting), body)
+        frame_kinematics(np.stack([sim.q_meas[t], res.Q[0]]), mounting, body)
         cost[t] = time.process_time() - t0
     return LiveCost(ticks, float(cost.mean()), float(np.percentile(cost, 99)))
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import heapq
 import os
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import replace
 from datetime import UTC, datetime
 from pathlib import Path
@@ -65,6 +65,8 @@ class SessionRecorder:
         self.rows_written = [0] * len(SEGMENTS)
         # One writer thread: jobs run in order, so the files stay append-only and in order.
         self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="legcap-recorder")
+        self._job: Future | None = None  # the writer thread's current job
+        self._due: list[list[str]] = [[] for _ in SEGMENTS]  # lines waiting for the next job
         self._recording: dict[str, Any] = {}
 
     # -- lifecycle -----------------------------------------------------------------------------
@@ -143,19 +145,25 @@ class SessionRecorder:
 
     def _write_held(self, until_us: bool | None, wait: bool = False) -> None:
         """Hand the lines due to the writer thread, which appends, flushes and fsyncs them: the
-        event loop never touches the files (a write waits while the file is being fsync'ed)."""
-        batch = []
+        event loop never touches the files (a write waits while the file is being fsync'ed).
+        While the thread is still busy (a slow disk), the lines wait for the next hand-over, so
+        at most one job is ever queued."""
         for j, heap in enumerate(self._heaps):
             limit = self._newest_us[j] - self.hold_us if until_us else np.inf
-            lines = []
+            lines = self._due[j]
             while heap and heap[0][0] <= limit:
                 lines.append(heapq.heappop(heap)[2])
-            if lines:
-                batch.append((self._files[j], "".join(lines)))
-                self.rows_written[j] += len(lines)
-        job = self._executor.submit(self._append, batch, list(self._files))
+        if self._job is not None and not self._job.done():
+            if not wait:
+                return
+            self._job.result()
+        batch = [(self._files[j], "".join(lines)) for j, lines in enumerate(self._due) if lines]
+        for j, lines in enumerate(self._due):
+            self.rows_written[j] += len(lines)
+        self._due = [[] for _ in SEGMENTS]
+        self._job = self._executor.submit(self._append, batch, list(self._files))
         if wait:
-            job.result()
+            self._job.result()
 
     @staticmethod
     def _append(batch: list[tuple[Any, str]], files: list[Any]) -> None:

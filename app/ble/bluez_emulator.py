@@ -60,6 +60,7 @@ from dbus_fast.aio import MessageBus
 from dbus_fast.constants import NameFlag, RequestNameReply
 
 from app.ble import protocol
+from app.ble.private_bus import stop_process
 from app.ble.protocol import dot_uuid, encode_custom_mode_3
 
 __all__ = [
@@ -1427,19 +1428,9 @@ class EmulatorProcess:
 
     def stop(self, timeout_s: float = 10.0) -> int:
         """SIGTERM (then SIGKILL after `timeout_s`), reap; the exit status (0: clean)."""
-        process = self.process
-        if process is None:
+        if self.process is None:
             return 0
-        if process.poll() is None:
-            process.send_signal(signal.SIGTERM)
-            try:
-                process.wait(timeout=timeout_s)
-            except subprocess.TimeoutExpired:
-                process.kill()
-                process.wait()
-        if process.stdout is not None:
-            process.stdout.close()
-        return process.returncode
+        return stop_process(self.process, timeout_s)
 
 
 class EmulatorControl:

@@ -83,17 +83,18 @@ def _read_address(process: subprocess.Popen[bytes], log_path: Path, deadline: fl
     return buffer.split(b"\n", 1)[0].decode().strip()
 
 
-def _stop(process: subprocess.Popen[bytes]) -> None:
-    """Terminate the daemon (SIGTERM, then SIGKILL) and reap it."""
+def stop_process(process: subprocess.Popen[bytes], timeout_s: float = STOP_TIMEOUT_S) -> int:
+    """SIGTERM (then SIGKILL after `timeout_s`), reap, close its stdout; the exit status."""
     if process.poll() is None:
         process.send_signal(signal.SIGTERM)
         try:
-            process.wait(timeout=STOP_TIMEOUT_S)
+            process.wait(timeout=timeout_s)
         except subprocess.TimeoutExpired:
             process.kill()
             process.wait()
     if process.stdout is not None:
         process.stdout.close()
+    return process.returncode
 
 
 @contextlib.contextmanager
@@ -133,6 +134,6 @@ def private_bus(
         try:
             yield _read_address(process, log_path, time.monotonic() + STARTUP_TIMEOUT_S)
         finally:
-            _stop(process)
+            stop_process(process)
     finally:
         shutil.rmtree(folder, ignore_errors=True)

@@ -40,6 +40,10 @@ class Source(Protocol):
 
     def samples(self) -> AsyncIterator[Sample | Discontinuity]: ...
 
+    async def drain(self) -> list[Sample]:
+        """Stop, and return what had arrived but was not yet taken (it belongs in the file)."""
+        ...
+
 
 @dataclass(frozen=True)
 class PipelineFrame:
@@ -170,8 +174,7 @@ class Pipeline:
                     start = self.clock.now()
                 if duration_s is not None and self.clock.now() - start >= duration_s:
                     break
-            drain = getattr(self.source, "drain", None)  # live sources: what had already arrived
-            for item in await drain() if drain is not None else []:
+            for item in await self.source.drain():
                 self._take(item)
             self._emit(self.aligner.flush())
         finally:

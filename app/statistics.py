@@ -1,7 +1,7 @@
 """Error statistics of estimated against reference joint positions and angles (pure numerics).
 
 The paper reports, per joint and axis, the RMSE before (raw quaternions) and after filtering, and
-the cumulative distribution of the 3-D joint error (its Figs. 8–9, read at y = 0.9).
+the cumulative distribution of the 3-D joint error (its Figs. 8–9, read at y = 0.9: the p90).
 """
 
 from __future__ import annotations
@@ -29,12 +29,6 @@ def percentile_error(estimate: ArrayLike, reference: ArrayLike, percent: float =
     """The 3-D error that `percent` % of frames stay below (the error CDF read at percent/100)."""
     d = error_norm(estimate, reference)
     return float(np.percentile(d, percent)) if d.size else float("nan")
-
-
-def error_cdf(estimate: ArrayLike, reference: ArrayLike) -> tuple[Array, Array]:
-    """Empirical CDF of the 3-D error: sorted errors and their cumulative fractions."""
-    d = np.sort(error_norm(estimate, reference))
-    return d, np.arange(1, d.size + 1) / max(d.size, 1)
 
 
 def rmse(estimate: ArrayLike, reference: ArrayLike) -> float:

@@ -269,6 +269,9 @@ def test_the_recorder_keeps_every_sample_even_late_ones(session, tmp_path):
         def __init__(self):
             self.inner = ReplaySource(recs, sess.config, speed=8, clock=VirtualClock())
 
+        async def drain(self):
+            return await self.inner.drain()
+
         async def samples(self):
             held = None
             n = 0

@@ -99,6 +99,10 @@ class ReplaySource:
         i = min(self._index, self._t.size - 1)
         return float(self._t[i]) * 1e-6
 
+    async def drain(self) -> list[Sample]:
+        """Nothing is buffered: a replay's samples are taken as they are paced."""
+        return []
+
     # -- the stream ----------------------------------------------------------------------------
     async def samples(self) -> AsyncIterator[Sample | Discontinuity]:
         """Yield samples at their (scaled) time; ends after the last sample unless looping."""

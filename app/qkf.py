@@ -353,6 +353,35 @@ def _renormalise(m, Q, j):  # type: ignore[no-untyped-def]
         Q[j, i] = m[i] / qn
 
 
+@njit(cache=True, inline="always")
+def _no_update(out_K, out_S, out_nu, out_updated, t, j):  # type: ignore[no-untyped-def]
+    out_K[t, j] = np.nan
+    out_S[t, j] = np.nan
+    for i in range(4):  # element loops: slice assignments cost views in the hot loop
+        out_nu[t, j, i] = np.nan
+    out_updated[t, j] = False
+
+
+@njit(cache=True, inline="always")
+def _update_outputs(out_K, out_S, out_nu, out_updated, t, j, K, S, nu):  # type: ignore[no-untyped-def]
+    out_K[t, j] = K
+    out_S[t, j] = S
+    for i in range(4):
+        out_nu[t, j, i] = nu[i]
+    out_updated[t, j] = True
+
+
+@njit(cache=True, inline="always")
+def _state_outputs(out_Q, out_P, t, j, Q, P, lost):  # type: ignore[no-untyped-def]
+    """The tick's Q and P, or NaN for a sensor not started or silent beyond the gap limit."""
+    for i in range(4):
+        out_Q[t, j, i] = np.nan if lost else Q[j, i]
+    if lost:
+        out_P[t, j] = np.nan
+    else:
+        out_P[t, j] = P[j]
+
+
 @njit(cache=True)
 def _advance_isotropic(  # type: ignore[no-untyped-def]
     Z,
@@ -381,11 +410,7 @@ def _advance_isotropic(  # type: ignore[no-untyped-def]
     for t in range(N):
         for j in range(n):
             ok, norm, fresh, elapsed = _begin_tick(Z, valid, T, t, j, tol, max_gap, since, counts)
-            out_K[t, j] = np.nan
-            out_S[t, j] = np.nan
-            for i in range(4):
-                out_nu[t, j, i] = np.nan
-            out_updated[t, j] = False
+            _no_update(out_K, out_S, out_nu, out_updated, t, j)
             if ok and not fresh:
                 _restart(Z, W, t, j, norm, Q, omega, since, counts)
                 p[j] = r[j]
@@ -400,19 +425,12 @@ def _advance_isotropic(  # type: ignore[no-untyped-def]
                     p[j] = (1.0 - k) * pm
                     _keep_rate(W, t, j, omega, False)
                     since[j] = 0.0
-                    out_K[t, j] = k
-                    out_S[t, j] = pm + r[j]
-                    out_updated[t, j] = True
-                    for i in range(4):
-                        out_nu[t, j, i] = nu[i]
+                    _update_outputs(out_K, out_S, out_nu, out_updated, t, j, k, pm + r[j], nu)
                 else:
                     p[j] = pm
                     since[j] = elapsed
                 _renormalise(m, Q, j)
-            lost = not (ok or fresh)  # not started, or silent for longer than the gap limit
-            for i in range(4):
-                out_Q[t, j, i] = np.nan if lost else Q[j, i]
-            out_P[t, j] = np.nan if lost else p[j]
+            _state_outputs(out_Q, out_P, t, j, Q, p, not (ok or fresh))
 
 
 @njit(cache=True)
@@ -444,9 +462,7 @@ def _advance_full(  # type: ignore[no-untyped-def]
     for t in range(N):
         for j in range(n):
             ok, norm, fresh, elapsed = _begin_tick(Z, valid, T, t, j, tol, max_gap, since, counts)
-            out_K[t, j] = out_S[t, j] = np.nan
-            out_nu[t, j, :] = np.nan
-            out_updated[t, j] = False
+            _no_update(out_K, out_S, out_nu, out_updated, t, j)
             if ok and not fresh:
                 _restart(Z, W, t, j, norm, Q, omega, since, counts)
                 P[j] = np.diag(R[j])
@@ -466,18 +482,12 @@ def _advance_full(  # type: ignore[no-untyped-def]
                     P[j] = 0.5 * (Pn + Pn.T)
                     _keep_rate(W, t, j, omega, False)
                     since[j] = 0.0
-                    out_K[t, j], out_S[t, j], out_updated[t, j] = K, S, True
-                    out_nu[t, j, :] = nu
+                    _update_outputs(out_K, out_S, out_nu, out_updated, t, j, K, S, nu)
                 else:
                     P[j] = Pm
                     since[j] = elapsed
                 _renormalise(m, Q, j)
-            if ok or fresh:
-                out_Q[t, j, :] = Q[j]
-                out_P[t, j] = P[j]
-            else:
-                out_Q[t, j, :] = np.nan
-                out_P[t, j] = np.nan
+            _state_outputs(out_Q, out_P, t, j, Q, P, not (ok or fresh))
 
 
 def warm_up() -> None:

@@ -122,25 +122,40 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from app.formats.session import read_session
 
     session = read_session(DEMO_SESSION, load_config())
-    result = evaluate(session, progress=_progress(args.quiet), warn=_warn)
-    print(
-        f"legcap demo: the bundled simulated pedalling session ({DEMO_SESSION.name}, "
-        f"{result.samples} ticks at {session.config.rate_hz:g} Hz)\n"
-        f"filter: {_describe_noise(session.config)}\n"
+    recordings = None
+    if args.no_dashboard:
+        result = evaluate(session, progress=_progress(args.quiet), warn=_warn)
+        print(
+            f"legcap demo: the bundled simulated pedalling session ({DEMO_SESSION.name}, "
+            f"{result.samples} ticks at {session.config.rate_hz:g} Hz)\n"
+            f"filter: {_describe_noise(session.config)}\n"
+        )
+        print(result.table(with_paper=True))
+        print(
+            "\nThe paper's numbers come from a real subject on a rehabilitation bicycle; ours from the"
+            "\nsimulator (recordings/README.md). Next: `legcap evaluate SESSION --G g --R r`."
+        )
+        return 0
+    return _replay(
+        args,
+        session,
+        recordings,
+        loop=True,
+        title=f"demo: {DEMO_SESSION.name} (simulated pedalling, looping)",
     )
-    print(result.table(with_paper=True))
-    print(
-        "\nThe paper's numbers come from a real subject on a rehabilitation bicycle; ours from the"
-        "\nsimulator (recordings/README.md). Next: `legcap evaluate SESSION --G g --R r`."
-    )
-    return 0
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
+    from app.formats.session import read_session
+
+    session = read_session(Path(args.session), _base_config(args))
+    return _replay(args, session, None, loop=args.loop, title=f"replay of {session.path}")
+
+
+def _replay(args: argparse.Namespace, session, recordings, *, loop: bool, title: str) -> int:  # type: ignore[no-untyped-def]
     import asyncio
 
     from app.evaluation import read_recordings
-    from app.formats.session import read_session
     from app.pipeline import Pipeline
     from app.recorder import SessionRecorder
     from app.sources.replay import ReplaySource
@@ -148,27 +163,73 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
     if args.duration is not None and args.duration <= 0:
         raise UserError(f"--duration: expected seconds > 0, got {args.duration:g}")
-    session = read_session(Path(args.session), _base_config(args))
     say = _progress(args.quiet)
-    recordings = read_recordings(session, say, _warn)
-    source = ReplaySource(recordings, session.config, speed=args.speed, loop=args.loop)
+    recordings = recordings or read_recordings(session, say, _warn)
+    source = ReplaySource(recordings, session.config, speed=args.speed, loop=loop)
     recorder = None
     if args.record:
         recorder = SessionRecorder(
             Path(args.record), session.config, source=f"legcap replay {session.path}"
         ).open()
     pipeline = Pipeline(source, session.config, recorder=recorder)
-    status = TerminalStatus(quiet=args.quiet)
+    status = TerminalStatus(quiet=args.quiet or not args.no_dashboard)
     pipeline.add_sink(status)
     say(
         f"replaying {session.path} ({source.duration_s:.1f} s) at {args.speed:g}×"
-        + (", looping" if args.loop else "")
+        + (", looping" if loop else "")
         + (f", recording to {args.record}" if args.record else "")
         + " — Ctrl-C stops"
     )
-    asyncio.run(_run_until_signal(pipeline, args.duration))
+    if args.no_dashboard:
+        asyncio.run(_run_until_signal(pipeline, args.duration))
+    else:
+        from app.dashboard.view import DashboardContext
+
+        context = DashboardContext(
+            title=title, replay=source, recordings=recordings, reference=session.read_reference()
+        )
+        asyncio.run(_run_with_dashboard(pipeline, context, args, keep_open=not loop))
     print(status.summary(pipeline))
     return 0
+
+
+async def _run_with_dashboard(
+    pipeline, context, args: argparse.Namespace, *, keep_open: bool
+) -> None:  # type: ignore[no-untyped-def]
+    """Serve the dashboard while the pipeline runs; with `keep_open` (a replay that ends) it
+    stays up until Ctrl-C or --duration."""
+    import asyncio
+    import signal
+    import time
+
+    from app.dashboard.server import serve_dashboard
+
+    loop = asyncio.get_running_loop()
+    served = serve_dashboard(
+        pipeline, context, loop, host=args.host, port=args.port, token=args.token
+    )
+    print(f"legcap dashboard: {served.url('operator')}", flush=True)
+    print(f"legcap dashboard, view only: {served.url('viewer')}", flush=True)
+    t0 = time.monotonic()
+    stopped = asyncio.Event()
+    try:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, lambda: (stopped.set(), pipeline.stop()))
+        await pipeline.run(args.duration)
+        if keep_open and not stopped.is_set():
+            left = (
+                None if args.duration is None else max(0.0, args.duration - (time.monotonic() - t0))
+            )
+            if left != 0.0:
+                print(
+                    "legcap: the replay ended; the dashboard stays open (Ctrl-C quits)", flush=True
+                )
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(stopped.wait(), left)
+    finally:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.remove_signal_handler(sig)
+        await asyncio.to_thread(served.close)
 
 
 async def _run_until_signal(pipeline, duration: float | None) -> None:  # type: ignore[no-untyped-def]
@@ -362,9 +423,16 @@ def cmd_live(args: argparse.Namespace) -> int:
                 Path(args.record), cfg, source="legcap live", time_base=time_base
             ).open()
         pipeline = Pipeline(source, cfg, recorder=recorder)
-        status = TerminalStatus(quiet=args.quiet)
+        status = TerminalStatus(quiet=args.quiet or not args.no_dashboard)
         pipeline.add_sink(status)
-        asyncio.run(_run_until_signal(pipeline, args.duration))
+        if args.no_dashboard:
+            asyncio.run(_run_until_signal(pipeline, args.duration))
+        else:
+            from app.dashboard.view import DashboardContext
+
+            title = "live: five DOTs" + (f" (emulated, {args.emulate})" if args.emulate else "")
+            context = DashboardContext(title=title, health=lambda: list(source.health))
+            asyncio.run(_run_with_dashboard(pipeline, context, args, keep_open=False))
     print(status.summary(pipeline))
     for h in source.health:
         battery = "?" if h.battery_percent is None else h.battery_percent
@@ -389,7 +457,27 @@ def build_parser() -> argparse.ArgumentParser:
     )
     common.add_argument("--quiet", action="store_true", help="no progress messages")
 
-    d = sub.add_parser("demo", parents=[common], help="evaluate the bundled demo recording")
+    web = _Parser(add_help=False)
+    web.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="dashboard address (default loopback; any other needs a token)",
+    )
+    web.add_argument("--port", type=int, default=8080, help="dashboard port (default 8080)")
+    web.add_argument(
+        "--token", help="operator access token (default: generated when --host is not loopback)"
+    )
+    web.add_argument(
+        "--no-dashboard", action="store_true", help="terminal output only, no dashboard"
+    )
+    web.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+
+    d = sub.add_parser(
+        "demo", parents=[common, web],
+        help="replay the bundled recording in the dashboard (--no-dashboard: print its Table 1)",
+    )  # fmt: skip
+    d.add_argument("--speed", type=float, default=1.0, help="playback speed, 0.25–8 (default 1)")
+    d.add_argument("--record", metavar="DIR", help="record the stream into a new session folder")
     d.set_defaults(func=cmd_demo)
 
     s = sub.add_parser("simulate", parents=[common], help="write a simulated pedalling session")
@@ -408,12 +496,12 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--json", action="store_true", help="print one JSON object")
     e.set_defaults(func=cmd_evaluate)
 
-    r = sub.add_parser("replay", parents=[common], help="play a session through the live pipeline")
+    r = sub.add_parser(
+        "replay", parents=[common, web], help="play a session through the live pipeline"
+    )
     r.add_argument("session", metavar="SESSION", help="session folder")
     r.add_argument("--speed", type=float, default=1.0, help="playback speed, 0.25–8 (default 1)")
     r.add_argument("--loop", action="store_true", help="start again at the end")
-    r.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
-    r.add_argument("--no-dashboard", action="store_true", help="terminal status only")
     r.add_argument("--record", metavar="DIR", help="record the stream into a new session folder")
     r.set_defaults(func=cmd_replay)
 
@@ -423,7 +511,7 @@ def build_parser() -> argparse.ArgumentParser:
     sc.set_defaults(func=cmd_scan)
 
     lv = sub.add_parser(
-        "live", parents=[common], help="stream the configured DOTs through the pipeline"
+        "live", parents=[common, web], help="stream the configured DOTs through the pipeline"
     )
     lv.add_argument(
         "--emulate", nargs="?", const="inprocess", choices=["inprocess", "bluez"],
@@ -431,8 +519,6 @@ def build_parser() -> argparse.ArgumentParser:
         "BlueZ on a private D-Bus, through real bleak",
     )  # fmt: skip
     lv.add_argument("--sync", action="store_true", help="run the DOT sync procedure first (~15 s)")
-    lv.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
-    lv.add_argument("--no-dashboard", action="store_true", help="terminal status only")
     lv.add_argument("--record", metavar="DIR", help="record into a new session folder")
     lv.set_defaults(func=cmd_live)
 

@@ -9,7 +9,19 @@ from __future__ import annotations
 import asyncio
 import heapq
 import time
-from typing import Protocol
+from collections.abc import Awaitable
+from typing import Any, Protocol
+
+
+async def first_of(*aws: Awaitable[Any]) -> None:
+    """Wait until the first of several awaitables finishes; cancel (and await) the rest."""
+    tasks = [asyncio.ensure_future(a) for a in aws]
+    try:
+        await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        for t in tasks:
+            t.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
 
 
 class Clock(Protocol):

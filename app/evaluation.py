@@ -183,7 +183,7 @@ class Evaluation:
         return "\n".join(lines)
 
 
-def _reference_ticks(
+def reference_ticks(
     reference: Reference, aligned: AlignedStreams, origin: int
 ) -> NDArray[np.int64]:
     """Tick index of each reference row (−1 where it matches no tick)."""
@@ -212,7 +212,7 @@ def evaluate(
         )
     recordings = recordings or read_recordings(session, progress, warn)
     run = process_session(recordings, config, progress)
-    ticks = _reference_ticks(reference, run.aligned, common_clock_origin(recordings))
+    ticks = reference_ticks(reference, run.aligned, common_clock_origin(recordings))
     has_ref = ticks >= 0
     k = ticks[has_ref]
     frames: dict[str, int] = {}

@@ -11,6 +11,7 @@ Parameter changes (noise, body model) may come from other threads; they apply at
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import copy
 import gc
 import threading
@@ -25,6 +26,7 @@ from app import quaternion as quat
 from app.alignment import DEFAULT_LATENESS_S, Frame, Sample, SensorCounters, StreamAligner
 from app.clock import Clock, MonotonicClock
 from app.config import JOINTS, SEGMENTS, BodyModel, Config, Noise
+from app.errors import UserError
 from app.evaluation import filter_settings
 from app.kinematics import FRAME_ANGLES, frame_kinematics
 from app.qkf import FilterBank, FilterResult, warm_up
@@ -49,6 +51,7 @@ class Source(Protocol):
 class PipelineFrame:
     """What sinks receive for one tick (arrays in SEGMENTS / JOINTS order, SI units).
 
+    time_s: stream time since the pipeline's first tick; time_us: the tick's session-clock time;
     valid `(5,)`; q_raw, q_filtered `(5, 4)` segment orientations (NaN where missing);
     positions_raw, positions_filtered `(6, 3)` in frame C (m); angles: joint angles (rad) from the
     filtered orientations; filter: the bank's output for this tick; health: per-sensor counters.
@@ -56,6 +59,7 @@ class PipelineFrame:
 
     tick: int
     time_s: float
+    time_us: float
     valid: NDArray[np.bool_]
     q_raw: Array
     q_filtered: Array
@@ -73,7 +77,7 @@ Consumer = Callable[[PipelineFrame], Awaitable[None] | None]
 class BoundedHandover:
     """A sink's inbox of at most `maxsize` frames; when full the oldest is dropped (counted)."""
 
-    def __init__(self, consumer: Consumer, maxsize: int = 4) -> None:
+    def __init__(self, consumer: Consumer, maxsize: int = 32) -> None:
         self.consumer = consumer
         self.queue: asyncio.Queue[PipelineFrame | None] = asyncio.Queue(maxsize)
         self.dropped = 0
@@ -119,8 +123,12 @@ class Pipeline:
         self._lock = threading.Lock()
         self._pending: dict[str, Any] = {}
         self._stop = asyncio.Event()
-        warm_up()  # no compile pause at the first frame
         self._reset()
+        # Load the compiled kernels now: loading one at the first frame holds the loop ~10 ms.
+        warm_up()
+        frame_kinematics(
+            np.tile([1.0, 0.0, 0.0, 0.0], (2, len(SEGMENTS), 1)), self._mounting, config.body
+        )
 
     def _reset(self) -> None:
         cfg = self.config
@@ -132,7 +140,9 @@ class Pipeline:
         self._mounting = cfg.mountings()
 
     # -- controls (thread-safe) ----------------------------------------------------------------
-    def add_sink(self, consumer: Consumer, maxsize: int = 4) -> BoundedHandover:
+    def add_sink(self, consumer: Consumer, maxsize: int = 32) -> BoundedHandover:
+        """`maxsize` should hold a burst: when a sample is missing, the aligner releases the
+        held ticks together after its lateness (0.1 s = 6 frames at 60 Hz)."""
         handover = BoundedHandover(consumer, maxsize)
         self.handovers.append(handover)
         return handover
@@ -151,6 +161,17 @@ class Pipeline:
     def stop(self) -> None:
         self._stop.set()
 
+    def start_recording(self, recorder: SessionRecorder) -> None:
+        """Record from the next sample on (call on the pipeline's event-loop thread)."""
+        if self.recorder is not None:
+            raise UserError(f"already recording to {self.recorder.path}")
+        self.recorder = recorder
+
+    def stop_recording(self) -> SessionRecorder | None:
+        """Detach the recorder (call on the loop's thread); the caller closes it, off the loop."""
+        recorder, self.recorder = self.recorder, None
+        return recorder
+
     # -- running -------------------------------------------------------------------------------
     async def run(self, duration_s: float | None = None) -> None:
         # Everything loaded so far (numpy, scipy, numba, the recordings) lives for the whole run:
@@ -159,31 +180,45 @@ class Pipeline:
         gc.collect()
         gc.freeze()
         sink_tasks = [asyncio.create_task(h.run()) for h in self.handovers]
-        start: float | None = None  # the duration counts from the first sample (after connecting)
         stream = self.source.samples()
+        consume = asyncio.create_task(self._consume(stream, duration_s))
+        stopped = asyncio.create_task(self._stop.wait())
         try:
-            async for item in stream:
-                if isinstance(item, Discontinuity):
-                    self._emit(self.aligner.flush())
-                    self._reset()
-                    continue
-                self._take(item)
-                if self._stop.is_set():
-                    break
-                if start is None:
-                    start = self.clock.now()
-                if duration_s is not None and self.clock.now() - start >= duration_s:
-                    break
-            for item in await self.source.drain():
+            await asyncio.wait({consume, stopped}, return_when=asyncio.FIRST_COMPLETED)
+            # stop() also ends a quiet stream (a paused replay, sensors all away): the source
+            # hands over what it holds first, then the wait for its next sample is cancelled.
+            rest = await self.source.drain()
+            consume.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await consume
+            for item in rest:
                 self._take(item)
             self._emit(self.aligner.flush())
         finally:
+            stopped.cancel()
             await stream.aclose()  # type: ignore[attr-defined]
             if self.recorder is not None:
                 self.recorder.close()
             for h in self.handovers:
                 h.offer(None)
             await asyncio.gather(*sink_tasks)
+
+    async def _consume(
+        self, stream: AsyncIterator[Sample | Discontinuity], duration_s: float | None
+    ) -> None:
+        start: float | None = None  # the duration counts from the first sample (after connecting)
+        async for item in stream:
+            if isinstance(item, Discontinuity):
+                self._emit(self.aligner.flush())
+                self._reset()
+                continue
+            self._take(item)
+            if self._stop.is_set():
+                return
+            if start is None:
+                start = self.clock.now()
+            if duration_s is not None and self.clock.now() - start >= duration_s:
+                return
 
     def _take(self, sample: Sample) -> None:
         self.samples += 1
@@ -238,6 +273,7 @@ class Pipeline:
             frame = PipelineFrame(
                 tick=f.tick,
                 time_s=f.tick / self.config.rate_hz,
+                time_us=f.time_us,
                 valid=f.valid,
                 q_raw=q_raw,
                 q_filtered=q_f,

@@ -45,6 +45,7 @@ class SessionRecorder:
         hold_s: float = 0.25,
         device_tags: dict[str, str] | None = None,
         time_base: str | None = None,
+        subject: dict[str, str] | None = None,
     ) -> None:
         self.path = Path(path)
         # The recorder names the files itself, whatever the source session called them.
@@ -68,6 +69,7 @@ class SessionRecorder:
         self._job: Future | None = None  # the writer thread's current job
         self._due: list[list[str]] = [[] for _ in SEGMENTS]  # lines waiting for the next job
         self._recording: dict[str, Any] = {}
+        self._subject = {k: v for k, v in (subject or {}).items() if v}  # pseudonymous only
 
     # -- lifecycle -----------------------------------------------------------------------------
     def open(self) -> SessionRecorder:
@@ -91,6 +93,8 @@ class SessionRecorder:
         self._recording = {"state": "in_progress", "started": started, "source": self._source}
         if self._time_base:
             self._recording["time_base"] = self._time_base
+        if self._subject:
+            self._recording["subject"] = self._subject
         self._write_yaml()
         return self
 

@@ -20,7 +20,9 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import gc
 import json
+import multiprocessing
 import os
 import tempfile
 import time
@@ -48,6 +50,79 @@ async def probe(start: asyncio.Event, stop: asyncio.Event, stalls: list[float]) 
         t = time.perf_counter()
         await asyncio.sleep(0.005)
         stalls.append(time.perf_counter() - t - 0.005)
+
+
+def _idle_peer(seconds: float, result: multiprocessing.Queue) -> None:
+    """The peer: the same probe on an idle event loop in its own process, run at the same time.
+    What it sees is the machine's scheduling (other processes, a virtual CPU's steal time), not
+    legcap's work."""
+
+    async def main() -> list[float]:
+        start, stop, stalls = asyncio.Event(), asyncio.Event(), []
+        start.set()
+        task = asyncio.create_task(probe(start, stop, stalls))
+        await asyncio.sleep(seconds)
+        stop.set()
+        await task
+        return stalls
+
+    stalls = sorted(asyncio.run(main()))
+    result.put((stalls[-1], stalls[int(0.99 * (len(stalls) - 1))]))
+
+
+class GcPauses:
+    """The longest garbage-collector pause per generation while streaming, from gc.callbacks (s)."""
+
+    def __init__(self, streaming: asyncio.Event) -> None:
+        self.longest = [0.0, 0.0, 0.0]
+        self._t = 0.0
+        self._streaming = streaming
+
+    def __call__(self, phase: str, info: dict) -> None:
+        if not self._streaming.is_set():
+            return
+        if phase == "start":
+            self._t = time.perf_counter()
+        else:
+            g = info["generation"]
+            self.longest[g] = max(self.longest[g], time.perf_counter() - self._t)
+
+
+def _callback_name(handle: asyncio.events.Handle) -> str:
+    owner = getattr(handle._callback, "__self__", None)
+    if isinstance(owner, asyncio.Task):
+        coro = owner.get_coro()
+        return f"task {getattr(coro, '__qualname__', coro)} ({owner.get_name()})"
+    return getattr(handle._callback, "__qualname__", repr(handle._callback))
+
+
+class CallbackTimer:
+    """The longest single event-loop callback while streaming, in CPU time of the loop's thread
+    (s), with its name: how long the loop was held by one piece of work. Wall-clock overshoot
+    (the probe) also contains the time the OS did not run this process at all — on a virtual
+    machine often tens of ms — which the idle peer measures."""
+
+    def __init__(self, streaming: asyncio.Event) -> None:
+        self.longest, self.name, self._streaming = 0.0, "", streaming
+        self.top: list[tuple[float, str]] = []  # the five longest (CPU s, name)
+        self._original = asyncio.events.Handle._run
+
+    def __enter__(self) -> CallbackTimer:
+        original, timer = self._original, self
+
+        def timed_run(handle: asyncio.events.Handle) -> None:
+            t = time.thread_time()
+            original(handle)
+            d = time.thread_time() - t
+            if d > 0.002 and timer._streaming.is_set():
+                timer.top = sorted([*timer.top, (d, _callback_name(handle))], reverse=True)[:5]
+                timer.longest, timer.name = timer.top[0]
+
+        asyncio.events.Handle._run = timed_run  # type: ignore[method-assign]
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        asyncio.events.Handle._run = self._original  # type: ignore[method-assign]
 
 
 async def _release_bleak_manager() -> None:
@@ -92,7 +167,15 @@ async def run(
         rss_settled = rss_mb()
 
     mem_task = asyncio.create_task(watch_memory())
-    await pipeline.run(duration_s=minutes * 60)
+    spawn = multiprocessing.get_context("spawn")
+    peer_result: multiprocessing.Queue = spawn.Queue()
+    peer = spawn.Process(target=_idle_peer, args=(minutes * 60, peer_result), daemon=True)
+    peer.start()
+    gc_pauses = GcPauses(streaming)
+    gc.callbacks.append(gc_pauses)
+    with CallbackTimer(streaming) as callbacks:
+        await pipeline.run(duration_s=minutes * 60)
+    gc.callbacks.remove(gc_pauses)
     cpu, wall = time.process_time() - cpu0, time.monotonic() - wall0
     stop.set()
     await probe_task
@@ -110,6 +193,8 @@ async def run(
     back = read_session(out)
     counters = dict(zip(SEGMENTS, pipeline.aligner.counters, strict=True))
     stalls.sort()
+    peer_max, peer_p99 = await asyncio.to_thread(peer_result.get, True, 60.0)
+    peer.join(5.0)
     return {
         "minutes": minutes,
         "emulation": "in-process" if bus is None else "emulated BlueZ + bleak",
@@ -123,6 +208,12 @@ async def run(
         "cpu_percent_of_one_core": 100 * cpu / wall,
         "loop_stall_max_ms": 1e3 * stalls[-1],
         "loop_stall_p99_ms": 1e3 * stalls[int(0.99 * (len(stalls) - 1))],
+        "longest_callback_ms": 1e3 * callbacks.longest,
+        "longest_callback": callbacks.name,
+        "longest_callbacks": [(1e3 * t, n) for t, n in callbacks.top],
+        "idle_peer_stall_max_ms": 1e3 * peer_max,
+        "idle_peer_stall_p99_ms": 1e3 * peer_p99,
+        "gc_pause_max_ms": [1e3 * t for t in gc_pauses.longest],
     }
 
 
@@ -161,6 +252,17 @@ def main() -> int:
     print(
         f"  event-loop stall: max {r['loop_stall_max_ms']:.2f} ms, p99 {r['loop_stall_p99_ms']:.2f} ms (target max < 5 ms)"
     )
+    print(
+        f"  peer, an idle event loop in its own process at the same time: max {r['idle_peer_stall_max_ms']:.2f} ms, "
+        f"p99 {r['idle_peer_stall_p99_ms']:.2f} ms; ratio of maxima {r['loop_stall_max_ms'] / r['idle_peer_stall_max_ms']:.2f}"
+    )
+    print(
+        f"  longest single event-loop callback: {r['longest_callback_ms']:.2f} ms of CPU (target < 5 ms): {r['longest_callback']}"
+    )
+    others = "; ".join(f"{t:.1f} ms {n}" for t, n in r["longest_callbacks"][1:])
+    print(f"  the next longest: {others or 'none over 2 ms'}")
+    gcs = ", ".join(f"gen{g} {t:.2f} ms" for g, t in enumerate(r["gc_pause_max_ms"]))
+    print(f"  longest garbage-collector pause: {gcs}")
     return 0
 
 

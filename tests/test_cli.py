@@ -25,8 +25,8 @@ def session(tmp_path_factory) -> Path:
     return path
 
 
-def test_demo_prints_the_papers_table_for_the_bundled_recording():
-    out = legcap("demo")
+def test_demo_without_the_dashboard_prints_the_papers_table_for_the_bundled_recording():
+    out = legcap("demo", "--no-dashboard")
     assert out.returncode == 0, out.stderr
     assert "Right knee" in out.stdout and "paper: before → after" in out.stdout
     assert "3.4887 → 1.9565" in out.stdout  # the paper's right knee X beside ours
@@ -137,3 +137,32 @@ def test_a_sensor_file_that_is_not_a_dot_export_is_one_clear_error(session, tmp_
     out = legcap("evaluate", str(copy))
     assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1
     assert "pelvis.csv: not a DOT export" in out.stderr
+
+
+def test_demo_serves_the_dashboard_on_loopback_and_prints_both_links():
+    out = legcap("demo", "--port", "0", "--duration", "2", "--quiet")
+    assert out.returncode == 0, out.stderr
+    operator, viewer = (ln for ln in out.stdout.splitlines() if ln.startswith("legcap dashboard"))
+    assert operator.startswith("legcap dashboard: http://127.0.0.1:") and "token" not in operator
+    assert "view only" in viewer and "?token=" in viewer
+
+
+def test_a_non_loopback_dashboard_prints_a_token_link(session):
+    out = legcap(
+        "replay", str(session), "--host", "0.0.0.0", "--port", "0", "--duration", "1", "--quiet"
+    )
+    assert out.returncode == 0, out.stderr
+    assert "legcap dashboard: http://0.0.0.0:" in out.stdout and "?token=" in out.stdout
+
+
+def test_a_busy_port_or_a_short_token_is_one_clear_line(session):
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        out = legcap("replay", str(session), "--port", str(port), "--duration", "1")
+    assert out.returncode == 2 and "already in use" in out.stderr and "Traceback" not in out.stderr
+    out = legcap("replay", str(session), "--token", "short", "--duration", "1")
+    assert out.returncode == 2 and "--token" in out.stderr

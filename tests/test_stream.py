@@ -225,6 +225,30 @@ def test_a_slow_sink_never_stalls_the_pipeline(session):
     assert time.monotonic() - t < 0.05 * 20  # it did not wait 600 × 50 ms
 
 
+def test_stop_ends_a_paused_replay_and_finalises_its_recording(session, tmp_path):
+    """Regression: stop() used to be seen only with the next sample, so Ctrl-C hung a paused
+    replay (and the dashboard's shutdown waited for ever)."""
+    sess = read_session(session)
+    clock = VirtualClock()
+    src = ReplaySource(read_recordings(sess), sess.config, clock=clock)
+    recorder = SessionRecorder(tmp_path / "rec", sess.config, source="test").open()
+    pipe = Pipeline(src, sess.config, recorder=recorder, clock=clock)
+
+    async def run() -> None:
+        task = asyncio.create_task(pipe.run())
+        while pipe.frames < 30:
+            await asyncio.sleep(0)
+        src.pause()
+        await clock.sleep(5.0)  # five (virtual) seconds paused: nothing flows
+        pipe.stop()
+        await asyncio.wait_for(task, 10.0)  # a hang guard, not a timing claim
+
+    asyncio.run(run())
+    back = read_session(tmp_path / "rec")
+    assert back.recording["state"] == "complete"
+    assert sum(back.read_sensor(s).rows for s in SEGMENTS) == pipe.samples
+
+
 def test_parameter_changes_apply_at_the_next_frame_and_are_recorded(session, tmp_path):
     sess = read_session(session)
     recs = read_recordings(sess)

@@ -28,7 +28,7 @@ import numpy as np
 
 from app.alignment import ClockUnwrapper, Sample
 from app.ble import protocol as dot
-from app.clock import Clock, MonotonicClock
+from app.clock import Clock, MonotonicClock, first_of
 from app.config import SEGMENTS, Config
 from app.errors import UserError
 
@@ -149,7 +149,7 @@ class DotLink:
                 self.health.connects += 1
                 backoff = RECONNECT_BACKOFF_S[0]
                 log.info("%s: streaming from %s", self.segment, self.health.address)
-                await _first(stop.wait(), self._disconnected.wait())
+                await first_of(stop.wait(), self._disconnected.wait())
             except Exception as exc:  # a sensor that fails never takes the others down
                 log.warning(
                     "%s (%s): %s: %s", self.segment, self.health.address, type(exc).__name__, exc
@@ -161,7 +161,7 @@ class DotLink:
                     await self._close(client, stopping=stop.is_set())
             if not stop.is_set():
                 log.info("%s: reconnecting in %.1f s", self.segment, backoff)
-                await _first(stop.wait(), self.clock.sleep(backoff))
+                await first_of(stop.wait(), self.clock.sleep(backoff))
                 backoff = min(2 * backoff, RECONNECT_BACKOFF_S[1])
 
     async def heading_reset(self) -> None:
@@ -272,17 +272,6 @@ class DotLink:
         self.emit(
             Sample(self.index, t, np.asarray(m.quat, float), np.asarray(m.gyr_rad_s, float), now)
         )
-
-
-async def _first(*aws: Any) -> None:
-    """Wait until the first of several awaitables finishes; cancel the rest."""
-    tasks = [asyncio.ensure_future(a) for a in aws]
-    try:
-        await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
-    finally:
-        for t in tasks:
-            t.cancel()
-        await asyncio.gather(*tasks, return_exceptions=True)
 
 
 class DotSource:

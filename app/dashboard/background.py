@@ -1,0 +1,99 @@
+"""A replay + dashboard running on its own thread and event loop, for the tests, the benchmarks
+and the screenshot script (the CLI runs the same parts on the main thread)."""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+from pathlib import Path
+from typing import Any
+
+from app.config import load_config
+from app.dashboard.server import ServedDashboard, serve_dashboard
+from app.dashboard.view import DashboardContext
+from app.evaluation import read_recordings
+from app.formats.session import read_session
+from app.pipeline import Pipeline
+from app.recorder import SessionRecorder
+from app.sources.replay import ReplaySource
+
+
+class BackgroundReplay:
+    """`with BackgroundReplay(session_dir) as bg:` — `bg.served.url()`, `bg.pipeline`, …"""
+
+    def __init__(
+        self,
+        session_dir: Path,
+        *,
+        loop: bool = True,
+        record: Path | None = None,
+        host: str = "127.0.0.1",
+        token: str | None = None,
+        duration_s: float | None = None,
+        extra_sinks: list[Any] | None = None,
+    ) -> None:
+        self.session = read_session(session_dir, load_config())
+        self.recordings = read_recordings(self.session)
+        self.options = dict(loop=loop, record=record, host=host, token=token)
+        self.duration_s = duration_s
+        self.extra_sinks = extra_sinks or []
+        self.served: ServedDashboard | None = None
+        self.pipeline: Pipeline | None = None
+        self.source: ReplaySource | None = None
+        self.loop: asyncio.AbstractEventLoop | None = None
+        self.finished = threading.Event()
+        self._ready = threading.Event()
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._main, name="legcap-background-replay")
+
+    def __enter__(self) -> BackgroundReplay:
+        self._thread.start()
+        self._ready.wait(60)
+        if self._error is not None:
+            raise self._error
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def stop(self) -> None:
+        if self.loop is not None and self.pipeline is not None and not self.finished.is_set():
+            self.loop.call_soon_threadsafe(self.pipeline.stop)
+        self._thread.join(30)
+
+    def call(self, fn: Any) -> None:
+        """Run `fn()` on the pipeline's loop (the replay controls live there)."""
+        assert self.loop is not None
+        self.loop.call_soon_threadsafe(fn)
+
+    def _main(self) -> None:
+        try:
+            asyncio.run(self._run())
+        except BaseException as exc:
+            self._error = exc
+            self._ready.set()
+
+    async def _run(self) -> None:
+        cfg = self.session.config
+        self.loop = asyncio.get_running_loop()
+        self.source = ReplaySource(self.recordings, cfg, loop=bool(self.options["loop"]))
+        recorder = None
+        if self.options["record"] is not None:
+            recorder = SessionRecorder(self.options["record"], cfg, source="background").open()
+        self.pipeline = Pipeline(self.source, cfg, recorder=recorder)
+        for sink in self.extra_sinks:
+            self.pipeline.add_sink(sink, maxsize=100_000)
+        context = DashboardContext(
+            f"replay of {self.session.path.name}", replay=self.source,
+            recordings=self.recordings, reference=self.session.read_reference(),
+        )  # fmt: skip
+        self.served = serve_dashboard(
+            self.pipeline, context, self.loop, host=str(self.options["host"]), port=0,
+            token=self.options["token"],  # type: ignore[arg-type]
+        )  # fmt: skip
+        self._ready.set()
+        try:
+            await self.pipeline.run(self.duration_s)
+        finally:
+            self.finished.set()
+            await asyncio.to_thread(self.served.close)

@@ -1,0 +1,444 @@
+"""One browser's panels: parameters, session, statistics and traces (viser GUI, per client).
+
+Lengths are shown in cm, angles in degrees, G and R as log10 of the per-tick variance; the
+labels say so. A viewer gets the same panels with every control disabled (and the access proxy
+drops anything a viewer's browser sends besides its camera).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from app.config import SEGMENTS, SIDES
+from app.dashboard import controls
+from app.dashboard.access import VIEWER
+from app.errors import UserError
+from app.formats.session import REFERENCE_JOINTS
+
+if TYPE_CHECKING:
+    from app.dashboard.view import ClientPanel, Dashboard
+
+COMPONENTS = "wxyz"
+AXES = "xyz"
+SCORED_LABELS = {"knee_right": "Right knee", "ankle_right": "Right ankle",
+                 "knee_left": "Left knee", "ankle_left": "Left ankle"}  # fmt: skip
+
+
+def _fmt(v: float, digits: int = 2) -> str:
+    return "–" if not math.isfinite(v) else f"{v:.{digits}f}"
+
+
+def build_panel(d: Dashboard, p: ClientPanel) -> None:
+    gui, h = p.client.gui, p.handles
+    viewer = p.role == VIEWER
+    gui.configure_theme(control_width="large", show_share_button=False, dark_mode=False)
+    h["banner"] = gui.add_markdown(
+        f"**legcap** — {d.ctx.title}"
+        + ("  \n*View only: this link cannot change anything.*" if viewer else "")
+    )
+    tabs = gui.add_tab_group()
+    with tabs.add_tab("Parameters"):
+        _parameters(d, p, viewer)
+    with tabs.add_tab("Session"):
+        _session(d, p, viewer)
+    with tabs.add_tab("Statistics"):
+        h["stats"] = gui.add_markdown("waiting for data …")
+        h["cdf"] = gui.add_uplot(
+            data=(np.zeros(2), np.zeros(2), np.zeros(2)),
+            series=(
+                {"label": "error (cm)"},
+                {"label": "before filtering", "stroke": "#999"},
+                {"label": "after filtering", "stroke": "#1f5fc8"},
+            ),
+            title="CDF of the 3-D joint error (whole session; x: cm)",
+            scales={"x": {"time": False}},
+            aspect=1.6,
+            visible=d.ctx.reference is not None,
+        )
+    with tabs.add_tab("Traces"):
+        _traces(d, p)
+    h["now"] = gui.add_markdown("")
+    refresh_text(d, p)
+
+
+def _parameters(d: Dashboard, p: ClientPanel, viewer: bool) -> None:
+    gui, h = p.client.gui, p.handles
+    b = d.body
+    for kind, limits, name in (
+        ("thigh", controls.THIGH, "Thigh L_p"),
+        ("shank", controls.SHANK, "Shank L_d"),
+    ):
+        for side in SIDES:
+            lengths = getattr(b, f"{kind}_length_m")
+            s = gui.add_slider(
+                f"{name} {side} (cm)", 100 * limits.low, 100 * limits.high, 0.5,
+                round(100 * lengths[side], 1), disabled=viewer,
+                hint=f"{'hip to knee' if kind == 'thigh' else 'knee to ankle'}, {side} leg, cm",
+            )  # fmt: skip
+            s.on_update(
+                lambda e, k=kind, sd=side: _from_browser(e, lambda v: d.set_length(k, sd, v))
+            )
+            h[f"{kind}_{side}"] = s
+    lock = gui.add_checkbox("Same lengths for both legs", d.same_both_legs, disabled=viewer)
+
+    def set_lock(e: Any) -> None:
+        if e.client is not None and isinstance(e.target.value, bool):
+            d.same_both_legs = e.target.value
+
+    lock.on_update(set_lock)
+    h["lock"] = lock
+    height = gui.add_number(
+        "Body height (m)", 1.75, min=controls.HEIGHT.low, max=controls.HEIGHT.high, step=0.01,
+        disabled=viewer, hint="fills thigh/shank lengths and hip spacing from Winter (2009), Fig. 4.1",
+    )  # fmt: skip
+    fill = gui.add_button("Fill lengths from height", disabled=viewer)
+    fill.on_click(lambda e: _from_browser(e, lambda _v: d.set_height(height.value)))
+    h["height"] = height
+    g = gui.add_slider(
+        "log10 G (process noise)", math.log10(controls.G_LIMITS.low), math.log10(controls.G_LIMITS.high),
+        0.05, round(math.log10(d.g), 2), disabled=viewer, hint="per-tick variance of each quaternion component",
+    )  # fmt: skip
+    r = gui.add_slider(
+        "log10 R (measurement noise)", math.log10(controls.R_LIMITS.low), math.log10(controls.R_LIMITS.high),
+        0.05, round(math.log10(d.r), 2), disabled=viewer, hint="per-tick variance of each quaternion component",
+    )  # fmt: skip
+    g.on_update(lambda e: _from_browser(e, lambda v: d.set_noise("G", v)))
+    r.on_update(lambda e: _from_browser(e, lambda v: d.set_noise("R", v)))
+    h["G"], h["R"] = g, r
+    h["gain"] = gui.add_markdown(_gain_text(d))
+    path = gui.add_text("Save to", "legcap-config.yaml", disabled=viewer)
+    save = gui.add_button("Save current values", disabled=viewer)
+
+    def do_save(e: Any) -> None:
+        if e.client is None:
+            return
+        try:
+            written = d.save_config(path.value)
+            e.client.add_notification("Saved", f"wrote {written}", auto_close_seconds=4.0)
+        except UserError as exc:
+            e.client.add_notification("Not saved", str(exc), color="red", auto_close_seconds=6.0)
+
+    save.on_click(do_save)
+
+
+def _session(d: Dashboard, p: ClientPanel, viewer: bool) -> None:
+    gui, h = p.client.gui, p.handles
+    h["source"] = gui.add_markdown("")
+    r = d.ctx.replay
+    if r is not None:
+        play = gui.add_button("Play / pause", disabled=viewer)
+        play.on_click(lambda e: e.client is not None and d.replay_toggle())
+        speed = gui.add_slider("Speed (×)", 0.25, 8.0, 0.25, r.speed, disabled=viewer)
+        speed.on_update(lambda e: _from_browser(e, d.replay_speed))
+        seek = gui.add_slider("Seek (s)", 0.0, round(r.duration_s, 1), 0.5, 0.0, disabled=viewer)
+        seek.on_update(lambda e: _from_browser(e, d.replay_seek))
+        loop = gui.add_checkbox("Loop", r.loop, disabled=viewer)
+
+        def set_loop(e: Any) -> None:
+            if e.client is not None and isinstance(e.target.value, bool):
+                r.loop = e.target.value
+
+        loop.on_update(set_loop)
+        h["speed"], h["seek"] = speed, seek
+    with gui.add_folder("Recording"):
+        name = gui.add_text("Session name", "", disabled=viewer)
+        subject = gui.add_text("Subject ID (pseudonym)", "", disabled=viewer)
+        side = gui.add_dropdown("Affected side", ("none", "left", "right", "both"), disabled=viewer)
+        notes = gui.add_text("Notes", "", disabled=viewer)
+        start = gui.add_button("Start recording", disabled=viewer)
+        stop = gui.add_button("Stop recording", disabled=viewer)
+        marker_text = gui.add_text("Marker", "", disabled=viewer)
+        marker = gui.add_button("Add marker", disabled=viewer)
+
+        def notify(e: Any, title: str, fn: Any) -> None:
+            if e.client is None:
+                return
+            try:
+                e.client.add_notification(title, str(fn()), auto_close_seconds=4.0)
+            except UserError as exc:
+                e.client.add_notification(title, str(exc), color="red", auto_close_seconds=6.0)
+
+        details = lambda: {"id": subject.value, "affected_side": side.value, "notes": notes.value}  # noqa: E731
+        start.on_click(
+            lambda e: notify(e, "Recording", lambda: d.start_recording(name.value, details()))
+        )
+        stop.on_click(lambda e: notify(e, "Recording stopped", d.stop_recording))
+        marker.on_click(
+            lambda e: notify(
+                e,
+                "Marker",
+                lambda: d.add_marker(marker_text.value) or marker_text.value or "marker",
+            )
+        )
+    h["health"] = gui.add_markdown("")
+
+
+def _traces(d: Dashboard, p: ClientPanel) -> None:
+    gui, h = p.client.gui, p.handles
+    sensor = gui.add_dropdown("Sensor", SEGMENTS, initial_value=p.sensor)
+    joint = gui.add_dropdown("Joint", d.joint_names(), initial_value=p.joint)
+    window = gui.add_slider("Window (s)", 2.0, 60.0, 1.0, p.window_s)
+
+    def on_sensor(e: Any) -> None:
+        if e.target.value in SEGMENTS:
+            p.sensor = e.target.value
+
+    def on_joint(e: Any) -> None:
+        if e.target.value in d.joint_names():
+            p.joint = e.target.value
+
+    def on_window(e: Any) -> None:
+        v, _ = controls.WINDOW.clamp(e.target.value)
+        if v is not None:
+            p.window_s = v
+
+    sensor.on_update(on_sensor)
+    joint.on_update(on_joint)
+    window.on_update(on_window)
+    empty = (np.zeros(2),) * 9
+    quat_series = [{"label": "t (s)"}]
+    for i, c in enumerate(COMPONENTS):
+        quat_series.append({"label": f"{c} raw", "stroke": SENSOR_FAINT[i], "width": 1})
+        quat_series.append({"label": f"{c} filtered", "stroke": SENSOR_STRONG[i], "width": 2})
+    h["quat"] = gui.add_uplot(
+        data=empty, series=tuple(quat_series), title="Segment quaternion, raw vs filtered",
+        scales={"x": {"time": False}}, aspect=1.8,
+    )  # fmt: skip
+    pos_series = [{"label": "t (s)"}]
+    for i, a in enumerate(AXES):
+        pos_series.append({"label": f"{a} raw (cm)", "stroke": SENSOR_FAINT[i], "width": 1})
+        pos_series.append({"label": f"{a} filtered (cm)", "stroke": SENSOR_STRONG[i], "width": 2})
+    for i, a in enumerate(AXES):
+        pos_series.append(
+            {"label": f"{a} reference (cm)", "stroke": REF_COLOURS[i], "dash": [4, 4]}
+        )
+    h["pos"] = gui.add_uplot(
+        data=(np.zeros(2),) * 10, series=tuple(pos_series),
+        title="Joint position in frame C (cm)", scales={"x": {"time": False}}, aspect=1.8,
+    )  # fmt: skip
+    ang_series = [{"label": "t (s)"}] + [
+        {"label": f"{n} (°)", "stroke": c, "width": 2}
+        for n, c in zip(
+            ("knee flexion L", "knee flexion R", "hip flexion L", "hip flexion R"),
+            ("#1f77b4", "#d62728", "#17becf", "#ff7f0e"),
+            strict=True,
+        )
+    ]
+    h["angles"] = gui.add_uplot(
+        data=(np.zeros(2),) * 5, series=tuple(ang_series),
+        title="Knee and hip flexion (°, filtered)", scales={"x": {"time": False}}, aspect=1.8,
+    )  # fmt: skip
+
+
+SENSOR_FAINT = ("#bbbbbb", "#f4a6a6", "#a6d8a6", "#c7b3e0")
+SENSOR_STRONG = ("#444444", "#d62728", "#2ca02c", "#9467bd")
+REF_COLOURS = ("#116611", "#118811", "#11aa11")
+
+
+def _from_browser(event: Any, apply: Any) -> None:
+    """Only values a browser sent are applied (Python's own assignments echo back too)."""
+    if event.client is None:
+        return
+    value = getattr(event.target, "value", None)
+    apply(value)
+
+
+def _gain_text(d: Dashboard) -> str:
+    k = controls.steady_gain(d.g, d.r)
+    tau = controls.time_constant_s(d.g, d.r, d.rate_hz)
+    return (
+        f"G = {d.g:.3g}, R = {d.r:.3g}, G/R = {d.g / d.r:.3g}: steady gain **k = {k:.3f}**, "
+        f"time constant **{tau:.2f} s** at {d.rate_hz:g} Hz. Only G/R changes the estimate."
+    )
+
+
+def sync_controls(d: Dashboard, p: ClientPanel) -> None:
+    """Show the server's values (after a change from any browser, or a clamp)."""
+    h = p.handles
+    for kind in ("thigh", "shank"):
+        for side in SIDES:
+            h[f"{kind}_{side}"].value = round(100 * getattr(d.body, f"{kind}_length_m")[side], 1)
+    h["G"].value = round(math.log10(d.g), 2)
+    h["R"].value = round(math.log10(d.r), 2)
+    h["gain"].content = _gain_text(d)
+
+
+def refresh_charts(d: Dashboard, p: ClientPanel) -> None:
+    tr = d.traces
+    idx = tr.last(p.window_s, d.rate_hz)
+    if idx.size < 2:
+        return
+    with tr.lock:
+        t = tr.t[idx].copy()
+        j = SEGMENTS.index(p.sensor)
+        qr, qf = tr.q_raw[idx, j], tr.q_f[idx, j]
+        k = d.joint_names().index(p.joint)
+        pr, pf, pref = 100 * tr.p_raw[idx, k], 100 * tr.p_f[idx, k], 100 * tr.p_ref[idx, k]
+        ang = np.degrees(tr.angles[idx])
+    # Hemisphere: show the filtered sign (q and −q are one rotation).
+    flip = np.sum(qr * qf, axis=1) < 0
+    qr = np.where(flip[:, None], -qr, qr)
+    h = p.handles
+    h["quat"].data = (t, *[arr for i in range(4) for arr in (qr[:, i], qf[:, i])])
+    h["pos"].data = (t, *[arr for i in range(3) for arr in (pr[:, i], pf[:, i])], *pref.T)
+    h["angles"].data = (t, *ang.T)
+
+
+def _table1(title: str, rmse: dict[str, dict[str, list[float]]]) -> str:
+    lines = [f"**{title}**", "", "| Joint | Axis | Before (cm) | After (cm) |", "|---|---|---|---|"]
+    for joint in ("knee_right", "ankle_right", "knee_left", "ankle_left"):
+        for i, a in enumerate("XYZ"):
+            label = SCORED_LABELS[joint] if i == 0 else ""
+            b, af = rmse[joint]["before"][i], rmse[joint]["after"][i]
+            lines.append(f"| {label} | {a} | {_fmt(b, 3)} | {_fmt(af, 3)} |")
+    return "\n".join(lines)
+
+
+def statistics_text(d: Dashboard, window_s: float) -> str:
+    s = d.scores
+    if s is not None:
+        k = d.playhead_tick()
+        k = s.n_ticks if k is None else k + 1
+        n = int(window_s * d.rate_hz)
+        whole = s.rmse_cm(0, s.n_ticks)
+        after = np.nanmean([v for j in REFERENCE_JOINTS for v in whole[j]["after"]])
+        so_far, recent = s.rmse_cm(0, k), s.rmse_cm(k - n, k)
+        lines = [
+            f"Joint position RMSE against the reference (cm), G = {d.g:.3g}, R = {d.r:.3g}; "
+            f"mean after filtering **{_fmt(after, 3)} cm**", "",
+            _table1("Whole session (the paper's Table 1)", whole), "",
+            f"**3-D RMSE (cm): so far ({k / d.rate_hz:.0f} s) and the last {window_s:g} s**", "",
+            "| Joint | So far, before | So far, after | Last, before | Last, after |",
+            "|---|---|---|---|---|",
+        ]  # fmt: skip
+        for joint in ("knee_right", "ankle_right", "knee_left", "ankle_left"):
+            vals = [
+                math.sqrt(sum(v * v for v in table[joint][stage]))
+                for table in (so_far, recent)
+                for stage in ("before", "after")
+            ]
+            lines.append(
+                f"| {SCORED_LABELS[joint]} | " + " | ".join(_fmt(v, 3) for v in vals) + " |"
+            )
+        return "\n".join(lines)
+    st = d.pipeline.statistics
+    lines = [
+        "No reference: raw vs filtered, and the filter's innovations (NIS ≈ 4 when G and R fit "
+        "the data).", "",
+        "| Sensor | Updates | Mean NIS | RMS raw–filtered angle (°) |", "|---|---|---|---|",
+    ]  # fmt: skip
+    for j, seg in enumerate(SEGMENTS):
+        lines.append(
+            f"| {seg} | {int(st.updates[j])} | {_fmt(float(st.mean_nis[j]))} | "
+            f"{_fmt(float(np.degrees(st.rms_angle_raw_filtered[j])))} |"
+        )
+    lines += ["", "| Joint | RMS raw–filtered distance (cm) |", "|---|---|"]
+    for j, joint in enumerate(d.joint_names()):
+        lines.append(f"| {joint} | {_fmt(100 * float(st.rms_joint_raw_filtered[j]))} |")
+    return "\n".join(lines)
+
+
+def current_text(d: Dashboard) -> str:
+    f = d.frame
+    if f is None:
+        return "*waiting for the first frame …*"
+    lines = [
+        f"**Now** (t = {f.time_s:.2f} s) — joint positions, filtered, frame C (cm)", "",
+        "| Joint | x | y | z |", "|---|---|---|---|",
+    ]  # fmt: skip
+    for j, joint in enumerate(d.joint_names()):
+        x, y, z = 100 * f.positions_filtered[j]
+        lines.append(f"| {joint} | {_fmt(x, 1)} | {_fmt(y, 1)} | {_fmt(z, 1)} |")
+    a = {k: math.degrees(v) for k, v in f.angles.items()}
+    lines += [
+        "",
+        f"Knee flexion L {_fmt(a['knee_flexion_left'], 1)}° R {_fmt(a['knee_flexion_right'], 1)}°; "
+        f"hip flexion L {_fmt(a['hip_flexion_left'], 1)}° R {_fmt(a['hip_flexion_right'], 1)}°; "
+        f"hip ab(+)/adduction L {_fmt(a['hip_abduction_left'], 1)}° R {_fmt(a['hip_abduction_right'], 1)}° "
+        "(flexion first, then ab/adduction; 0° standing, knee 0° straight).",
+    ]
+    return "\n".join(lines)
+
+
+def source_text(d: Dashboard) -> str:
+    r = d.ctx.replay
+    out = [f"**Source**: {d.ctx.title}"]
+    if r is not None:
+        state = "paused" if r.paused else f"playing at {r.speed:g}×"
+        out.append(
+            f"Playhead {r.position_s:.1f} / {r.duration_s:.1f} s, {state}{', looping' if r.loop else ''}"
+        )
+    out.append(f"Recording to `{d.recorder.path}`" if d.recorder is not None else "Not recording.")
+    if d.messages:
+        out.append("Last refused/clamped values: " + "; ".join(d.messages[-3:]))
+    return "  \n".join(out)
+
+
+def health_text(d: Dashboard) -> str:
+    """Per-sensor health: counters from the pipeline; for live sensors also the link, the rate
+    over the last refresh, the last sample's age, the battery and the clock; alerts on top."""
+    f = d.frame
+    if f is None:
+        return ""
+    live = {h.segment: h for h in d.ctx.health()} if d.ctx.health is not None else {}
+    rates = d.rates
+    head = "| Sensor | Received | Samples/s | Missing | Loss % | Late |"
+    if live:
+        head += " Connected | Last sample (s ago) | Battery % | Clock |"
+    rows = [head, "|" + "---|" * (head.count("|") - 1)]
+    alerts = []
+    now = time.monotonic()
+    for j, (seg, c) in enumerate(zip(SEGMENTS, f.health, strict=True)):
+        expected = c.missing + c.received - c.late - c.duplicates
+        loss = 100 * c.missing / max(1, expected)
+        row = (
+            f"| {seg} | {c.received} | {_fmt(rates[j], 1)} | {c.missing} | {loss:.1f} | {c.late} |"
+        )
+        if loss > d.ctx.loss_alert_percent:
+            alerts.append(f"{seg} losing {loss:.0f} % of samples")
+        h = live.get(seg)
+        if h is not None:
+            age = now - h.last_sample_s if h.last_sample_s is not None else float("nan")
+            battery = "?" if h.battery_percent is None else str(h.battery_percent)
+            row += (
+                f" {'yes' if h.connected else '**no**'} | {_fmt(age, 1)} | {battery} | {h.clock} |"
+            )
+            if not h.connected:
+                alerts.append(f"{seg} disconnected")
+            if h.battery_percent is not None and h.battery_percent < d.ctx.low_battery_percent:
+                alerts.append(f"{seg} battery low ({h.battery_percent} %)")
+        rows.append(row)
+    text = "**Sensors**\n\n" + "\n".join(rows)
+    if alerts:
+        text = "⚠ **" + "; ".join(alerts) + "**\n\n" + text
+    return text
+
+
+def refresh_text(d: Dashboard, p: ClientPanel) -> None:
+    h = p.handles
+    h["stats"].content = statistics_text(d, p.window_s)
+    h["now"].content = current_text(d)
+    h["source"].content = source_text(d)
+    h["health"].content = health_text(d)
+    s = d.scores
+    if s is not None and h["cdf"].visible:
+        prob, cdf = s.error_cdf_cm()
+        h["cdf"].data = _cdf_series(prob, cdf)
+
+
+def _cdf_series(prob: np.ndarray, cdf: dict[str, np.ndarray]) -> tuple[np.ndarray, ...]:
+    """uPlot needs one shared x: the error axis, with both CDFs interpolated onto it."""
+    x = np.unique(np.concatenate([cdf["before"], cdf["after"]]))
+    x = x[np.isfinite(x)]
+    if x.size < 2:
+        return (np.zeros(2),) * 3
+    grid = np.linspace(0.0, float(x.max()), 200)
+    return (
+        grid,
+        np.interp(grid, cdf["before"], prob, left=0.0, right=1.0),
+        np.interp(grid, cdf["after"], prob, left=0.0, right=1.0),
+    )

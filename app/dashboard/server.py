@@ -1,0 +1,105 @@
+"""Serve the dashboard for a running pipeline: viser on loopback behind the access proxy.
+
+    viser (127.0.0.1, a free port)  ←  AccessProxy (--host/--port, tokens)  ←  browsers
+
+viser's share-tunnel handlers are removed, so no message, from the proxy or from anything else on
+this host, can make the server open a public tunnel.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import errno
+import io
+import logging
+from dataclasses import dataclass
+
+import viser
+from viser import _messages as viser_messages
+
+from app.dashboard.access import AccessProxy, Tokens
+from app.dashboard.view import Dashboard, DashboardContext
+from app.errors import UserError
+from app.pipeline import Pipeline
+
+log = logging.getLogger("legcap.dashboard")
+DEFAULT_PORT = 8080
+
+
+@dataclass
+class ServedDashboard:
+    """A running dashboard: its URLs and parts (stop with `close`)."""
+
+    viser: viser.ViserServer
+    proxy: AccessProxy
+    dashboard: Dashboard
+    tokens: Tokens
+    host: str
+
+    def url(self, role: str = "operator") -> str:
+        host = f"[{self.host}]" if ":" in self.host else self.host
+        base = f"http://{host}:{self.proxy.port}/"
+        token = self.tokens.operator if role == "operator" else self.tokens.viewer
+        if role == "operator" and not self.tokens.required:
+            return base
+        return f"{base}?token={token}"
+
+    def close(self) -> None:
+        self.dashboard.close()
+        self.proxy.stop()
+        with contextlib.redirect_stdout(io.StringIO()):  # viser prints "Server stopped"
+            self.viser.stop()
+
+
+def refuse_share_tunnel(server: viser.ViserServer) -> None:
+    """Remove viser's handlers for a browser's share-link requests and make the method refuse.
+    (viser registers them unconditionally; `show_share_button=False` only hides the button.)"""
+    ws = server._websock_server  # viser 1.1 internals, pinned in pyproject.toml
+    for kind in (viser_messages.ShareUrlRequest, viser_messages.ShareUrlDisconnect):
+        if kind in ws._incoming_handlers:
+            ws.unregister_handler(kind)
+        ws.register_handler(kind, _log_refusal)
+
+    def no_tunnel(*_a: object, **_k: object) -> None:
+        raise PermissionError("legcap never opens viser's public share tunnel (patient data)")
+
+    server.request_share_url = no_tunnel  # type: ignore[method-assign]
+
+
+def _log_refusal(_client_id: object, _message: object) -> None:
+    log.warning("dashboard: refused a request to open a public share link")
+
+
+def serve_dashboard(
+    pipeline: Pipeline,
+    context: DashboardContext,
+    loop: asyncio.AbstractEventLoop,
+    *,
+    host: str = "127.0.0.1",
+    port: int = DEFAULT_PORT,
+    token: str | None = None,
+) -> ServedDashboard:
+    """Start viser, the proxy and the dashboard sink (call from the pipeline's loop thread)."""
+    if token is not None and len(token) < 12:
+        raise UserError("--token: expected at least 12 characters")
+    if not 0 <= port <= 65535:
+        raise UserError(f"--port: expected 0–65535, got {port}")
+    tokens = Tokens.for_host(host, token)
+    with contextlib.redirect_stdout(io.StringIO()):  # viser prints its own (internal) URL
+        server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    refuse_share_tunnel(server)
+    proxy = AccessProxy(host, port, server.get_port(), tokens)
+    try:
+        proxy.start()
+    except OSError as exc:
+        with contextlib.redirect_stdout(io.StringIO()):
+            server.stop()
+        if exc.errno == errno.EADDRINUSE:
+            raise UserError(f"--port {port}: already in use on {host}; choose another") from None
+        raise UserError(
+            f"--host {host} --port {port}: cannot listen ({exc.strerror or exc})"
+        ) from None
+    dashboard = Dashboard(server, pipeline, loop, context)
+    dashboard.handover = pipeline.add_sink(dashboard.on_frame)
+    return ServedDashboard(server, proxy, dashboard, tokens, host)

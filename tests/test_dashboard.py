@@ -1,0 +1,250 @@
+"""The dashboard without a browser: controls, whole-session scores, the access proxy, the share
+tunnel, and clients that come and go during a recording (viser's own websocket protocol)."""
+
+import asyncio
+import logging
+import math
+import time
+import urllib.error
+import urllib.request
+
+import numpy as np
+import pytest
+import viser
+import websockets
+
+from app.cli import DEMO_SESSION
+from app.config import load_config
+from app.dashboard import controls
+from app.dashboard.access import OPERATOR, VIEWER, Tokens, forwarded, is_loopback
+from app.dashboard.analysis import score_session
+from app.dashboard.background import BackgroundReplay
+from app.dashboard.probe import ProbeClient, encode, gui_update
+from app.evaluation import evaluate, read_recordings
+from app.formats.session import read_session
+
+# -- controls -------------------------------------------------------------------------------------
+
+
+def test_browser_values_outside_the_range_are_clamped_and_non_numbers_refused():
+    assert controls.THIGH.clamp(0.5) == (0.5, None)
+    value, message = controls.THIGH.clamp(3.0)
+    assert value == controls.THIGH.high and "outside" in message
+    for bad in ("0.5", None, float("nan"), float("inf"), True, [0.5]):
+        value, message = controls.THIGH.clamp(bad)
+        assert value is None and "expected" in message
+
+
+def test_steady_gain_is_the_fixed_point_of_the_covariance_recursion():
+    for g, r in ((1e-6, 4e-4), (1e-4, 1e-4), (1e-8, 1e-2)):
+        p = r  # P(0) = R, then iterate the scalar Riccati recursion to convergence
+        for _ in range(200_000):
+            k = (p + g) / (p + g + r)
+            p = (1 - k) * (p + g)
+        assert controls.steady_gain(g, r) == pytest.approx(k, rel=1e-6)
+    assert controls.steady_gain(1e-6, 4e-4) == pytest.approx(math.sqrt(1e-6 / 4e-4), rel=0.05)
+    # 63 % of a step after one time constant: (1 - k)^(tau * rate) = 1/e
+    k, tau = controls.steady_gain(1e-6, 4e-4), controls.time_constant_s(1e-6, 4e-4, 60.0)
+    assert (1 - k) ** (tau * 60.0) == pytest.approx(math.exp(-1))
+
+
+def test_body_height_fills_winters_proportions_and_keeps_the_hip_offsets():
+    body = load_config().body
+    b = controls.body_from_height(1.80, body)
+    assert b.thigh_length_m == {"left": 0.441, "right": 0.441}
+    assert b.shank_length_m == {"left": 0.443, "right": 0.443}
+    assert b.hip_position_m["left"][1] == pytest.approx(0.25 * 0.191 * 1.8)
+    assert b.hip_position_m["right"][1] == pytest.approx(-0.25 * 0.191 * 1.8)
+    assert b.hip_position_m["left"][0] == body.hip_position_m["left"][0]
+
+
+# -- whole-session scores -------------------------------------------------------------------------
+
+
+def test_whole_session_scores_equal_legcap_evaluate():
+    session = read_session(DEMO_SESSION, load_config())
+    recordings = read_recordings(session)
+    scores = score_session(recordings, session.read_reference(), session.config)
+    expected = evaluate(session, recordings=recordings).rmse_cm
+    got = scores.rmse_cm(0, scores.n_ticks)
+    for joint, stages in expected.items():
+        for stage, values in stages.items():
+            np.testing.assert_allclose(got[joint][stage], values, rtol=1e-9)
+
+
+def test_windowed_scores_cover_only_their_ticks():
+    session = read_session(DEMO_SESSION, load_config())
+    scores = score_session(read_recordings(session), session.read_reference(), session.config)
+    e = scores.error["after"][600:1200, 0]  # knee_left, ticks 600..1199
+    e = e[np.isfinite(e[:, 0])]
+    np.testing.assert_allclose(
+        scores.rmse_cm(600, 1200)["knee_left"]["after"], 100 * np.sqrt(np.mean(e**2, axis=0))
+    )
+    assert all(math.isnan(v) for v in scores.rmse_cm(5, 5)["knee_left"]["after"])
+
+
+# -- access ---------------------------------------------------------------------------------------
+
+
+def test_only_loopback_goes_without_a_token():
+    assert is_loopback("127.0.0.1") and is_loopback("127.3.4.5") and is_loopback("::1")
+    assert not is_loopback("0.0.0.0") and not is_loopback("192.168.1.20")
+    assert not Tokens.for_host("127.0.0.1").required
+    assert Tokens.for_host("0.0.0.0").required
+    assert Tokens.for_host("127.0.0.1", "a-given-token-123").required
+    t = Tokens.for_host("0.0.0.0")
+    assert t.role_of(t.operator) == OPERATOR and t.role_of(t.viewer) == VIEWER
+    assert t.role_of(None) is None and t.role_of("guess") is None
+
+
+def test_a_viewer_may_send_only_its_camera_and_nobody_a_share_request():
+    assert forwarded(VIEWER, "ViewerCameraMessage")
+    assert not forwarded(VIEWER, "GuiUpdateMessage")
+    assert forwarded(OPERATOR, "GuiUpdateMessage")
+    for role in (OPERATOR, VIEWER):
+        assert not forwarded(role, "ShareUrlRequest")
+        assert not forwarded(role, None)
+
+
+def _get(url: str, headers: dict | None = None) -> tuple[int, dict, bytes]:
+    req = urllib.request.Request(url, headers=headers or {})
+    try:
+        with urllib.request.urlopen(req, timeout=10) as r:
+            return r.status, dict(r.headers), r.read()
+    except urllib.error.HTTPError as e:
+        return e.code, dict(e.headers), e.read()
+
+
+@pytest.fixture(scope="module")
+def protected():
+    """The demo replay behind a token (as for --host 0.0.0.0), on loopback for the test."""
+    with BackgroundReplay(DEMO_SESSION, token="operator-token-for-tests") as bg:
+        yield bg
+
+
+def test_without_the_token_the_server_answers_401_and_sends_no_data(protected):
+    base = f"http://127.0.0.1:{protected.served.proxy.port}/"
+    status, _, body = _get(base)
+    assert status == 401 and b"access link" in body and b"<html" not in body.lower()
+    status, _, _ = _get(base + "?token=wrong")
+    assert status == 401
+
+    async def upgrade() -> None:
+        async with ProbeClient(base.replace("http", "ws")):
+            pass
+
+    with pytest.raises(websockets.exceptions.InvalidStatus) as info:
+        asyncio.run(upgrade())
+    assert info.value.response.status_code == 401
+
+
+def test_the_token_link_sets_an_httponly_cookie_that_opens_the_websocket(protected):
+    status, headers, body = _get(protected.served.url("operator"))
+    assert status == 200 and b"<html" in body.lower()  # viser's client page, through the proxy
+    cookie = headers["Set-Cookie"]
+    assert "HttpOnly" in cookie and "SameSite=Strict" in cookie
+    ws_url = f"ws://127.0.0.1:{protected.served.proxy.port}/"
+
+    async def talk() -> int:
+        async with ProbeClient(ws_url, headers={"Cookie": cookie.split(";")[0]}) as c:
+            await c.receive_for(1.0)
+            return c.messages
+
+    assert asyncio.run(talk()) > 0
+
+
+def _slider_uuid(bg, role: str, label: str) -> tuple[object, str]:
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:
+        panels = bg.served.dashboard.panels
+        for _, panel in sorted(panels.items(), reverse=True):  # the newest client first
+            if panel.role == role and "thigh_left" in panel.handles:
+                return panel, panel.handles[label]._impl.uuid
+        time.sleep(0.05)
+    raise AssertionError(f"no {role} panel appeared")
+
+
+def test_a_viewer_cannot_change_a_value_an_operator_can(protected):
+    d = protected.served.dashboard
+    port = protected.served.proxy.port
+    before = d.body.thigh_length_m["left"]
+
+    async def send_as(role: str, value_cm: float) -> None:
+        token = (
+            protected.served.tokens.operator if role == OPERATOR else protected.served.tokens.viewer
+        )
+        async with ProbeClient(f"ws://127.0.0.1:{port}/?token={token}") as c:
+            await c.receive_for(0.5)
+            panel, uuid = await asyncio.to_thread(_slider_uuid, protected, role, "thigh_left")
+            assert panel.handles["thigh_left"].disabled == (role == VIEWER)
+            await c.send(gui_update(uuid, value_cm))
+            await c.receive_for(1.0)
+
+    asyncio.run(send_as(VIEWER, 60.0))
+    assert d.body.thigh_length_m["left"] == before
+    asyncio.run(send_as(OPERATOR, 60.0))
+    assert d.body.thigh_length_m["left"] == pytest.approx(0.60)
+    asyncio.run(send_as(OPERATOR, 500.0))  # out of range: clamped, said so
+    assert d.body.thigh_length_m["left"] == pytest.approx(controls.THIGH.high)
+    assert any("outside" in m for m in d.messages)
+
+
+def test_no_message_can_make_viser_open_its_share_tunnel(protected, monkeypatch, caplog):
+    calls = []
+    monkeypatch.setattr(viser.ViserServer, "request_share_url", lambda *a, **k: calls.append(a))
+    served = protected.served
+    request = encode(viser._messages.ShareUrlRequest())
+    direct = f"ws://127.0.0.1:{served.viser.get_port()}/"  # bypassing the proxy
+    proxied = f"ws://127.0.0.1:{served.proxy.port}/?token={served.tokens.operator}"
+
+    async def ask(url: str) -> None:
+        async with ProbeClient(url) as c:
+            await c.receive_for(0.3)
+            await c.send(request)
+            await c.receive_for(0.7)
+
+    with caplog.at_level(logging.WARNING, logger="legcap.dashboard"):
+        asyncio.run(ask(proxied))
+        asyncio.run(ask(direct))
+    assert calls == []  # viser's handler never ran (it would call request_share_url)
+    assert served.proxy.counters.dropped.get("ShareUrlRequest", 0) >= 1
+    assert sum("share link" in r.getMessage() for r in caplog.records) >= 2
+
+
+# -- clients coming and going ---------------------------------------------------------------------
+
+
+def test_ten_clients_connecting_and_leaving_never_disturb_the_stream_or_the_recording(tmp_path):
+    frames = []
+    out = tmp_path / "rec"
+    with BackgroundReplay(
+        DEMO_SESSION, loop=False, record=out, duration_s=8.0, extra_sinks=[frames.append]
+    ) as bg:
+        url = f"ws://127.0.0.1:{bg.served.proxy.port}/"
+
+        async def churn() -> int:
+            opened = 0
+            while not bg.finished.is_set():
+                clients = [ProbeClient(url) for _ in range(10)]
+                for c in clients:
+                    await c.__aenter__()
+                await asyncio.gather(*(c.receive_for(0.3) for c in clients))
+                for c in clients[:5]:
+                    await c.__aexit__()  # closed cleanly
+                for c in clients[5:]:
+                    c.ws.transport.abort()  # vanished (a closed laptop lid)
+                opened += 10
+            return opened
+
+        opened = asyncio.run(churn())
+    assert opened >= 20
+    assert bg.served.proxy.counters.websockets_total >= opened
+    handover = bg.pipeline.handovers
+    assert all(h.dropped == 0 for h in handover)
+    session = read_session(out)
+    assert session.recording["state"] == "complete"
+    counters = bg.pipeline.aligner.counters
+    for j, seg in enumerate(session.config.sensors):
+        assert session.read_sensor(seg).rows == counters[j].received
+    ticks = [f.tick for f in frames]
+    assert ticks == list(range(ticks[0], ticks[0] + len(ticks)))  # every tick, in order

@@ -1,0 +1,130 @@
+"""The dashboard in a real headless Chromium (Debian chromium + Playwright's Python package)."""
+
+import importlib.util
+import io
+import math
+import re
+import time
+
+import numpy as np
+import pytest
+
+from app.cli import DEMO_SESSION
+from app.dashboard.background import BackgroundReplay
+from app.dashboard.browser import chromium_path
+from conftest import require
+
+pytestmark = pytest.mark.browser
+
+
+@pytest.fixture(scope="module")
+def browser():
+    require(chromium_path() is not None, "chromium not found (Debian package chromium)")
+    require(
+        importlib.util.find_spec("playwright") is not None,
+        "playwright not installed (pip install -e '.[test]')",
+    )
+    from app.dashboard.browser import headless_browser
+
+    with headless_browser(1400, 900) as ctx:
+        yield ctx
+
+
+def _row(page, joint: str) -> list[float]:
+    text = page.locator("tr", has_text=joint).first.inner_text()
+    return [float(v) for v in re.findall(r"-?\d+\.\d+", text)]
+
+
+def _mean_after(page) -> float:
+    text = page.get_by_text("mean after filtering").first.inner_text()
+    return float(re.search(r"mean after filtering\s+([\d.]+)", text).group(1))
+
+
+def _wait_for(predicate, timeout: float = 15.0) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return
+        time.sleep(0.1)
+    raise AssertionError("condition not reached in time")
+
+
+def test_demo_page_renders_with_labelled_sliders_and_live_parameters(browser, tmp_path):
+    from PIL import Image
+
+    with BackgroundReplay(DEMO_SESSION, record=tmp_path / "rec") as bg:
+        page = browser.new_page()
+        page.goto(bg.served.url())
+        canvas = page.locator("canvas").first
+        canvas.wait_for(timeout=20_000)
+        page.get_by_text("Thigh L_p left (cm)").wait_for(timeout=20_000)
+        for label in (
+            "Thigh L_p left (cm)", "Shank L_d right (cm)",
+            "log10 G (process noise)", "log10 R (measurement noise)",
+        ):  # fmt: skip
+            assert page.get_by_text(label, exact=True).count() == 1, label
+        time.sleep(1.5)
+        pixels = np.asarray(Image.open(io.BytesIO(canvas.screenshot())).convert("L"), float)
+        assert pixels.std() > 5  # the grid and the legs, not a blank canvas
+
+        # Pause, then lengthen the left thigh: the displayed left knee moves.
+        page.get_by_role("tab", name="Session").click()
+        page.get_by_role("button", name="Play / pause").click()
+        _wait_for(lambda: bg.source.paused)
+        time.sleep(0.8)  # the text panels refresh at 2 Hz
+        knee = _row(page, "knee_left")
+        page.get_by_role("tab", name="Parameters").click()
+        thigh = page.get_by_role("slider").nth(0)
+        thigh.focus()
+        page.keyboard.press("ArrowRight")  # +0.5 cm
+        page.keyboard.press("End")  # to the slider's maximum, 70 cm
+        _wait_for(lambda: abs(bg.served.dashboard.body.thigh_length_m["left"] - 0.70) < 1e-9)
+        time.sleep(0.8)
+        moved = np.array(_row(page, "knee_left")) - np.array(knee)
+        assert np.linalg.norm(moved[:3]) == pytest.approx(25.0, abs=0.2)  # 45 → 70 cm
+
+        # Moving R changes the whole-session after-filtering RMSE shown.
+        page.get_by_role("tab", name="Statistics").click()
+        before = _mean_after(page)
+        page.get_by_role("tab", name="Parameters").click()
+        r = page.get_by_role("slider").nth(5)
+        r.focus()
+        page.keyboard.press("End")  # log10 R = −1
+        _wait_for(lambda: abs(math.log10(bg.served.dashboard.r) + 1.0) < 1e-9)
+        page.get_by_role("tab", name="Statistics").click()
+        _wait_for(lambda: _mean_after(page) != before)
+        assert _mean_after(page) != pytest.approx(before, rel=1e-3)
+
+        for _ in range(3):  # reloading never disturbs the stream or the recording
+            page.reload()
+            page.locator("canvas").first.wait_for(timeout=20_000)
+        page.close()
+    assert all(h.dropped == 0 for h in bg.pipeline.handovers)
+    assert sum(bg.pipeline.recorder.rows_written if bg.pipeline.recorder else [1]) > 0
+
+
+def test_a_browser_without_the_token_is_rejected_and_a_viewer_cannot_move_a_slider(browser):
+    with BackgroundReplay(DEMO_SESSION, token="browser-test-operator-token") as bg:
+        served = bg.served
+        page = browser.new_page()
+        sockets = []
+        page.on("websocket", lambda ws: sockets.append(ws))
+        response = page.goto(f"http://127.0.0.1:{served.proxy.port}/")
+        assert response.status == 401
+        assert "access link" in page.content()
+        time.sleep(1.0)
+        assert sockets == [] and page.locator("canvas").count() == 0
+
+        page.goto(served.url("viewer"))
+        page.get_by_text("View only").first.wait_for(timeout=20_000)
+        page.get_by_text("Thigh L_p left (cm)").wait_for()
+        assert page.get_by_role("slider").count() == 0  # disabled sliders have no thumb
+        box = page.locator("input.mantine-NumberInput-input").first
+        before = served.dashboard.body.thigh_length_m["left"]
+        box.click(force=True)
+        page.keyboard.type("60")
+        page.keyboard.press("Enter")
+        time.sleep(1.0)
+        assert served.dashboard.body.thigh_length_m["left"] == before
+        assert served.proxy.counters.dropped.get("GuiUpdateMessage", 0) >= 1  # it tried
+        page.close()

@@ -267,11 +267,16 @@ def sync_controls(d: Dashboard, p: ClientPanel) -> None:
     h["gain"].content = _gain_text(d)
 
 
+MAX_POINTS = 300  # per series: a chart is ~300 px wide; more only costs bandwidth
+
+
 def refresh_charts(d: Dashboard, p: ClientPanel) -> None:
+    """The three trace charts of one browser (float32, at most MAX_POINTS per series)."""
     tr = d.traces
     idx = tr.last(p.window_s, d.rate_hz)
     if idx.size < 2:
         return
+    idx = idx[:: -(-idx.size // MAX_POINTS)]
     with tr.lock:
         t = tr.t[idx].copy()
         j = SEGMENTS.index(p.sensor)
@@ -283,9 +288,13 @@ def refresh_charts(d: Dashboard, p: ClientPanel) -> None:
     flip = np.sum(qr * qf, axis=1) < 0
     qr = np.where(flip[:, None], -qr, qr)
     h = p.handles
-    h["quat"].data = (t, *[arr for i in range(4) for arr in (qr[:, i], qf[:, i])])
-    h["pos"].data = (t, *[arr for i in range(3) for arr in (pr[:, i], pf[:, i])], *pref.T)
-    h["angles"].data = (t, *ang.T)
+
+    def f32(*arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+        return tuple(np.ascontiguousarray(a, np.float32) for a in arrays)
+
+    h["quat"].data = f32(t, *[arr for i in range(4) for arr in (qr[:, i], qf[:, i])])
+    h["pos"].data = f32(t, *[arr for i in range(3) for arr in (pr[:, i], pf[:, i])], *pref.T)
+    h["angles"].data = f32(t, *ang.T)
 
 
 def _table1(title: str, rmse: dict[str, dict[str, list[float]]]) -> str:

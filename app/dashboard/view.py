@@ -1,7 +1,7 @@
 """The dashboard itself: a pipeline sink that draws the legs in viser and serves the panels.
 
 Threads: `on_frame` runs on the pipeline's event loop and only stores the frame, appends it to
-the trace window and assigns the scene (tens of µs); panels (charts 10 Hz, text 2 Hz) are
+the trace window and assigns the scene (under a millisecond); panels (charts 5 Hz, text 2 Hz) are
 refreshed by one dashboard thread; browser callbacks run in viser's pool. Every value from a
 browser goes through `controls` before it reaches the pipeline, whose setters are thread-safe;
 replay controls are handed to the pipeline's loop with `call_soon_threadsafe`.
@@ -469,7 +469,8 @@ class Dashboard:
                 self.rates = self.sample_rates()
             for panel in self._panel_list():
                 try:
-                    refresh_charts(self, panel)
+                    if tick % 2 == 0:  # 5 Hz: enough for a 10 s window, half the bytes of 10 Hz
+                        refresh_charts(self, panel)
                     if tick % 5 == 0:
                         refresh_text(self, panel)
                 except Exception:  # a browser that left mid-update

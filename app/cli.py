@@ -164,40 +164,56 @@ def _replay(args: argparse.Namespace, session, recordings, *, loop: bool, title:
     if args.duration is not None and args.duration <= 0:
         raise UserError(f"--duration: expected seconds > 0, got {args.duration:g}")
     say = _progress(args.quiet)
-    recordings = recordings or read_recordings(session, say, _warn)
-    source = ReplaySource(recordings, session.config, speed=args.speed, loop=loop)
-    recorder = None
-    if args.record:
-        recorder = SessionRecorder(
-            Path(args.record), session.config, source=f"legcap replay {session.path}"
-        ).open()
-    pipeline = Pipeline(source, session.config, recorder=recorder)
     status = TerminalStatus(quiet=args.quiet or not args.no_dashboard)
-    pipeline.add_sink(status)
-    say(
-        f"replaying {session.path} ({source.duration_s:.1f} s) at {args.speed:g}×"
-        + (", looping" if loop else "")
-        + (f", recording to {args.record}" if args.record else "")
-        + " — Ctrl-C stops"
-    )
-    if args.no_dashboard:
-        asyncio.run(_run_until_signal(pipeline, args.duration))
-    else:
+
+    def build(session, recordings, record: str | None, title: str):  # type: ignore[no-untyped-def]
+        recordings = recordings or read_recordings(session, say, _warn)
+        source = ReplaySource(recordings, session.config, speed=args.speed, loop=loop)
+        recorder = None
+        if record:
+            recorder = SessionRecorder(
+                Path(record), session.config, source=f"legcap replay {session.path}"
+            ).open()
+        pipeline = Pipeline(source, session.config, recorder=recorder)
+        pipeline.add_sink(status)
+        say(
+            f"replaying {session.path} ({source.duration_s:.1f} s) at {args.speed:g}×"
+            + (", looping" if loop else "")
+            + (f", recording to {record}" if record else "")
+            + " — Ctrl-C stops"
+        )
         from app.dashboard.view import DashboardContext
 
         context = DashboardContext(
-            title=title, replay=source, recordings=recordings, reference=session.read_reference()
+            title=title, replay=source, recordings=recordings,
+            reference=session.read_reference(), session_path=session.path,
+            recordings_dir=DEMO_SESSION.parent,
+        )  # fmt: skip
+        return pipeline, context
+
+    pipeline, context = build(session, recordings, args.record, title)
+    if args.no_dashboard:
+        asyncio.run(_run_until_signal(pipeline, args.duration))
+    else:
+        from app.formats.session import read_session
+
+        def reopen(path: Path):  # type: ignore[no-untyped-def]
+            other = read_session(path, _base_config(args))
+            return build(other, None, None, f"replay of {other.path}")
+
+        pipeline = asyncio.run(
+            _run_with_dashboard(pipeline, context, args, keep_open=not loop, reopen=reopen)
         )
-        asyncio.run(_run_with_dashboard(pipeline, context, args, keep_open=not loop))
     print(status.summary(pipeline))
     return 0
 
 
 async def _run_with_dashboard(
-    pipeline, context, args: argparse.Namespace, *, keep_open: bool
-) -> None:  # type: ignore[no-untyped-def]
+    pipeline, context, args: argparse.Namespace, *, keep_open: bool, reopen=None
+):  # type: ignore[no-untyped-def]
     """Serve the dashboard while the pipeline runs; with `keep_open` (a replay that ends) it
-    stays up until Ctrl-C or --duration."""
+    stays up until Ctrl-C or --duration. A recording opened from the dashboard replaces the
+    pipeline (`reopen(path)` builds the next one). Returns the last pipeline."""
     import asyncio
     import signal
     import time
@@ -212,24 +228,34 @@ async def _run_with_dashboard(
     print(f"legcap dashboard, view only: {served.url('viewer')}", flush=True)
     t0 = time.monotonic()
     stopped = asyncio.Event()
+    current = [pipeline]
+
+    def left() -> float | None:
+        return None if args.duration is None else max(0.0, args.duration - (time.monotonic() - t0))
+
     try:
         for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, lambda: (stopped.set(), pipeline.stop()))
-        await pipeline.run(args.duration)
-        if keep_open and not stopped.is_set():
-            left = (
-                None if args.duration is None else max(0.0, args.duration - (time.monotonic() - t0))
-            )
-            if left != 0.0:
+            loop.add_signal_handler(sig, lambda: (stopped.set(), current[0].stop()))
+        while True:
+            await current[0].run(left())
+            dashboard = served.dashboard
+            if keep_open and dashboard.open_request is None and not stopped.is_set():
                 print(
                     "legcap: the replay ended; the dashboard stays open (Ctrl-C quits)", flush=True
                 )
-                with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(stopped.wait(), left)
+                while not stopped.is_set() and dashboard.open_request is None and left() != 0.0:
+                    with contextlib.suppress(TimeoutError):
+                        await asyncio.wait_for(stopped.wait(), min(0.2, left() or 0.2))
+            request = dashboard.open_request
+            if request is None or reopen is None or stopped.is_set() or left() == 0.0:
+                break
+            current[0], context = reopen(request)
+            dashboard.attach(current[0], context)
     finally:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)
         await asyncio.to_thread(served.close)
+    return current[0]
 
 
 async def _run_until_signal(pipeline, duration: float | None) -> None:  # type: ignore[no-untyped-def]
@@ -431,7 +457,7 @@ def cmd_live(args: argparse.Namespace) -> int:
             from app.dashboard.view import DashboardContext
 
             title = "live: five DOTs" + (f" (emulated, {args.emulate})" if args.emulate else "")
-            context = DashboardContext(title=title, health=lambda: list(source.health))
+            context = DashboardContext(title=title, health=lambda: list(source.health), live=source)
             asyncio.run(_run_with_dashboard(pipeline, context, args, keep_open=False))
     print(status.summary(pipeline))
     for h in source.health:

@@ -7,6 +7,7 @@ import math
 import time
 import urllib.error
 import urllib.request
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -248,3 +249,101 @@ def test_ten_clients_connecting_and_leaving_never_disturb_the_stream_or_the_reco
         assert session.read_sensor(seg).rows == counters[j].received
     ticks = [f.tick for f in frames]
     assert ticks == list(range(ticks[0], ticks[0] + len(ticks)))  # every tick, in order
+
+
+def test_opening_another_recording_from_the_dashboard_replaces_the_replay():
+    import argparse
+    import threading
+
+    from app.cli import _run_with_dashboard
+    from app.dashboard.view import Dashboard, DashboardContext
+    from app.pipeline import Pipeline
+    from app.sources.replay import ReplaySource
+
+    def build(path):
+        session = read_session(path, load_config())
+        recordings = read_recordings(session)
+        source = ReplaySource(recordings, session.config, loop=True)
+        context = DashboardContext(
+            f"replay of {path.name}", replay=source, recordings=recordings,
+            reference=session.read_reference(), session_path=path,
+            recordings_dir=DEMO_SESSION.parent,
+        )  # fmt: skip
+        return Pipeline(source, session.config), context
+
+    first, context = build(DEMO_SESSION)
+    args = argparse.Namespace(host="127.0.0.1", port=0, token=None, duration=6.0)
+
+    def open_qmt() -> None:
+        while not first.handovers:
+            time.sleep(0.05)
+        dashboard = next(h.consumer.__self__ for h in first.handovers)
+        assert isinstance(dashboard, Dashboard)
+        time.sleep(1.0)
+        assert "qmt_legs" in [p.name for p in dashboard.recordings_available()]
+        with pytest.raises(Exception, match="expected one of"):
+            dashboard.open_recording("../../etc")
+        dashboard.open_recording("qmt_legs")
+
+    opener = threading.Thread(target=open_qmt)
+    opener.start()
+    last = asyncio.run(_run_with_dashboard(first, context, args, keep_open=False, reopen=build))
+    opener.join()
+    assert last is not first and last.frames > 0
+    assert last.source.duration_s != first.source.duration_s  # the qmt recording is playing
+
+
+def test_live_sensors_can_be_identified_swapped_and_saved_from_the_dashboard(tmp_path):
+    import threading
+    from dataclasses import replace
+
+    import yaml
+
+    from app.ble.acquisition import DotSource
+    from app.ble.emulated import EmulatedClient, EmulatedScanner, emulated_set
+    from app.dashboard.server import serve_dashboard
+    from app.dashboard.view import DashboardContext
+    from app.pipeline import Pipeline
+
+    dots = emulated_set(seconds=30, seed=2)
+    cfg = load_config()
+    cfg = replace(
+        cfg, sensors={s: replace(cfg.sensors[s], address=d.address) for s, d in dots.items()}
+    )
+    source = DotSource(
+        cfg, scanner=EmulatedScanner, client_factory=EmulatedClient, scan_timeout_s=0.1
+    )
+    frames = []
+    out = {}
+
+    async def run() -> None:
+        pipeline = Pipeline(source, cfg)
+        pipeline.add_sink(frames.append, maxsize=10**6)
+        context = DashboardContext("live test", health=lambda: list(source.health), live=source)
+        served = serve_dashboard(pipeline, context, asyncio.get_running_loop(), port=0)
+        d = served.dashboard
+
+        def operate() -> None:
+            while len(frames) < 60:
+                time.sleep(0.05)
+            out["identify"] = d.identify("thigh_left")
+            out["swap"] = d.reassign("thigh_left", dots["thigh_right"].address)
+            with pytest.raises(Exception, match="not one of"):
+                d.reassign("thigh_left", "00:11:22:33:44:55")
+            time.sleep(0.5)
+            out["saved"] = d.save_config(str(tmp_path / "mapping.yaml"))
+            pipeline.stop()
+
+        worker = threading.Thread(target=operate)
+        worker.start()
+        await pipeline.run(20.0)
+        await asyncio.to_thread(worker.join)
+        await asyncio.to_thread(served.close)
+
+    asyncio.run(run())
+    assert dots["thigh_left"].identified == 1 and "blinks" in out["identify"]
+    saved = yaml.safe_load(Path(out["saved"]).read_text())
+    assert saved["sensors"]["thigh_left"]["address"] == dots["thigh_right"].address
+    assert saved["sensors"]["thigh_right"]["address"] == dots["thigh_left"].address
+    health = {h.segment: h.address for h in source.health}
+    assert health["thigh_left"] == dots["thigh_right"].address

@@ -31,6 +31,7 @@ from app.ble import protocol as dot
 from app.clock import Clock, MonotonicClock, first_of
 from app.config import SEGMENTS, Config
 from app.errors import UserError
+from app.sources.replay import Discontinuity
 
 log = logging.getLogger("legcap.ble")
 
@@ -181,6 +182,17 @@ class DotLink:
             dot.ORIENTATION_RESET_CONTROL, dot.heading_reset(), response=True
         )
         log.info("%s: heading reset", self.segment)
+
+    async def identify(self) -> None:
+        """Make the sensor blink its LED (Device Control, read-modify-write)."""
+        client = self._client
+        if client is None or not getattr(client, "is_connected", False):
+            raise ConnectionError(f"{self.segment}: not connected")
+        current = bytes(await client.read_gatt_char(dot.DEVICE_CONTROL))
+        await client.write_gatt_char(
+            dot.DEVICE_CONTROL, dot.device_control_write(current, identify=True), response=True
+        )
+        log.info("%s: identify (LED blinks)", self.segment)
 
     async def _connect(self, client: Any) -> None:
         """`client.connect()`, given up after CONNECT_TIMEOUT_S on the pipeline's clock."""
@@ -342,9 +354,9 @@ class DotSource:
             )
         return matched
 
-    async def samples(self) -> AsyncIterator[Sample]:
+    async def samples(self) -> AsyncIterator[Sample | Discontinuity]:
         matched = await self._match()
-        self._queue: asyncio.Queue[Sample] = asyncio.Queue()
+        self._queue: asyncio.Queue[Sample | Discontinuity] = asyncio.Queue()
         lock, self._stop = asyncio.Lock(), asyncio.Event()
         factory = self.client_factory
         if factory is None:
@@ -415,6 +427,34 @@ class DotSource:
             except Exception as exc:
                 log.warning("%s: heading reset failed: %s", link.segment, exc)
 
+    def _link(self, segment: str) -> DotLink:
+        for link in self.links:
+            if link.segment == segment:
+                return link
+        raise UserError(f"{segment}: no sensor is connected for this segment")
+
+    async def identify(self, segment: str) -> None:
+        await self._link(segment).identify()
+
+    def reassign(self, segment: str, address: str) -> None:
+        """Put the DOT at `address` on `segment`; the segment's previous DOT takes the other's
+        place (a swap, so every segment keeps one sensor). The pipeline restarts its filters."""
+        mine = self._link(segment)
+        other = next((lk for lk in self.links if lk.health.address == address), None)
+        if other is None:
+            raise UserError(f"{address}: not one of the connected DOTs")
+        if other is mine:
+            return
+        mine.index, other.index = other.index, mine.index
+        mine.segment, other.segment = other.segment, mine.segment
+        mine.health.segment, other.health.segment = mine.segment, other.segment
+        self._queue.put_nowait(Discontinuity(0.0))
+        log.info("%s ← %s, %s ← %s", segment, address, mine.segment, mine.health.address)
+
+    def mapping(self) -> dict[str, str]:
+        """segment → address of the connected DOTs (to save as the configuration)."""
+        return {lk.segment: lk.health.address for lk in self.links if lk.health.address}
+
     async def drain(self) -> list[Sample]:
         """Stop every link (measurement stopped, disconnected) and return the samples that had
         arrived but were not yet taken: at the end of a session they still belong in the file."""
@@ -424,7 +464,9 @@ class DotSource:
         await asyncio.gather(*self._tasks, return_exceptions=True)
         rest = []
         while not self._queue.empty():
-            rest.append(self._queue.get_nowait())
+            item = self._queue.get_nowait()
+            if isinstance(item, Sample):  # a reassignment's restart mark is not data
+                rest.append(item)
         return rest
 
 

@@ -69,6 +69,7 @@ class EmulatedDot:
         self.ack = b""  # the message service's last acknowledgement (0x7002)
         self.rng = random.Random(seed)
         self.client: EmulatedClient | None = None
+        self.identified = 0  # identify (LED blink) commands received
         self.sent = 0  # notifications generated while measuring (before loss)
         self.delivered = 0
         self.lost = 0
@@ -179,9 +180,9 @@ class EmulatedClient:
             self.dot.heading = command
             self.dot.heading_resets += command == dot.HeadingStatus.HEADING
         elif uuid == dot.DEVICE_CONTROL:
-            self.dot.rate_hz = (
-                dot.parse_device_control(bytes(data)).output_rate_hz or self.dot.rate_hz
-            )
+            control = dot.parse_device_control(bytes(data))
+            self.dot.rate_hz = control.output_rate_hz or self.dot.rate_hz
+            self.dot.identified += control.identify
 
     async def start_notify(self, uuid: str, callback: Callable) -> None:
         self._callbacks.setdefault(uuid, []).append(callback)

@@ -144,6 +144,30 @@ def _session(d: Dashboard, p: ClientPanel, viewer: bool) -> None:
 
         loop.on_update(set_loop)
         h["speed"], h["seek"] = speed, seek
+    available = d.recordings_available()
+    if available:
+        names = tuple(p_.name for p_ in available)
+        current = d.ctx.session_path.name if d.ctx.session_path else names[0]
+        pick = gui.add_dropdown(
+            "Recording", names, initial_value=current if current in names else names[0],
+            disabled=viewer,
+        )  # fmt: skip
+        open_button = gui.add_button("Open this recording", disabled=viewer)
+        open_button.on_click(lambda e: _notify(e, "Open", lambda: d.open_recording(pick.value)))
+    with gui.add_folder("Display"):
+        axes = gui.add_checkbox("Segment axes", d.h_axes.visible, disabled=viewer)
+        raw = gui.add_checkbox("Raw skeleton (faint)", d.h_raw.visible, disabled=viewer)
+
+        def show(handle: Any) -> Any:
+            def apply(e: Any) -> None:
+                if e.client is not None and isinstance(e.target.value, bool):
+                    handle.visible = e.target.value
+                    d.redraw()
+
+            return apply
+
+        axes.on_update(show(d.h_axes))
+        raw.on_update(show(d.h_raw))
     with gui.add_folder("Recording"):
         name = gui.add_text("Session name", "", disabled=viewer)
         subject = gui.add_text("Subject ID (pseudonym)", "", disabled=viewer)
@@ -154,27 +178,45 @@ def _session(d: Dashboard, p: ClientPanel, viewer: bool) -> None:
         marker_text = gui.add_text("Marker", "", disabled=viewer)
         marker = gui.add_button("Add marker", disabled=viewer)
 
-        def notify(e: Any, title: str, fn: Any) -> None:
-            if e.client is None:
-                return
-            try:
-                e.client.add_notification(title, str(fn()), auto_close_seconds=4.0)
-            except UserError as exc:
-                e.client.add_notification(title, str(exc), color="red", auto_close_seconds=6.0)
-
         details = lambda: {"id": subject.value, "affected_side": side.value, "notes": notes.value}  # noqa: E731
         start.on_click(
-            lambda e: notify(e, "Recording", lambda: d.start_recording(name.value, details()))
+            lambda e: _notify(e, "Recording", lambda: d.start_recording(name.value, details()))
         )
-        stop.on_click(lambda e: notify(e, "Recording stopped", d.stop_recording))
+        stop.on_click(lambda e: _notify(e, "Recording stopped", d.stop_recording))
         marker.on_click(
-            lambda e: notify(
+            lambda e: _notify(
                 e,
                 "Marker",
                 lambda: d.add_marker(marker_text.value) or marker_text.value or "marker",
             )
         )
+    if d.ctx.live is not None:
+        _sensors(d, p, viewer)
     h["health"] = gui.add_markdown("")
+
+
+def _sensors(d: Dashboard, p: ClientPanel, viewer: bool) -> None:
+    """Live sensor setup: which DOT is on which segment (a swap), identify by blinking."""
+    gui, h = p.client.gui, p.handles
+    mapping = d.ctx.live.mapping()
+    addresses = tuple(sorted(mapping.values())) or ("none connected",)
+    with gui.add_folder("Sensors"):
+        gui.add_markdown(
+            "Which DOT is on which segment (choosing swaps two sensors); Identify blinks its LED. Save the mapping with *Save current values* (Parameters)."
+        )
+        for seg in SEGMENTS:
+            pick = gui.add_dropdown(
+                seg, addresses, initial_value=mapping.get(seg, addresses[0]), disabled=viewer
+            )
+            pick.on_update(
+                lambda e, s=seg: (
+                    e.client is not None
+                    and _notify(e, "Sensor", lambda: d.reassign(s, e.target.value))
+                )
+            )
+            blink = gui.add_button(f"Identify {seg}", disabled=viewer)
+            blink.on_click(lambda e, s=seg: _notify(e, "Identify", lambda: d.identify(s)))
+            h[f"sensor_{seg}"] = pick
 
 
 def _traces(d: Dashboard, p: ClientPanel) -> None:
@@ -239,6 +281,16 @@ SENSOR_STRONG = ("#444444", "#d62728", "#2ca02c", "#9467bd")
 REF_COLOURS = ("#116611", "#118811", "#11aa11")
 
 
+def _notify(e: Any, title: str, action: Any) -> None:
+    """Run a button's action; the browser that pressed it gets the outcome as a notification."""
+    if e.client is None:
+        return
+    try:
+        e.client.add_notification(title, str(action()), auto_close_seconds=4.0)
+    except UserError as exc:
+        e.client.add_notification(title, str(exc), color="red", auto_close_seconds=6.0)
+
+
 def _from_browser(event: Any, apply: Any) -> None:
     """Only values a browser sent are applied (Python's own assignments echo back too)."""
     if event.client is None:
@@ -265,6 +317,10 @@ def sync_controls(d: Dashboard, p: ClientPanel) -> None:
     h["G"].value = round(math.log10(d.g), 2)
     h["R"].value = round(math.log10(d.r), 2)
     h["gain"].content = _gain_text(d)
+    if d.ctx.live is not None:
+        for seg, address in d.ctx.live.mapping().items():
+            if f"sensor_{seg}" in h:
+                h[f"sensor_{seg}"].value = address
 
 
 MAX_POINTS = 300  # per series: a chart is ~300 px wide; more only costs bandwidth

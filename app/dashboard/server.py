@@ -101,5 +101,4 @@ def serve_dashboard(
             f"--host {host} --port {port}: cannot listen ({exc.strerror or exc})"
         ) from None
     dashboard = Dashboard(server, pipeline, loop, context)
-    dashboard.handover = pipeline.add_sink(dashboard.on_frame)
     return ServedDashboard(server, proxy, dashboard, tokens, host)

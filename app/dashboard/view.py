@@ -64,7 +64,10 @@ class DashboardContext:
     recordings: dict[str, SensorRecording] | None = None
     reference: Reference | None = None
     record_root: Path = Path("recordings")
+    session_path: Path | None = None  # the replayed session
+    recordings_dir: Path | None = None  # replays: sessions that can be opened from the panel
     health: Callable[[], list[Any]] | None = None  # live: per-sensor health records
+    live: Any = None  # live: the DotSource (identify, reassign, mapping)
     loss_alert_percent: float = 5.0
     low_battery_percent: float = 15.0
 
@@ -142,17 +145,11 @@ class Dashboard:
         loop: asyncio.AbstractEventLoop,
         context: DashboardContext,
     ) -> None:
-        self.server, self.pipeline, self.loop, self.ctx = server, pipeline, loop, context
-        cfg = pipeline.config
-        self.rate_hz = cfg.rate_hz
-        self.body: BodyModel = cfg.body
-        self.g = controls.isotropic(cfg.filter.G)
-        self.r = controls.isotropic(cfg.filter.R)
+        self.server, self.loop = server, loop
         self.same_both_legs = True
-        self.frame: PipelineFrame | None = None
         self.frames_shown = 0
         self.messages: list[str] = []  # the last refusals/clamps shown to operators
-        self.traces = TraceWindow(int(TRACE_CAPACITY_S * self.rate_hz))
+        self.open_request: Path | None = None  # a recording to open next (the runner does it)
         self.panels: dict[int, ClientPanel] = {}
         self._panels_lock = threading.Lock()
         self.scores: SessionScores | None = None
@@ -160,18 +157,60 @@ class Dashboard:
         self._params_version = 0
         self._scoring = ThreadPoolExecutor(max_workers=1, thread_name_prefix="legcap-scoring")
         self.recorder: SessionRecorder | None = None
-        self.handover: BoundedHandover | None = None  # set by whoever attaches the sink
+        self.handover: BoundedHandover | None = None  # this sink's inbox in the pipeline
         self.rates = np.full(len(SEGMENTS), np.nan)
         self.last_rescore_s = float("nan")
         self._stop = threading.Event()
+        self.attach(pipeline, context)
         self._build_scene()
         server.on_client_connect(self._on_connect)
         server.on_client_disconnect(self._on_disconnect)
-        if context.reference is not None and context.recordings is not None:
-            self._rescore()
         self._thread = threading.Thread(target=self._refresh_loop, name="legcap-dashboard")
         self._thread.daemon = True
         self._thread.start()
+
+    def attach(self, pipeline: Pipeline, context: DashboardContext) -> None:
+        """Show `pipeline` (a first one, or another recording opened from the Session panel):
+        its sink is added here, parameters start from its configuration, panels are rebuilt."""
+        self.pipeline, self.ctx = pipeline, context
+        cfg = pipeline.config
+        self.rate_hz = cfg.rate_hz
+        self.body: BodyModel = cfg.body
+        self.g = controls.isotropic(cfg.filter.G)
+        self.r = controls.isotropic(cfg.filter.R)
+        self.frame: PipelineFrame | None = None
+        self.scores = None
+        self.open_request = None
+        self.traces = TraceWindow(int(TRACE_CAPACITY_S * self.rate_hz))
+        self.handover = pipeline.add_sink(self.on_frame)
+        if context.reference is not None and context.recordings is not None:
+            self._rescore()
+        if hasattr(self, "h_reference"):
+            self.h_reference.visible = context.reference is not None
+        from app.dashboard.panels import build_panel
+
+        for panel in self._panel_list():
+            panel.client.gui.reset()
+            panel.handles.clear()
+            build_panel(self, panel)
+
+    def recordings_available(self) -> list[Path]:
+        """Session folders under the context's `recordings_dir` (sorted by name)."""
+        root = self.ctx.recordings_dir
+        if root is None or not root.is_dir():
+            return []
+        return sorted(p.parent for p in root.glob("*/session.yaml"))
+
+    def open_recording(self, name: object) -> str:
+        """Ask the runner to replay another recording (one of `recordings_available`)."""
+        by_name = {p.name: p for p in self.recordings_available()}
+        if not isinstance(name, str) or name not in by_name:
+            raise UserError(f"open: expected one of {', '.join(by_name) or 'no recordings'}")
+        if self.recorder is not None:
+            raise UserError("open: stop the recording first")
+        self.open_request = by_name[name]
+        self._on_loop(self.pipeline.stop)
+        return f"opening {name} …"
 
     # -- the sink (pipeline loop) ---------------------------------------------------------------
     def on_frame(self, frame: PipelineFrame) -> None:
@@ -322,8 +361,52 @@ class Dashboard:
         self._rescore()
 
     def current_config(self) -> Config:
+        """The configuration as the dashboard shows it (live: with the sensors' addresses)."""
         cfg = self.pipeline.config
-        return replace(cfg, body=self.body, filter=replace(cfg.filter, G=self.g, R=self.r))
+        cfg = replace(cfg, body=self.body, filter=replace(cfg.filter, G=self.g, R=self.r))
+        if self.ctx.live is not None:
+            mapping = self.ctx.live.mapping()
+            sensors = {
+                seg: replace(sc, address=mapping.get(seg, sc.address))
+                for seg, sc in cfg.sensors.items()
+            }
+            cfg = replace(cfg, sensors=sensors)
+        return cfg
+
+    # -- live sensors -------------------------------------------------------------------------
+    def identify(self, segment: object) -> str:
+        live = self.ctx.live
+        if live is None or segment not in SEGMENTS:
+            raise UserError(f"identify: expected a live sensor's segment, got {segment!r}")
+        future = asyncio.run_coroutine_threadsafe(live.identify(segment), self.loop)
+        try:
+            future.result(10.0)
+        except UserError:
+            raise
+        except Exception as exc:
+            raise UserError(f"identify {segment}: {exc}") from None
+        return f"{segment}: the LED blinks"
+
+    def reassign(self, segment: object, address: object) -> str:
+        live = self.ctx.live
+        if live is None or segment not in SEGMENTS or not isinstance(address, str):
+            raise UserError(f"assign: expected a segment and a DOT address, got {segment!r}")
+        error: list[Exception] = []
+        finished = threading.Event()
+
+        def swap() -> None:
+            try:
+                live.reassign(segment, address)
+            except Exception as exc:
+                error.append(exc)
+            finished.set()
+
+        self._on_loop(swap)
+        finished.wait(5.0)
+        if error:
+            raise error[0] if isinstance(error[0], UserError) else UserError(str(error[0]))
+        self._sync_controls()
+        return f"{segment} ← {address}"
 
     def save_config(self, path_text: object) -> str:
         """Write the current values to a new YAML file (never over an existing one)."""

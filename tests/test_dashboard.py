@@ -190,6 +190,19 @@ def test_a_viewer_cannot_change_a_value_an_operator_can(protected):
     assert any("outside" in m for m in d.messages)
 
 
+def test_a_connection_straight_to_viser_cannot_claim_the_operator_role(protected):
+    direct = f"ws://127.0.0.1:{protected.served.viser.get_port()}/?role=operator&key=guess"
+
+    async def connect() -> None:
+        async with ProbeClient(direct) as c:
+            await c.receive_for(0.5)
+            panels = protected.served.dashboard.panels
+            newest = panels[max(panels)]
+            assert newest.role == VIEWER and newest.handles["thigh_left"].disabled
+
+    asyncio.run(connect())
+
+
 def test_no_message_can_make_viser_open_its_share_tunnel(protected, monkeypatch, caplog):
     calls = []
     monkeypatch.setattr(viser.ViserServer, "request_share_url", lambda *a, **k: calls.append(a))
@@ -234,6 +247,7 @@ def test_ten_clients_connecting_and_leaving_never_disturb_the_stream_or_the_reco
                     await c.__aexit__()  # closed cleanly
                 for c in clients[5:]:
                     c.ws.transport.abort()  # vanished (a closed laptop lid)
+                    await c.ws.wait_closed()
                 opened += 10
             return opened
 

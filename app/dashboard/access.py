@@ -9,13 +9,15 @@ through `AccessProxy`:
 - without a valid token (when tokens are required) the answer is 401 and no data is sent;
 - websocket messages from a browser to viser are filtered: share-tunnel requests are dropped for
   everyone, and a viewer may send nothing but its camera (it sees everything, changes nothing);
-- the upstream websocket URL says the role (`/?role=viewer`), which the dashboard reads to build
-  the viewer's controls disabled.
+- the upstream websocket URL says the role with the proxy's key (`/?role=viewer&key=…`), which
+  the dashboard reads to build a viewer's controls disabled; without the key a connection is a
+  viewer.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import hmac
 import http
 import ipaddress
@@ -63,6 +65,9 @@ class Tokens:
     operator: str
     viewer: str
     required: bool
+    #: The proxy's own key on its upstream websocket URL, so that a connection made straight to
+    #: viser's loopback port (by anyone on this host) cannot claim the operator role.
+    upstream: str = field(default_factory=lambda: secrets.token_urlsafe(18))
 
     @classmethod
     def for_host(cls, host: str, token: str | None = None) -> Tokens:
@@ -81,6 +86,17 @@ class Tokens:
                 return VIEWER
             return None
         return None if self.required else OPERATOR
+
+
+def upstream_role(path: str, tokens: Tokens) -> str:
+    """The role on the proxy's upstream websocket URL; a viewer unless the proxy's key is there."""
+    query = parse_qs(urlsplit(path).query)
+    key = query.get("key", [""])[0]
+    if query.get("role") == [OPERATOR] and hmac.compare_digest(
+        key.encode(), tokens.upstream.encode()
+    ):
+        return OPERATOR
+    return VIEWER
 
 
 def request_token(request: Request) -> tuple[str | None, bool]:
@@ -211,6 +227,8 @@ class AccessProxy:
             raw = await reader.read()
         finally:
             writer.close()
+            with contextlib.suppress(OSError):
+                await writer.wait_closed()
         head, _, body = raw.partition(b"\r\n\r\n")
         status_line, *header_lines = head.decode("latin-1").split("\r\n")
         status = int(status_line.split()[1])
@@ -230,7 +248,7 @@ class AccessProxy:
         self.counters.websockets_total += 1
         try:
             async with connect(
-                f"ws://127.0.0.1:{self.upstream_port}/?role={role}",
+                f"ws://127.0.0.1:{self.upstream_port}/?role={role}&key={self.tokens.upstream}",
                 subprotocols=[browser.subprotocol] if browser.subprotocol else None,
                 compression=None,
                 max_size=None,

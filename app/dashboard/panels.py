@@ -374,7 +374,8 @@ def statistics_text(d: Dashboard, window_s: float) -> str:
         so_far, recent = s.rmse_cm(0, k), s.rmse_cm(k - n, k)
         lines = [
             f"Joint position RMSE against the reference (cm), G = {d.g:.3g}, R = {d.r:.3g}; "
-            f"mean after filtering **{_fmt(after, 3)} cm**", "",
+            f"mean after filtering **{_fmt(after, 3)} cm** (whole session recomputed in "
+            f"{1e3 * d.last_rescore_s:.0f} ms)", "",
             _table1("Whole session (the paper's Table 1)", whole), "",
             f"**3-D RMSE (cm): so far ({k / d.rate_hz:.0f} s) and the last {window_s:g} s**", "",
             "| Joint | So far, before | So far, after | Last, before | Last, after |",

@@ -101,4 +101,5 @@ def serve_dashboard(
             f"--host {host} --port {port}: cannot listen ({exc.strerror or exc})"
         ) from None
     dashboard = Dashboard(server, pipeline, loop, context)
+    dashboard.tokens = tokens
     return ServedDashboard(server, proxy, dashboard, tokens, host)

@@ -33,11 +33,12 @@ import yaml
 from app import quaternion as quat
 from app.config import JOINTS, SEGMENTS, SIDES, BodyModel, Config, config_to_mapping
 from app.dashboard import controls
-from app.dashboard.access import OPERATOR, VIEWER
+from app.dashboard.access import VIEWER, Tokens, upstream_role
 from app.dashboard.analysis import SessionScores, score_session
+from app.dashboard.panels import build_panel, refresh_charts, refresh_text, sync_controls
 from app.errors import UserError
 from app.formats.dotcsv import SensorRecording
-from app.formats.session import REFERENCE_JOINTS, Reference
+from app.formats.session import Reference
 from app.kinematics import joint_positions
 from app.pipeline import BoundedHandover, Pipeline, PipelineFrame
 from app.recorder import SessionRecorder
@@ -48,11 +49,6 @@ log = logging.getLogger("legcap.dashboard")
 TRACE_CAPACITY_S = 60.0
 #: Bones as index pairs into [pelvis sensor origin, *JOINTS]: origin to both hips, thighs, shanks.
 BONES = ((0, 1), (0, 2), (1, 3), (3, 5), (2, 4), (4, 6))
-JOINT_LABELS = {
-    "hip_left": "Left hip", "hip_right": "Right hip", "knee_left": "Left knee",
-    "knee_right": "Right knee", "ankle_left": "Left ankle", "ankle_right": "Right ankle",
-}  # fmt: skip
-SENSOR_COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd")
 
 
 @dataclass
@@ -153,11 +149,11 @@ class Dashboard:
         self.panels: dict[int, ClientPanel] = {}
         self._panels_lock = threading.Lock()
         self.scores: SessionScores | None = None
-        self.scores_version = 0
         self._params_version = 0
         self._scoring = ThreadPoolExecutor(max_workers=1, thread_name_prefix="legcap-scoring")
         self.recorder: SessionRecorder | None = None
         self.handover: BoundedHandover | None = None  # this sink's inbox in the pipeline
+        self.tokens: Tokens | None = None  # set by the server: roles come through its proxy
         self.rates = np.full(len(SEGMENTS), np.nan)
         self.last_rescore_s = float("nan")
         self._stop = threading.Event()
@@ -187,8 +183,6 @@ class Dashboard:
             self._rescore()
         if hasattr(self, "h_reference"):
             self.h_reference.visible = context.reference is not None
-        from app.dashboard.panels import build_panel
-
         for panel in self._panel_list():
             panel.client.gui.reset()
             panel.handles.clear()
@@ -440,7 +434,7 @@ class Dashboard:
                 return  # a newer change is queued: skip this one
             t = time.perf_counter()
             scores = score_session(self.ctx.recordings, self.ctx.reference, cfg)  # type: ignore[arg-type]
-            self.scores, self.scores_version = scores, version
+            self.scores = scores
             self.last_rescore_s = time.perf_counter() - t
 
         self._scoring.submit(work)
@@ -515,11 +509,9 @@ class Dashboard:
         through the proxy is a viewer."""
         conn = self.server._websock_server._live_connections.get(client.client_id)  # viser 1.1
         path = getattr(getattr(conn, "request", None), "path", "") or ""
-        return OPERATOR if "role=operator" in path else VIEWER
+        return VIEWER if self.tokens is None else upstream_role(path, self.tokens)
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
-        from app.dashboard.panels import build_panel
-
         panel = ClientPanel(client, self._role_of(client))
         client.camera.position = (1.5, -1.1, 1.0)
         client.camera.look_at = (0.0, 0.0, 0.5)
@@ -532,8 +524,6 @@ class Dashboard:
             self.panels.pop(client.client_id, None)
 
     def _sync_controls(self) -> None:
-        from app.dashboard.panels import sync_controls
-
         for panel in self._panel_list():
             sync_controls(self, panel)
 
@@ -543,8 +533,6 @@ class Dashboard:
 
     # -- refresh thread -------------------------------------------------------------------------
     def _refresh_loop(self) -> None:
-        from app.dashboard.panels import refresh_charts, refresh_text
-
         tick = 0
         while not self._stop.wait(0.1):
             tick += 1
@@ -576,16 +564,9 @@ class Dashboard:
         dt = now - prev_t
         return (received - prev) / dt if dt > 0 else np.full(5, np.nan)
 
-    def scored_joints(self) -> tuple[str, ...]:
-        return REFERENCE_JOINTS
-
     def playhead_tick(self) -> int | None:
         return None if self.frame is None else self._reference_tick(self.frame)
 
     @staticmethod
     def joint_names() -> tuple[str, ...]:
         return JOINTS
-
-    @staticmethod
-    def sensor_names() -> tuple[str, ...]:
-        return SEGMENTS

@@ -37,6 +37,10 @@ from app.statistics import RunningStatistics
 Array = NDArray[np.float64]
 
 
+#: Samples the pipeline takes in one go before it lets the event loop run other tasks.
+YIELD_EVERY = 16
+
+
 class Source(Protocol):
     config: Config
 
@@ -207,7 +211,13 @@ class Pipeline:
         self, stream: AsyncIterator[Sample | Discontinuity], duration_s: float | None
     ) -> None:
         start: float | None = None  # the duration counts from the first sample (after connecting)
+        taken = 0
         async for item in stream:
+            taken += 1
+            if taken % YIELD_EVERY == 0:
+                # A backlog (after the OS paused us) is otherwise taken in one loop callback;
+                # letting the loop run between chunks keeps the other tasks' waits short.
+                await asyncio.sleep(0)
             if isinstance(item, Discontinuity):
                 self._emit(self.aligner.flush())
                 self._reset()

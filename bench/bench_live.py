@@ -37,6 +37,13 @@ from app.pipeline import Pipeline
 from app.recorder import SessionRecorder
 
 
+def steal_s() -> float:
+    """CPU time the hypervisor took from this virtual machine since boot, all CPUs (s)."""
+    with open("/proc/stat") as fh:
+        fields = fh.readline().split()
+    return int(fields[8]) / os.sysconf("SC_CLK_TCK") if len(fields) > 8 else float("nan")
+
+
 def rss_mb() -> float:
     with open("/proc/self/statm") as fh:
         return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
@@ -158,7 +165,7 @@ async def run(
     streaming, stop, stalls = asyncio.Event(), asyncio.Event(), []
     pipeline.add_sink(lambda _frame: streaming.set(), maxsize=8)
     probe_task = asyncio.create_task(probe(streaming, stop, stalls))
-    rss0, cpu0, wall0 = rss_mb(), time.process_time(), time.monotonic()
+    rss0, cpu0, wall0, steal0 = rss_mb(), time.process_time(), time.monotonic(), steal_s()
     rss_settled = None
 
     async def watch_memory() -> None:
@@ -177,6 +184,7 @@ async def run(
         await pipeline.run(duration_s=minutes * 60)
     gc.callbacks.remove(gc_pauses)
     cpu, wall = time.process_time() - cpu0, time.monotonic() - wall0
+    stolen = steal_s() - steal0
     stop.set()
     await probe_task
     mem_task.cancel()
@@ -214,6 +222,7 @@ async def run(
         "idle_peer_stall_max_ms": 1e3 * peer_max,
         "idle_peer_stall_p99_ms": 1e3 * peer_p99,
         "gc_pause_max_ms": [1e3 * t for t in gc_pauses.longest],
+        "steal_s": stolen,
     }
 
 
@@ -263,6 +272,7 @@ def main() -> int:
     print(f"  the next longest: {others or 'none over 2 ms'}")
     gcs = ", ".join(f"gen{g} {t:.2f} ms" for g, t in enumerate(r["gc_pause_max_ms"]))
     print(f"  longest garbage-collector pause: {gcs}")
+    print(f"  CPU time the hypervisor stole from this VM during the run: {r['steal_s']:.1f} s")
     return 0
 
 

@@ -240,15 +240,20 @@ def test_ten_clients_connecting_and_leaving_never_disturb_the_stream_or_the_reco
             opened = 0
             while not bg.finished.is_set():
                 clients = [ProbeClient(url) for _ in range(10)]
-                for c in clients:
-                    await c.__aenter__()
-                await asyncio.gather(*(c.receive_for(0.3) for c in clients))
+                try:
+                    for c in clients:
+                        await c.__aenter__()
+                        opened += 1
+                    await asyncio.gather(*(c.receive_for(0.3) for c in clients))
+                except (OSError, websockets.exceptions.WebSocketException):
+                    assert bg.finished.is_set()  # only the end of the replay may refuse us
                 for c in clients[:5]:
-                    await c.__aexit__()  # closed cleanly
+                    if c.ws is not None:
+                        await c.__aexit__()  # closed cleanly
                 for c in clients[5:]:
-                    c.ws.transport.abort()  # vanished (a closed laptop lid)
-                    await c.ws.wait_closed()
-                opened += 10
+                    if c.ws is not None:
+                        c.ws.transport.abort()  # vanished (a closed laptop lid)
+                        await c.ws.wait_closed()
             return opened
 
         opened = asyncio.run(churn())

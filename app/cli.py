@@ -174,7 +174,7 @@ def _replay(args: argparse.Namespace, session, recordings, *, loop: bool, title:
             recorder = SessionRecorder(
                 Path(record), session.config, source=f"legcap replay {session.path}"
             ).open()
-        pipeline = Pipeline(source, session.config, recorder=recorder)
+        pipeline = Pipeline(source, session.config, recorder=recorder, lateness_s=source.lateness_s)
         pipeline.add_sink(status)
         say(
             f"replaying {session.path} ({source.duration_s:.1f} s) at {args.speed:g}×"

@@ -80,7 +80,8 @@ def pipeline_alone(seconds: float) -> float:
     result: dict[str, float] = {}
 
     async def run() -> None:
-        pipeline = Pipeline(ReplaySource(recordings, session.config, loop=True), session.config)
+        source = ReplaySource(recordings, session.config, loop=True)
+        pipeline = Pipeline(source, session.config, lateness_s=source.lateness_s)
         task = asyncio.create_task(pipeline.run())
         await asyncio.sleep(2.0)
         result["cpu"] = await asyncio.to_thread(_cpu_over, seconds)

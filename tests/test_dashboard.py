@@ -288,7 +288,7 @@ def test_opening_another_recording_from_the_dashboard_replaces_the_replay():
             reference=session.read_reference(), session_path=path,
             recordings_dir=DEMO_SESSION.parent,
         )  # fmt: skip
-        return Pipeline(source, session.config), context
+        return Pipeline(source, session.config, lateness_s=source.lateness_s), context
 
     first, context = build(DEMO_SESSION)
     args = argparse.Namespace(host="127.0.0.1", port=0, token=None, duration=6.0)

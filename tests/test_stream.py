@@ -189,11 +189,14 @@ def test_seek_and_pause_control_the_playhead(session):
 # -- Pipeline ----------------------------------------------------------------------------------
 
 
-def test_the_streamed_filter_equals_the_batch_pass_on_the_same_session(session):
+@pytest.mark.parametrize("lateness", ["live default", "replay: half a period"])
+def test_the_streamed_filter_equals_the_batch_pass_on_the_same_session(session, lateness):
     sess = read_session(session)
     recs = read_recordings(sess)
     frames = []
-    pipe = Pipeline(ReplaySource(recs, sess.config, speed=8, clock=VirtualClock()), sess.config)
+    src = ReplaySource(recs, sess.config, speed=8, clock=VirtualClock())
+    extra = {"lateness_s": src.lateness_s} if lateness.startswith("replay") else {}
+    pipe = Pipeline(src, sess.config, **extra)
     pipe.add_sink(frames.append, maxsize=100_000)
     asyncio.run(pipe.run())
     batch = process_session(recs, sess.config)

@@ -80,7 +80,9 @@ class BackgroundReplay:
         recorder = None
         if self.options["record"] is not None:
             recorder = SessionRecorder(self.options["record"], cfg, source="background").open()
-        self.pipeline = Pipeline(self.source, cfg, recorder=recorder)
+        self.pipeline = Pipeline(
+            self.source, cfg, recorder=recorder, lateness_s=self.source.lateness_s
+        )
         for sink in self.extra_sinks:
             self.pipeline.add_sink(sink, maxsize=100_000)
         context = DashboardContext(

@@ -99,6 +99,13 @@ class ReplaySource:
         i = min(self._index, self._t.size - 1)
         return float(self._t[i]) * 1e-6
 
+    @property
+    def lateness_s(self) -> float:
+        """How long the aligner need wait for a sample: a replay delivers in time order, so a
+        tick is complete once the stream is half a period past it (a live stream's 0.1 s would
+        only hold the display back after every lost sample)."""
+        return 0.5 / self.config.rate_hz
+
     async def drain(self) -> list[Sample]:
         """Nothing is buffered: a replay's samples are taken as they are paced."""
         return []

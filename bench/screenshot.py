@@ -25,6 +25,10 @@ def main() -> int:
         page = browser.new_page()
         page.goto(bg.served.url())
         page.get_by_role("tab", name=args.tab).click()
+        time.sleep(1.0)
+        notice = page.locator(".mantine-Notification-closeButton")
+        if notice.count():  # viser's "software WebGL" notice: true here, noise in a picture
+            notice.first.click()
         time.sleep(args.seconds)
         out = Path(args.out)
         out.parent.mkdir(parents=True, exist_ok=True)

@@ -117,6 +117,48 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_pedalling(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from app.evaluation import process_session, read_recordings
+    from app.formats.session import read_session
+    from app.kinematics import joint_angles
+    from app.pedalling import pedalling_metrics
+
+    session = read_session(Path(args.session), _base_config(args))
+    cfg = _noise_overrides(session.config, args)
+    say = _progress(args.quiet or args.json)
+    run = process_session(read_recordings(session, say, _warn), cfg, say)
+    check, revs = pedalling_metrics(joint_angles(run.q_filtered), cfg.rate_hz)
+    if args.json:
+        out: dict = {"cycling": check.cycling, "reason": check.reason}
+        if revs is not None:
+            out["summary"] = revs.summary()
+            out["revolutions"] = [
+                {"start_s": float(a / cfg.rate_hz), "cadence_rpm": float(c)}
+                | {f"{n}_rom_deg": float(np.degrees(revs.rom[n][i])) for n in revs.rom}
+                for i, (a, c) in enumerate(zip(revs.start, revs.cadence_rpm, strict=True))
+            ]
+        print(json.dumps(out))
+        return 0
+    if revs is None:
+        print(f"{session.path}: not cycling ({check.reason}); no pedalling metrics")
+        return 0
+    m = revs.summary()
+    print(f"{session.path}: {check.reason}, {int(m['revolutions'])} revolutions")
+    print(f"cadence {m['cadence_rpm']:.1f} rpm (mean of the revolutions)")
+    print(f"{'angle (°)':<20} {'min':>7} {'max':>7} {'ROM':>7}   (means per revolution)")
+    for n in ("knee_flexion_left", "knee_flexion_right", "hip_flexion_left", "hip_flexion_right"):
+        print(
+            f"{n:<20} {m[n + '_min_deg']:>7.1f} {m[n + '_max_deg']:>7.1f} {m[n + '_rom_deg']:>7.1f}"
+        )
+    print(
+        f"symmetry index (R − L)/mean: knee ROM {m['knee_symmetry_index_percent']:+.1f} %, "
+        f"hip ROM {m['hip_symmetry_index_percent']:+.1f} %"
+    )
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from app.evaluation import evaluate
     from app.formats.session import read_session
@@ -521,6 +563,15 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--R", metavar="r", help="measurement noise: a number or four comma-separated")
     e.add_argument("--json", action="store_true", help="print one JSON object")
     e.set_defaults(func=cmd_evaluate)
+
+    pd = sub.add_parser(
+        "pedalling", parents=[common], help="cadence, range of motion and symmetry per revolution"
+    )
+    pd.add_argument("session", metavar="SESSION", help="session folder")
+    pd.add_argument("--G", metavar="g", help="process noise: a number or four comma-separated")
+    pd.add_argument("--R", metavar="r", help="measurement noise: a number or four comma-separated")
+    pd.add_argument("--json", action="store_true", help="print one JSON object")
+    pd.set_defaults(func=cmd_pedalling)
 
     r = sub.add_parser(
         "replay", parents=[common, web], help="play a session through the live pipeline"

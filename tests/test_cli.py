@@ -166,3 +166,13 @@ def test_a_busy_port_or_a_short_token_is_one_clear_line(session):
     assert out.returncode == 2 and "already in use" in out.stderr and "Traceback" not in out.stderr
     out = legcap("replay", str(session), "--token", "short", "--duration", "1")
     assert out.returncode == 2 and "--token" in out.stderr
+
+
+def test_pedalling_prints_cadence_and_rom_and_refuses_a_non_cycling_recording():
+    out = legcap("pedalling", str(ROOT / "recordings" / "sim_pedalling_60s"), "--json")
+    assert out.returncode == 0, out.stderr
+    result = json.loads(out.stdout)
+    assert result["cycling"] and abs(result["summary"]["cadence_rpm"] - 60) < 2
+    assert len(result["revolutions"]) == result["summary"]["revolutions"]
+    out = legcap("pedalling", str(ROOT / "recordings" / "qmt_legs"), "--quiet")
+    assert out.returncode == 0 and "not cycling" in out.stdout

@@ -366,3 +366,30 @@ def test_live_sensors_can_be_identified_swapped_and_saved_from_the_dashboard(tmp
     assert saved["sensors"]["thigh_right"]["address"] == dots["thigh_left"].address
     health = {h.segment: h.address for h in source.health}
     assert health["thigh_left"] == dots["thigh_right"].address
+
+
+def test_the_pedalling_line_reports_cadence_from_the_trace_window_and_says_when_not_cycling():
+    from types import SimpleNamespace
+
+    from app.dashboard.panels import pedalling_text
+    from app.dashboard.view import TraceWindow
+
+    traces = TraceWindow(3600)
+    d = SimpleNamespace(traces=traces, rate_hz=60.0)
+    assert "not cycling" in pedalling_text(d, 10.0)
+    t = np.arange(900) / 60.0
+    phase = 2 * np.pi * (50.0 / 60.0) * t  # 50 rpm
+    traces.angles[:900] = np.radians(
+        np.stack(
+            [
+                70 - 40 * np.cos(phase),
+                70 + 40 * np.cos(phase),
+                40 - 20 * np.cos(phase),
+                40 + 20 * np.cos(phase),
+            ],
+            axis=1,
+        )
+    )
+    traces.n = traces.head = 900
+    text = pedalling_text(d, 10.0)
+    assert "cadence **50.0 rpm**" in text and "knee L 80° R 80°" in text

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from app import qkf
 from app.config import SIDES, BodyModel
 
 
@@ -73,12 +74,9 @@ def body_from_height(height_m: float, body: BodyModel) -> BodyModel:
 
 
 def steady_gain(g: float, r: float) -> float:
-    """Steady-state Kalman gain per quaternion component for isotropic G = g·I, R = r·I.
-
-    With an orthogonal F the covariance stays isotropic: P⁻ solves P⁻² − g P⁻ − g r = 0, and
-    k = P⁻ / (P⁻ + r) ≈ √(g/r) when g ≪ r (conventions.md: only g/r changes the estimate)."""
-    p = 0.5 * (g + math.sqrt(g * g + 4.0 * g * r))
-    return p / (p + r)
+    """Steady-state Kalman gain per quaternion component for isotropic G = g·I, R = r·I, at
+    rest (≈ √(g/r) when g ≪ r; conventions.md: only g/r changes the estimate)."""
+    return qkf.steady_gain(g / r)
 
 
 def time_constant_s(g: float, r: float, rate_hz: float) -> float:

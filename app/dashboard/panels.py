@@ -18,6 +18,7 @@ from app.dashboard import controls
 from app.dashboard.access import VIEWER
 from app.errors import UserError
 from app.formats.session import REFERENCE_JOINTS
+from app.pedalling import ANGLES, pedalling_metrics
 
 if TYPE_CHECKING:
     from app.dashboard.view import ClientPanel, Dashboard
@@ -430,6 +431,27 @@ def current_text(d: Dashboard) -> str:
     return "\n".join(lines)
 
 
+def pedalling_text(d: Dashboard, window_s: float) -> str:
+    """Cadence, ROM and symmetry over the last window (at least 10 s), or why there are none."""
+    seconds = max(10.0, window_s)
+    tr = d.traces
+    idx = tr.last(seconds, d.rate_hz)
+    with tr.lock:
+        a = tr.angles[idx].copy()
+    angles = dict(zip(ANGLES, a.T, strict=True))
+    check, revs = pedalling_metrics(angles, d.rate_hz)
+    if revs is None or revs.cadence_rpm.size == 0:
+        return f"**Pedalling** (last {seconds:g} s): not cycling — {check.reason}"
+    m = revs.summary()
+    return (
+        f"**Pedalling** (last {seconds:g} s, {int(m['revolutions'])} revolutions): "
+        f"cadence **{m['cadence_rpm']:.1f} rpm**; ROM knee L {m['knee_flexion_left_rom_deg']:.0f}° "
+        f"R {m['knee_flexion_right_rom_deg']:.0f}°, hip L {m['hip_flexion_left_rom_deg']:.0f}° "
+        f"R {m['hip_flexion_right_rom_deg']:.0f}°; symmetry (R − L)/mean: knee "
+        f"{m['knee_symmetry_index_percent']:+.1f} %, hip {m['hip_symmetry_index_percent']:+.1f} %"
+    )
+
+
 def source_text(d: Dashboard) -> str:
     r = d.ctx.replay
     out = [f"**Source**: {d.ctx.title}"]
@@ -487,7 +509,7 @@ def health_text(d: Dashboard) -> str:
 def refresh_text(d: Dashboard, p: ClientPanel) -> None:
     h = p.handles
     h["stats"].content = statistics_text(d, p.window_s)
-    h["now"].content = current_text(d)
+    h["now"].content = current_text(d) + "\n\n" + pedalling_text(d, p.window_s)
     h["source"].content = source_text(d)
     h["health"].content = health_text(d)
     s = d.scores

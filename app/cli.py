@@ -10,6 +10,7 @@ import argparse
 import contextlib
 import json
 import logging
+import math
 import sys
 import time
 from dataclasses import replace
@@ -156,6 +157,42 @@ def cmd_pedalling(args: argparse.Namespace) -> int:
         f"symmetry index (R − L)/mean: knee ROM {m['knee_symmetry_index_percent']:+.1f} %, "
         f"hip ROM {m['hip_symmetry_index_percent']:+.1f} %"
     )
+    return 0
+
+
+def cmd_tune(args: argparse.Namespace) -> int:
+    from app.alignment import align
+    from app.evaluation import read_recordings
+    from app.formats.session import read_session
+    from app.tuning import LOG10_G_RANGE, LOG10_R_RANGE, tune
+
+    session = read_session(Path(args.session), _base_config(args))
+    cfg = session.config
+    say = _progress(args.quiet or args.json)
+    aligned = align(read_recordings(session, say, _warn), cfg)
+    say(f"maximising the innovation likelihood over log10 g, log10 r ({aligned.n_ticks} ticks)")
+    from app.dashboard.controls import isotropic
+
+    result = tune(aligned, isotropic(cfg.filter.G), isotropic(cfg.filter.R), cfg.filter.max_gap_s)
+    tuned = replace(cfg, filter=replace(cfg.filter, G=result.g, R=result.r))
+    if args.json:
+        print(json.dumps({
+            "G": result.g, "R": result.r, "log_likelihood": result.log_likelihood,
+            "start_log_likelihood": result.start_log_likelihood,
+            "evaluations": result.evaluations, "updates": result.updates,
+        }))  # fmt: skip
+        return 0
+    print(f"{session.path}: {result.updates} updates, {result.evaluations} filter runs")
+    print(f"tuned: {_describe_noise(tuned)}")
+    print(
+        f"innovation log-likelihood {result.start_log_likelihood:.1f} → {result.log_likelihood:.1f}"
+    )
+    for name, value, (lo, hi) in (("G", result.g, LOG10_G_RANGE), ("R", result.r, LOG10_R_RANGE)):
+        if min(abs(math.log10(value) - lo), abs(math.log10(value) - hi)) < 0.05:
+            print(
+                f"note: {name} is at the edge of the search range (1e{lo:g}–1e{hi:g}): not plausible"
+            )
+    print(f"use it: legcap evaluate {session.path} --G {result.g:.3g} --R {result.r:.3g}")
     return 0
 
 
@@ -572,6 +609,13 @@ def build_parser() -> argparse.ArgumentParser:
     pd.add_argument("--R", metavar="r", help="measurement noise: a number or four comma-separated")
     pd.add_argument("--json", action="store_true", help="print one JSON object")
     pd.set_defaults(func=cmd_pedalling)
+
+    tu = sub.add_parser(
+        "tune", parents=[common], help="G and R by maximising the innovation likelihood"
+    )
+    tu.add_argument("session", metavar="SESSION", help="session folder")
+    tu.add_argument("--json", action="store_true", help="print one JSON object")
+    tu.set_defaults(func=cmd_tune)
 
     r = sub.add_parser(
         "replay", parents=[common, web], help="play a session through the live pipeline"

@@ -176,3 +176,12 @@ def test_pedalling_prints_cadence_and_rom_and_refuses_a_non_cycling_recording():
     assert len(result["revolutions"]) == result["summary"]["revolutions"]
     out = legcap("pedalling", str(ROOT / "recordings" / "qmt_legs"), "--quiet")
     assert out.returncode == 0 and "not cycling" in out.stdout
+
+
+def test_tune_prints_the_maximum_likelihood_noise_and_flags_a_value_at_the_range_edge():
+    out = legcap("tune", str(ROOT / "recordings" / "sim_pedalling_60s"), "--json")
+    assert out.returncode == 0, out.stderr
+    result = json.loads(out.stdout)
+    assert result["log_likelihood"] > result["start_log_likelihood"]
+    out = legcap("tune", str(ROOT / "recordings" / "qmt_legs"), "--quiet")
+    assert out.returncode == 0 and "edge of the search range" in out.stdout

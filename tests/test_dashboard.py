@@ -203,6 +203,18 @@ def test_a_connection_straight_to_viser_cannot_claim_the_operator_role(protected
     asyncio.run(connect())
 
 
+def test_tune_from_this_session_sets_the_maximum_likelihood_noise(protected):
+    d = protected.served.dashboard
+    before = (d.g, d.r)
+    message = d.tune_noise()
+    assert (d.g, d.r) != before and "filter runs" in message
+    panel = next(iter(d.panels.values()), None)
+    if panel is not None:  # the sliders show the tuned values
+        assert panel.handles["R"].value == pytest.approx(math.log10(d.r), abs=0.01)
+    d.set_noise("G", math.log10(before[0]))  # leave the shared fixture as it was
+    d.set_noise("R", math.log10(before[1]))
+
+
 def test_no_message_can_make_viser_open_its_share_tunnel(protected, monkeypatch, caplog):
     calls = []
     monkeypatch.setattr(viser.ViserServer, "request_share_url", lambda *a, **k: calls.append(a))

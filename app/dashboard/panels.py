@@ -111,6 +111,10 @@ def _parameters(d: Dashboard, p: ClientPanel, viewer: bool) -> None:
     r.on_update(lambda e: _from_browser(e, lambda v: d.set_noise("R", v)))
     h["G"], h["R"] = g, r
     h["gain"] = gui.add_markdown(_gain_text(d))
+    if d.ctx.recordings is not None:
+        tune = gui.add_button("Tune G and R from this session", disabled=viewer,
+                              hint="maximises the likelihood of the filter's innovations")  # fmt: skip
+        tune.on_click(lambda e: _notify(e, "Tuned", d.tune_noise))
     path = gui.add_text("Save to", "legcap-config.yaml", disabled=viewer)
     save = gui.add_button("Save current values", disabled=viewer)
 

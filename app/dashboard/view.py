@@ -31,6 +31,7 @@ import viser
 import yaml
 
 from app import quaternion as quat
+from app.alignment import align
 from app.config import JOINTS, SEGMENTS, SIDES, BodyModel, Config, config_to_mapping
 from app.dashboard import controls
 from app.dashboard.access import VIEWER, Tokens, upstream_role
@@ -43,6 +44,7 @@ from app.kinematics import joint_positions
 from app.pipeline import BoundedHandover, Pipeline, PipelineFrame
 from app.recorder import SessionRecorder
 from app.sources.replay import ReplaySource
+from app.tuning import tune
 
 log = logging.getLogger("legcap.dashboard")
 
@@ -353,6 +355,18 @@ class Dashboard:
             self.pipeline.set_noise(R=value)
         self._sync_controls()
         self._rescore()
+
+    def tune_noise(self) -> str:
+        """Maximum-likelihood G and R from the replayed session (app.tuning), applied."""
+        if self.ctx.recordings is None:
+            raise UserError("tune: only a replayed session can be tuned from")
+        cfg = self.current_config()
+        result = tune(align(self.ctx.recordings, cfg), self.g, self.r, cfg.filter.max_gap_s)
+        self.g, self.r = result.g, result.r
+        self.pipeline.set_noise(G=result.g, R=result.r)
+        self._sync_controls()
+        self._rescore()
+        return f"G = {result.g:.3g}, R = {result.r:.3g} ({result.evaluations} filter runs)"
 
     def current_config(self) -> Config:
         """The configuration as the dashboard shows it (live: with the sensors' addresses)."""

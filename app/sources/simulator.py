@@ -46,6 +46,19 @@ class SimulationSettings:
     gyro_bias_rad_s: float = 0.01  # constant per sensor and axis (1σ)
     body: BodyModel = field(default_factory=BodyModel)
 
+    @classmethod
+    def white_noise(
+        cls, orientation_noise_deg: float = 2.0, gyro_noise_rad_s: float = 0.2, **other: object
+    ) -> SimulationSettings:
+        """Only white noise of the stated standard deviations (per axis): no correlated part,
+        heading drift or gyroscope bias, so the filter's model holds and the true g and r are
+        known (`app.tuning.white_noise_truth`)."""
+        return cls(
+            orientation_noise_deg=orientation_noise_deg, gyro_noise_rad_s=gyro_noise_rad_s,
+            correlated_noise_deg=0.0, heading_drift_deg_per_sqrt_min=0.0, gyro_bias_rad_s=0.0,
+            **other,  # type: ignore[arg-type]
+        )  # fmt: skip
+
 
 @dataclass(frozen=True)
 class Simulation:

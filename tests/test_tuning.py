@@ -1,0 +1,74 @@
+"""Auto-tuning G and R by the innovation likelihood, against known truth and a grid search."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from app.alignment import align
+from app.config import load_config
+from app.evaluation import evaluate, read_recordings
+from app.formats.session import read_session
+from app.sources.simulator import SimulationSettings, simulate, write_simulation
+from app.tuning import innovation_log_likelihood, tune, white_noise_truth
+from conftest import ROOT
+
+
+def _session(tmp_path, settings):
+    path = write_simulation(tmp_path / "s", simulate(settings))
+    session = read_session(path)
+    return session, read_recordings(session)
+
+
+def test_white_noise_truth_follows_the_tangent_space_variance():
+    # 10 000 small rotations of σ = 0.05 rad per axis: each quaternion component varies by 3σ²/16
+    rng = np.random.default_rng(0)
+    from app import quaternion as quat
+
+    v = rng.normal(0.0, 0.05, (100_000, 3))
+    angle = np.linalg.norm(v, axis=1)
+    q = quat.from_axis_angle(v / angle[:, None], angle)
+    base = quat.normalize(np.array([0.3, -0.5, 0.6, 0.2]))
+    z = quat.multiply(base, q) - base
+    g, r = white_noise_truth(0.05, 0.05 * 60.0, 60.0)
+    assert np.mean(np.var(z, axis=0)) == pytest.approx(r, rel=0.02)
+    assert g == pytest.approx(r)  # σ_ω T = σ_θ here
+
+
+def test_tuned_g_and_r_are_within_a_factor_of_two_of_the_truth_in_the_white_noise_mode(tmp_path):
+    settings = SimulationSettings.white_noise(2.0, 0.2, seconds=60, seed=7, loss=0.02)
+    session, recordings = _session(tmp_path, settings)
+    result = tune(align(recordings, session.config))
+    g, r = white_noise_truth(np.radians(2.0), 0.2, 60.0)
+    assert 0.5 < result.g / g < 2.0 and 0.5 < result.r / r < 2.0
+    assert result.log_likelihood > result.start_log_likelihood
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="known gap (issue 6): the realistic simulator's correlated orientation noise and gyro "
+    "bias are outside the filter's model; the innovation likelihood then prefers g/r ≈ 0.04, "
+    "whose RMSE is ~1.5× the grid's best (g/r ≈ 3e-4)",
+)
+def test_the_tuned_filter_is_within_five_percent_of_the_best_grid_value(tmp_path):
+    session, recordings = _session(tmp_path, SimulationSettings(seconds=60, seed=8, loss=0.02))
+    cfg = session.config
+    result = tune(align(recordings, cfg))
+
+    def mean_after(g: float, r: float) -> float:
+        c = replace(cfg, filter=replace(cfg.filter, G=g, R=r))
+        e = evaluate(session, c, recordings=recordings).rmse_cm
+        return float(np.mean([v for joint in e.values() for v in joint["after"]]))
+
+    grid = [mean_after(1e-6, 1e-6 / ratio) for ratio in np.logspace(-5, -0.5, 19)]
+    assert mean_after(result.g, result.r) <= 1.05 * min(grid)
+
+
+def test_tuning_a_real_recording_gives_plausible_values():
+    session = read_session(ROOT / "recordings" / "qmt_legs", load_config())
+    aligned = align(read_recordings(session), session.config)
+    result = tune(aligned)
+    assert result.updates > 10_000 and np.isfinite(result.log_likelihood)
+    assert 1e-10 <= result.g <= 1e-2 and 1e-8 <= result.r <= 1e-1
+    ll, _ = innovation_log_likelihood(aligned, result.g, result.r)
+    assert ll == pytest.approx(result.log_likelihood)

@@ -92,9 +92,13 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         )
     cfg = _base_config(args)
     say = _progress(args.quiet)
-    settings = SimulationSettings(
-        seconds=args.seconds, seed=args.seed, loss=args.loss, rate_hz=cfg.rate_hz, body=cfg.body
-    )
+    if not 0 <= args.standing < args.seconds or not 0 <= args.mounting_error <= 180:
+        raise UserError("--standing: expected 0 ≤ S < --seconds; --mounting-error: 0–180°")
+    make = SimulationSettings.white_noise if args.white_noise else SimulationSettings
+    settings = make(
+        seconds=args.seconds, seed=args.seed, loss=args.loss, rate_hz=cfg.rate_hz, body=cfg.body,
+        standing_s=args.standing, mounting_error_deg=args.mounting_error,
+    )  # fmt: skip
     sim = simulate(settings)
     say(f"simulated {args.seconds:g} s of pedalling ({sim.time_us.size} ticks, seed {args.seed})")
     write_simulation(out, sim, cfg)
@@ -157,6 +161,68 @@ def cmd_pedalling(args: argparse.Namespace) -> int:
         f"symmetry index (R − L)/mean: knee ROM {m['knee_symmetry_index_percent']:+.1f} %, "
         f"hip ROM {m['hip_symmetry_index_percent']:+.1f} %"
     )
+    return 0
+
+
+def _window(text: str | None, option: str) -> tuple[float, float] | None:
+    if text is None:
+        return None
+    try:
+        a, b = (float(v) for v in text.split(","))
+    except ValueError:
+        raise UserError(f"{option}: expected START,END in seconds, got {text!r}") from None
+    if not 0 <= a < b:
+        raise UserError(f"{option}: expected 0 ≤ START < END, got {text!r}")
+    return a, b
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from app import quaternion as quat
+    from app.alignment import align
+    from app.calibration import calibrate
+    from app.evaluation import read_recordings
+    from app.formats.session import append_calibration, read_session
+
+    standing = _window(args.standing, "--standing")
+    pedalling = _window(args.pedalling, "--pedalling")
+    session = read_session(Path(args.session), _base_config(args))
+    aligned = align(read_recordings(session, _progress(args.quiet), _warn), session.config)
+    rate, n = session.config.rate_hz, aligned.n_ticks
+
+    def ticks(window: tuple[float, float], option: str) -> slice:
+        a, b = round(window[0] * rate), min(n, round(window[1] * rate))
+        if b - a < rate:
+            raise UserError(
+                f"{option}: the window must hold at least 1 s of the session ({n / rate:.1f} s long)"
+            )
+        return slice(a, b)
+
+    st = ticks(standing, "--standing")  # type: ignore[arg-type]
+    pd = ticks(pedalling, "--pedalling") if pedalling else None
+    has_gyro = bool(np.isfinite(aligned.omega).any())
+    result = calibrate(
+        aligned.Z[st], aligned.omega[st] if has_gyro else None,
+        q_pedalling=None if pd is None else aligned.Z[pd],
+        omega_pedalling=None if pd is None or not has_gyro else aligned.omega[pd],
+    )  # fmt: skip
+    index = append_calibration(session.path, result.to_mapping(standing, pedalling))  # type: ignore[arg-type]
+    print(
+        f"{session.path}: calibration {index} appended (earlier ones kept; replays use the latest)"
+    )
+    print(f"forward direction from {result.forward_from}")
+    truth = session.recording.get("true_mounting")
+    for j, seg in enumerate(SEGMENTS):
+        m = result.mounting[j]
+        line = f"{seg:<12} mounting [{m[0]:+.4f}, {m[1]:+.4f}, {m[2]:+.4f}, {m[3]:+.4f}]"
+        line += (
+            f"  (strap {np.degrees(quat.angle_between(m, [1.0, 0, 0, 0])):.1f}° from the segment)"
+        )
+        if truth is not None:
+            err = np.degrees(quat.angle_between(m, np.asarray(truth[j], float)))
+            line += f"; {err:.2f}° from the simulator's truth"
+        print(line)
     return 0
 
 
@@ -590,6 +656,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seconds", type=float, default=60.0, help="duration, s (default 60)")
     s.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     s.add_argument("--loss", type=float, default=0.0, help="fraction of samples lost (default 0)")
+    s.add_argument("--standing", type=float, default=0.0, metavar="S", help="stand still S s first")
+    s.add_argument(
+        "--mounting-error", type=float, default=0.0, metavar="DEG",
+        help="strap each sensor rotated by DEG° (random axes; the truth goes into session.yaml)",
+    )  # fmt: skip
+    s.add_argument("--white-noise", action="store_true", help="white noise only (known g, r)")
     s.set_defaults(func=cmd_simulate)
 
     e = sub.add_parser(
@@ -609,6 +681,16 @@ def build_parser() -> argparse.ArgumentParser:
     pd.add_argument("--R", metavar="r", help="measurement noise: a number or four comma-separated")
     pd.add_argument("--json", action="store_true", help="print one JSON object")
     pd.set_defaults(func=cmd_pedalling)
+
+    cb = sub.add_parser(
+        "calibrate", parents=[common], help="sensor mountings from a standing pose (and pedalling)"
+    )
+    cb.add_argument("session", metavar="SESSION", help="session folder (its calibrations grow)")
+    cb.add_argument("--standing", required=True, metavar="START,END", help="still standing, s")
+    cb.add_argument(
+        "--pedalling", metavar="START,END", help="a pedalling bout, s: the forward direction"
+    )
+    cb.set_defaults(func=cmd_calibrate)
 
     tu = sub.add_parser(
         "tune", parents=[common], help="G and R by maximising the innovation likelihood"

@@ -122,14 +122,55 @@ def read_session(path: Path, base: Config | None = None) -> Session:
         if key in data and not isinstance(data[key], kind):
             what = "a mapping" if kind is dict else "a list"
             raise UserError(f"{yaml_path}: {key}: expected {what}, got {data[key]!r}")
+    calibrations = list(data.get("calibrations") or [])
+    if calibrations:  # the latest calibration's mountings are the session's own values
+        cfg = _apply_calibration(
+            cfg, calibrations[-1], f"{yaml_path}: calibrations[{len(calibrations) - 1}]"
+        )
     return Session(
         path=path,
         config=cfg,
         reference_file=ref,
         recording=data.get("recording") or {},
-        calibrations=list(data.get("calibrations") or []),
+        calibrations=calibrations,
         events=list(data.get("events") or []),
     )
+
+
+def _apply_calibration(cfg: Config, entry: Any, where: str) -> Config:
+    mounting = entry.get("mounting") if isinstance(entry, dict) else None
+    if not isinstance(mounting, dict) or set(mounting) != set(SEGMENTS):
+        raise UserError(
+            f"{where}: mounting: expected [w, x, y, z] for each of {', '.join(SEGMENTS)}"
+        )
+    sensors = {}
+    for seg in SEGMENTS:
+        q = mounting[seg]
+        if not (isinstance(q, list) and len(q) == 4 and all(isinstance(v, int | float) for v in q)):
+            raise UserError(f"{where}: mounting.{seg}: expected [w, x, y, z], got {q!r}")
+        n = float(np.linalg.norm(q))
+        if abs(n - 1.0) > 1e-3:
+            raise UserError(f"{where}: mounting.{seg}: expected a unit quaternion, norm {n:.4f}")
+        sensors[seg] = replace(cfg.sensors[seg], mounting=tuple(float(v) / n for v in q))
+    return replace(cfg, sensors=sensors)
+
+
+def append_calibration(path: Path, entry: dict[str, Any]) -> int:
+    """Append a calibration to a session's `calibrations` (earlier ones are kept), atomically.
+    Returns its index."""
+    yaml_path = Path(path) / "session.yaml"
+    data = read_yaml(yaml_path)
+    calibrations = list(data.get("calibrations") or [])
+    calibrations.append(entry)
+    data["calibrations"] = calibrations
+    tmp = yaml_path.with_name("session.yaml.tmp")
+    with open(tmp, "w", encoding="utf-8") as fh:
+        fh.write(f"# legcap session ({FORMAT}); calibration {len(calibrations) - 1} appended.\n")
+        yaml.safe_dump(data, fh, sort_keys=False, default_flow_style=None, allow_unicode=True)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, yaml_path)
+    return len(calibrations) - 1
 
 
 def read_reference(path: Path) -> Reference:

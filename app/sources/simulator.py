@@ -44,6 +44,8 @@ class SimulationSettings:
     heading_drift_deg_per_sqrt_min: float = 0.5  # random walk of each sensor's heading
     gyro_noise_rad_s: float = 0.01  # white, per axis (1σ)
     gyro_bias_rad_s: float = 0.01  # constant per sensor and axis (1σ)
+    standing_s: float = 0.0  # a still standing pose first (legs straight), then 2 s into pedalling
+    mounting_error_deg: float = 0.0  # each sensor strapped rotated by this angle (random axes)
     body: BodyModel = field(default_factory=BodyModel)
 
     @classmethod
@@ -67,7 +69,8 @@ class Simulation:
     time_us `(N,)` sensor clock; q_true `(N, 5, 4)` segment orientations; omega_true `(N, 5, 3)`
     body-frame rate (rad/s); q_meas, gyr_meas: what the sensors send; received `(N, 5)`;
     positions `(N, 6, 3)` true joint positions in frame C (m); knee_flexion `(N, 2)` rad (left,
-    right); cadence_rpm `(N,)`.
+    right); cadence_rpm `(N,)` (0 while standing); mounting `(5, 4)` the true strap rotations
+    (q_segment = q_sensor ⊗ mounting; identity without mounting errors).
     """
 
     settings: SimulationSettings
@@ -80,6 +83,7 @@ class Simulation:
     positions: Array
     knee_flexion: Array
     cadence_rpm: Array
+    mounting: Array
 
 
 def _crank_angle(t: Array, s: SimulationSettings, wander: tuple[float, float]) -> Array:
@@ -90,12 +94,21 @@ def _crank_angle(t: Array, s: SimulationSettings, wander: tuple[float, float]) -
     return 2 * np.pi * f * (t + amp * np.sin(w * t + phase) / w)
 
 
+def _envelope(t: Array, s: SimulationSettings) -> Array:
+    """0 while standing, a smooth 2 s rise, then 1 (pedalling)."""
+    if s.standing_s <= 0:
+        return np.ones_like(t)
+    x = np.clip((t - s.standing_s) / 2.0, 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
 def _orientations(t: Array, s: SimulationSettings, motion: dict) -> tuple[Array, Array]:
     """True segment orientations `(len(t), 5, 4)` and knee flexion `(len(t), 2)` at times t."""
     phi = _crank_angle(t, s, motion["wander"])
-    yaw = motion["heading"] + np.radians(0.5) * np.sin(2 * np.pi * 0.05 * t)
-    roll = np.radians(1.0) * np.sin(phi)  # pelvis rocks with the pedals
-    pitch = motion["tilt"] + np.radians(0.5) * np.sin(2 * phi)
+    e = _envelope(t, s)
+    yaw = motion["heading"] + np.radians(0.5) * np.sin(2 * np.pi * 0.05 * t) * e
+    roll = np.radians(1.0) * np.sin(phi) * e  # pelvis rocks with the pedals
+    pitch = (motion["tilt"] + np.radians(0.5) * np.sin(2 * phi)) * e  # upright while standing
     ez, ey, ex = np.eye(3)[2], np.eye(3)[1], np.eye(3)[0]
     q_p = quat.multiply(
         quat.multiply(quat.from_axis_angle(ez, yaw), quat.from_axis_angle(ey, pitch)),
@@ -113,8 +126,9 @@ def _orientations(t: Array, s: SimulationSettings, motion: dict) -> tuple[Array,
             0.92 * np.sin(a) + 0.08 * np.sin(2 * a)
         )
         knee = 0.5 * (knee_lo + knee_hi) + 0.5 * (knee_hi - knee_lo) * np.sin(a - np.radians(15))
-        abd = np.radians(3.0) * np.sin(a + 0.5)
-        rot = np.radians(4.0) * np.sin(a + 1.0)
+        hip, knee = hip * e, knee * e
+        abd = np.radians(3.0) * np.sin(a + 0.5) * e
+        rot = np.radians(4.0) * np.sin(a + 1.0) * e
         q_t = thigh_from_hip_angles(q_p, hip, abd, rot, side)
         q_s = shank_from_knee_angle(q_t, knee)
         q[:, SEGMENTS.index(f"thigh_{side}")] = q_t
@@ -156,6 +170,15 @@ def simulate(s: SimulationSettings) -> Simulation:
     q_true, flex = _orientations(t, s, motion)
     omega = _body_rates(t, s, motion)
 
+    # Straps: the sensor sits rotated by m⁻¹ on its segment (q_segment = q_sensor ⊗ m).
+    mounting = np.tile([1.0, 0.0, 0.0, 0.0], (5, 1))
+    if s.mounting_error_deg > 0:
+        axes = rng.normal(size=(5, 3))
+        axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+        mounting = quat.from_axis_angle(axes, np.full(5, np.radians(s.mounting_error_deg)))
+    q_sensor = quat.multiply(q_true, quat.conjugate(mounting))
+    omega_sensor = quat.rotate(mounting, omega)  # ω_sensor = R(m) ω_segment
+
     # Orientation errors: heading drift (world frame) and noise (sensor frame).
     drift_sd = np.radians(s.heading_drift_deg_per_sqrt_min) * np.sqrt(1.0 / (60.0 * s.rate_hz))
     heading = np.cumsum(rng.normal(0.0, drift_sd, (N, 5)), axis=0)
@@ -167,11 +190,11 @@ def simulate(s: SimulationSettings) -> Simulation:
     for i in range(1, N):  # AR(1); N × 15 values, cheap
         corr[i] = a * corr[i - 1] + shocks[i]
     white = rng.normal(0.0, np.radians(s.orientation_noise_deg), (N, 5, 3))
-    q_meas = quat.multiply(quat.multiply(q_drift, q_true), _small_rotations(corr + white))
+    q_meas = quat.multiply(quat.multiply(q_drift, q_sensor), _small_rotations(corr + white))
     q_meas = np.where(q_meas[..., :1] < 0, -q_meas, q_meas)  # the w ≥ 0 convention
 
     bias = rng.normal(0.0, s.gyro_bias_rad_s, (1, 5, 3))
-    gyr = omega + bias + rng.normal(0.0, s.gyro_noise_rad_s, (N, 5, 3))
+    gyr = omega_sensor + bias + rng.normal(0.0, s.gyro_noise_rad_s, (N, 5, 3))
     received = rng.random((N, 5)) >= s.loss
     received[0] = True  # every sensor's file starts at the session start
 
@@ -187,7 +210,11 @@ def simulate(s: SimulationSettings) -> Simulation:
         received=received,
         positions=joint_positions(q_true, s.body),
         knee_flexion=flex,
-        cadence_rpm=np.gradient(_crank_angle(t, s, motion["wander"]), t) * 60 / (2 * np.pi),
+        cadence_rpm=np.gradient(_crank_angle(t, s, motion["wander"]), t)
+        * 60
+        / (2 * np.pi)
+        * (_envelope(t, s) >= 1.0),
+        mounting=mounting,
     )
 
 
@@ -216,4 +243,6 @@ def write_simulation(path: Path, sim: Simulation, config: Config | None = None) 
         "source": "legcap simulate",
         "simulation": settings,
     }
+    if s.mounting_error_deg > 0:  # the truth, for checking a calibration (config keeps identity)
+        recording["true_mounting"] = [[float(v) for v in m] for m in sim.mounting]
     return write_session(path, config, sensors, reference=reference, recording=recording)

@@ -56,7 +56,9 @@ class PipelineFrame:
     """What sinks receive for one tick (arrays in SEGMENTS / JOINTS order, SI units).
 
     time_s: stream time since the pipeline's first tick; time_us: the tick's session-clock time;
-    valid `(5,)`; q_raw, q_filtered `(5, 4)` segment orientations (NaN where missing);
+    valid `(5,)`; q_sensor `(5, 4)` the sensors' own (normalised) quaternions and omega `(5, 3)`
+    their gyroscope (rad/s), NaN where missing — what a calibration needs;
+    q_raw, q_filtered `(5, 4)` segment orientations (NaN where missing);
     positions_raw, positions_filtered `(6, 3)` in frame C (m); angles: joint angles (rad) from the
     filtered orientations; filter: the bank's output for this tick; health: per-sensor counters.
     """
@@ -65,6 +67,8 @@ class PipelineFrame:
     time_s: float
     time_us: float
     valid: NDArray[np.bool_]
+    q_sensor: Array
+    omega: Array
     q_raw: Array
     q_filtered: Array
     positions_raw: Array
@@ -162,6 +166,12 @@ class Pipeline:
         with self._lock:
             self._pending["body"] = body
 
+    def set_calibration(self, entry: dict[str, Any]) -> None:
+        """New mountings (a calibration's session.yaml entry, `mounting`: {segment: [w,x,y,z]});
+        recorded into the session's `calibrations` when recording."""
+        with self._lock:
+            self._pending["calibration"] = entry
+
     def stop(self) -> None:
         self._stop.set()
 
@@ -248,7 +258,17 @@ class Pipeline:
             self.bank.set_noise(flt.G, flt.R)
         body = pending.get("body", self.config.body)
         self.config = replace(self.config, filter=flt, body=body)
-        if self.recorder is not None:
+        calibration = pending.pop("calibration", None)
+        if calibration is not None:
+            sensors = {
+                seg: replace(sc, mounting=tuple(calibration["mounting"][seg]))
+                for seg, sc in self.config.sensors.items()
+            }
+            self.config = replace(self.config, sensors=sensors)
+            self._mounting = self.config.mountings()
+            if self.recorder is not None:
+                self.recorder.add_calibration(calibration)
+        if self.recorder is not None and pending:
             event = {"t_s": self.frames / self.config.rate_hz, "kind": "parameters"}
             event.update(
                 {
@@ -285,6 +305,8 @@ class Pipeline:
                 time_s=f.tick / self.config.rate_hz,
                 time_us=f.time_us,
                 valid=f.valid,
+                q_sensor=z_raw,
+                omega=f.omega,
                 q_raw=q_raw,
                 q_filtered=q_f,
                 positions_raw=p_raw,

@@ -61,6 +61,7 @@ class SessionRecorder:
         self._newest_us = [-(2**62)] * len(SEGMENTS)
         self._files: list[Any] = []
         self._events: list[dict[str, Any]] = []
+        self._calibrations: list[dict[str, Any]] = []
         self._events_dirty = False
         self._last_flush = -np.inf
         self.rows_written = [0] * len(SEGMENTS)
@@ -133,6 +134,11 @@ class SessionRecorder:
         heapq.heappush(self._heaps[j], (sample.time_us, self._seq, line))
         self._newest_us[j] = max(self._newest_us[j], sample.time_us)
 
+    def add_calibration(self, entry: dict[str, Any]) -> None:
+        """A calibration done during the recording, for session.yaml's `calibrations`."""
+        self._calibrations.append(entry)
+        self._events_dirty = True
+
     def add_event(self, event: dict[str, Any]) -> None:
         """A time-stamped parameter change or marker for session.yaml's `events`."""
         self._events.append(event)
@@ -181,7 +187,7 @@ class SessionRecorder:
         doc: dict[str, Any] = {"format": FORMAT}
         doc.update(config_to_mapping(self.config, in_session=True))
         doc["recording"] = dict(self._recording)
-        doc["calibrations"] = []
+        doc["calibrations"] = list(self._calibrations)
         doc["events"] = list(self._events)
         tmp = self.path / "session.yaml.tmp"
         with open(tmp, "w", encoding="utf-8") as fh:

@@ -405,3 +405,47 @@ def test_the_pedalling_line_reports_cadence_from_the_trace_window_and_says_when_
     traces.n = traces.head = 900
     text = pedalling_text(d, 10.0)
     assert "cadence **50.0 rpm**" in text and "knee L 80° R 80°" in text
+
+
+def test_the_guided_calibration_counts_down_records_passes_and_applies(tmp_path):
+    from app import quaternion as quat
+    from app.config import SEGMENTS
+    from app.sources.simulator import SimulationSettings, simulate, write_simulation
+
+    sim = simulate(SimulationSettings(seconds=30, seed=12, standing_s=6.0, mounting_error_deg=20.0))
+    path = write_simulation(tmp_path / "crooked", sim)
+    with BackgroundReplay(path, loop=False, record=tmp_path / "rec") as bg:
+        d = bg.served.dashboard
+        d.calibration_timing = (0.5, 2.0, 6.0)
+        with pytest.raises(Exception, match="standing pose first"):
+            d.start_calibration("pedalling")
+        assert "starting in" in d.start_calibration("standing")
+        deadline = time.monotonic() + 10
+        while "Passed" not in d.calibration.status and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert "Passed" in d.calibration.status, d.calibration.status
+        d.start_calibration("pedalling")
+        deadline = time.monotonic() + 15
+        while "knees' flexion axis" not in d.calibration.status and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert "Passed" in d.calibration.status, d.calibration.status
+        assert "recording's calibrations" in d.apply_calibration()
+        time.sleep(0.5)
+        applied = np.array([bg.pipeline.config.sensors[s].mounting for s in SEGMENTS])
+        assert np.degrees(quat.angle_between(applied, sim.mounting)).max() < 2.0
+        bg.stop()
+    back = read_session(tmp_path / "rec")
+    assert len(back.calibrations) == 1 and back.calibrations[0]["functional_s"] is not None
+
+
+def test_a_calibration_while_the_subject_moves_fails_with_the_reason():
+    with BackgroundReplay(DEMO_SESSION) as bg:  # the demo pedals from the start
+        d = bg.served.dashboard
+        d.calibration_timing = (0.2, 1.0, 1.0)
+        d.start_calibration("standing")
+        deadline = time.monotonic() + 8
+        while "Failed" not in d.calibration.status and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert "moved during the standing pose" in d.calibration.status
+        with pytest.raises(Exception, match="nothing to apply"):
+            d.apply_calibration()

@@ -159,6 +159,16 @@ def _session(d: Dashboard, p: ClientPanel, viewer: bool) -> None:
         )  # fmt: skip
         open_button = gui.add_button("Open this recording", disabled=viewer)
         open_button.on_click(lambda e: _notify(e, "Open", lambda: d.open_recording(pick.value)))
+    with gui.add_folder("Calibration"):
+        h["calibration"] = gui.add_markdown(d.calibration.status)
+        for label, step in (
+            ("1. Stand still (3 s)", "standing"),
+            ("2. Pedal (10 s, optional)", "pedalling"),
+        ):
+            b = gui.add_button(label, disabled=viewer)
+            b.on_click(lambda e, s=step: _notify(e, "Calibration", lambda: d.start_calibration(s)))
+        apply = gui.add_button("Apply calibration", disabled=viewer)
+        apply.on_click(lambda e: _notify(e, "Calibration", d.apply_calibration))
     with gui.add_folder("Display"):
         axes = gui.add_checkbox("Segment axes", d.h_axes.visible, disabled=viewer)
         raw = gui.add_checkbox("Raw skeleton (faint)", d.h_raw.visible, disabled=viewer)
@@ -516,6 +526,7 @@ def refresh_text(d: Dashboard, p: ClientPanel) -> None:
     h["now"].content = current_text(d) + "\n\n" + pedalling_text(d, p.window_s)
     h["source"].content = source_text(d)
     h["health"].content = health_text(d)
+    h["calibration"].content = d.calibration.status
     s = d.scores
     if s is not None and h["cdf"].visible:
         prob, cdf = s.error_cdf_cm()

@@ -32,6 +32,7 @@ import yaml
 
 from app import quaternion as quat
 from app.alignment import align
+from app.calibration import Calibration, calibrate
 from app.config import JOINTS, SEGMENTS, SIDES, BodyModel, Config, config_to_mapping
 from app.dashboard import controls
 from app.dashboard.access import VIEWER, Tokens, upstream_role
@@ -121,6 +122,25 @@ class TraceWindow:
 
 
 @dataclass
+class CalibrationRun:
+    """The guided calibration: a countdown, then the frames of a standing pose (3 s) and,
+    optionally, of a pedalling bout (10 s); the result waits for "Apply"."""
+
+    phase: str = "idle"  # idle | countdown-standing | standing | countdown-pedalling | pedalling
+    until: float = 0.0
+    q: list[np.ndarray] = field(default_factory=list)
+    w: list[np.ndarray] = field(default_factory=list)
+    t: list[float] = field(default_factory=list)
+    standing: tuple[np.ndarray, np.ndarray, tuple[float, float]] | None = None
+    pedalling: tuple[np.ndarray, np.ndarray, tuple[float, float]] | None = None
+    result: Calibration | None = None
+    status: str = "Not calibrated in this run."
+
+
+COUNTDOWN_S, STANDING_S, PEDALLING_S = 3.0, 3.0, 10.0
+
+
+@dataclass
 class ClientPanel:
     """One browser's controls (viser GUI elements are per client so that a viewer's are
     disabled and each browser picks its own sensor, joint and window)."""
@@ -158,6 +178,8 @@ class Dashboard:
         self.tokens: Tokens | None = None  # set by the server: roles come through its proxy
         self.rates = np.full(len(SEGMENTS), np.nan)
         self.last_rescore_s = float("nan")
+        self.calibration = CalibrationRun()
+        self.calibration_timing = (COUNTDOWN_S, STANDING_S, PEDALLING_S)  # s: countdown, steps
         self._stop = threading.Event()
         self.attach(pipeline, context)
         self._build_scene()
@@ -213,6 +235,11 @@ class Dashboard:
         """Every frame goes into the traces; the scene is drawn for the newest of a burst."""
         self.frame = frame
         self.traces.append(frame, self._reference_at(frame))
+        run = self.calibration
+        if run.phase in ("standing", "pedalling"):
+            run.q.append(frame.q_sensor)
+            run.w.append(frame.omega)
+            run.t.append(frame.time_s)
         if self.handover is None or self.handover.queue.empty():
             self._draw(frame.positions_filtered, frame.positions_raw, frame.q_filtered)
             self.frames_shown += 1
@@ -367,6 +394,84 @@ class Dashboard:
         self._sync_controls()
         self._rescore()
         return f"G = {result.g:.3g}, R = {result.r:.3g} ({result.evaluations} filter runs)"
+
+    # -- guided calibration ---------------------------------------------------------------------
+    def start_calibration(self, step: str) -> str:
+        run = self.calibration
+        if step not in ("standing", "pedalling"):
+            raise UserError(f"calibration: unknown step {step!r}")
+        if step == "pedalling" and run.standing is None:
+            raise UserError("calibration: do the standing pose first")
+        run.phase, run.until = f"countdown-{step}", time.monotonic() + self.calibration_timing[0]
+        what = (
+            "Stand still, legs straight, facing forward" if step == "standing" else "Pedal steadily"
+        )
+        run.status = f"{what}: starting in {self.calibration_timing[0]:.0f} s …"
+        return run.status
+
+    def _calibration_tick(self) -> None:
+        """Advance the guided calibration (the refresh thread calls this 10 times a second)."""
+        run, now = self.calibration, time.monotonic()
+        if run.phase.startswith("countdown-"):
+            step = run.phase.split("-", 1)[1]
+            if now < run.until:
+                run.status = f"{run.status.split(':')[0]}: starting in {run.until - now:.0f} s …"
+                return
+            run.phase = step
+            run.until = now + self.calibration_timing[1 if step == "standing" else 2]
+            run.q, run.w, run.t = [], [], []
+            run.status = f"{'Standing still' if step == 'standing' else 'Pedalling'}: recording …"
+        elif run.phase in ("standing", "pedalling") and now >= run.until:
+            step, run.phase = run.phase, "idle"
+            if len(run.q) < 30:
+                run.status = f"✗ Failed: only {len(run.q)} frames arrived during the {step} step."
+                return
+            data = (np.array(run.q), np.array(run.w), (run.t[0], run.t[-1]))
+            if step == "standing":
+                run.standing, run.pedalling = data, None
+            else:
+                run.pedalling = data
+            self._compute_calibration()
+        elif run.phase in ("standing", "pedalling"):
+            run.status = f"{run.phase.capitalize()}: recording, {run.until - now:.0f} s left …"
+
+    def _compute_calibration(self) -> None:
+        run = self.calibration
+        assert run.standing is not None
+        q, w, _ = run.standing
+        gyro = w if np.isfinite(w).any() else None
+        try:
+            if run.pedalling is not None:
+                qp, wp, _ = run.pedalling
+                run.result = calibrate(q, gyro, q_pedalling=qp, omega_pedalling=wp)
+            else:
+                run.result = calibrate(q, gyro)
+        except UserError as exc:
+            run.result = None
+            run.status = f"✗ Failed: {exc}"
+            return
+        worst = max(
+            float(np.degrees(quat.angle_between(m, [1.0, 0.0, 0.0, 0.0])))
+            for m in run.result.mounting
+        )
+        run.status = (
+            f"✓ Passed: forward from {run.result.forward_from}; the straps sit up to {worst:.0f}° "
+            "off their segments. Press Apply."
+            + ("" if run.pedalling else " (Optional: the pedalling step refines the heading.)")
+        )
+
+    def apply_calibration(self) -> str:
+        run = self.calibration
+        if run.result is None or run.standing is None:
+            raise UserError("calibration: nothing to apply (calibrate first)")
+        entry = run.result.to_mapping(run.standing[2], run.pedalling[2] if run.pedalling else None)
+        self.pipeline.set_calibration(entry)
+        recording = self.pipeline.recorder is not None
+        kept = (
+            "into the recording's calibrations" if recording else "to this run (record to keep it)"
+        )
+        run.status = f"Applied {kept}."
+        return run.status
 
     def current_config(self) -> Config:
         """The configuration as the dashboard shows it (live: with the sensors' addresses)."""
@@ -550,6 +655,7 @@ class Dashboard:
         tick = 0
         while not self._stop.wait(0.1):
             tick += 1
+            self._calibration_tick()
             if tick % 5 == 0:
                 self.rates = self.sample_rates()
             for panel in self._panel_list():

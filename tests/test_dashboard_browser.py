@@ -12,6 +12,7 @@ import pytest
 from app.cli import DEMO_SESSION
 from app.dashboard.background import BackgroundReplay
 from app.dashboard.browser import chromium_path
+from app.formats.session import read_session
 from conftest import require
 
 pytestmark = pytest.mark.browser
@@ -99,8 +100,10 @@ def test_demo_page_renders_with_labelled_sliders_and_live_parameters(browser, tm
             page.reload()
             page.locator("canvas").first.wait_for(timeout=20_000)
         page.close()
-    assert all(h.dropped == 0 for h in bg.pipeline.handovers)
-    assert sum(bg.pipeline.recorder.rows_written if bg.pipeline.recorder else [1]) > 0
+    back = read_session(tmp_path / "rec")  # the recording went on undisturbed throughout
+    assert back.recording["state"] == "complete"
+    for j, seg in enumerate(back.config.sensors):
+        assert back.read_sensor(seg).rows == bg.pipeline.aligner.counters[j].received
 
 
 def test_a_browser_without_the_token_is_rejected_and_a_viewer_cannot_move_a_slider(browser):

@@ -226,6 +226,30 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_export(args: argparse.Namespace) -> int:
+    from app.evaluation import process_session, read_recordings
+    from app.export import export
+    from app.formats.session import read_session
+
+    session = read_session(Path(args.session), _base_config(args))
+    say = _progress(args.quiet)
+    run = process_session(read_recordings(session, say, _warn), session.config, say)
+    default = "joints.csv" if args.to == "csv" else "orientations.sto"
+    out = Path(args.out) if args.out else session.path / "exports" / default
+    standing = None
+    if session.calibrations and session.calibrations[-1].get("standing_s"):
+        a, b = session.calibrations[-1]["standing_s"]
+        standing = slice(round(a * session.config.rate_hz), round(b * session.config.rate_hz))
+    written = export(run, args.to, out, force=args.force, standing_ticks=standing)
+    if args.to == "sto" and standing is None:
+        _warn(
+            f"{session.path}: no calibration, so the first row is the first sample; OpenSense's "
+            "IMU placer expects the subject standing there (run legcap calibrate first)"
+        )
+    print(written)
+    return 0
+
+
 def cmd_tune(args: argparse.Namespace) -> int:
     from app.alignment import align
     from app.evaluation import read_recordings
@@ -691,6 +715,17 @@ def build_parser() -> argparse.ArgumentParser:
         "--pedalling", metavar="START,END", help="a pedalling bout, s: the forward direction"
     )
     cb.set_defaults(func=cmd_calibrate)
+
+    ex = sub.add_parser(
+        "export",
+        parents=[common],
+        help="joint angles/positions (csv) or orientations (OpenSense sto)",
+    )
+    ex.add_argument("session", metavar="SESSION", help="session folder")
+    ex.add_argument("--to", required=True, choices=["csv", "sto"], help="what to write")
+    ex.add_argument("--out", metavar="PATH", help="file to write (default SESSION/exports/…)")
+    ex.add_argument("--force", action="store_true", help="replace an existing file")
+    ex.set_defaults(func=cmd_export)
 
     tu = sub.add_parser(
         "tune", parents=[common], help="G and R by maximising the innovation likelihood"

@@ -1,0 +1,111 @@
+"""Exports of a processed session: joint angles and positions as CSV, and the sensors' filtered
+orientations as an OpenSense orientation file (.sto), so that users can go on in OpenSim.
+
+The .sto follows ../shared/reference/opensense_notes.md: `DataType=Quaternion`, one Z-up world for
+all sensors (the DOTs' navigation frame is Z-up), `<body>_imu` labels of the Rajagopal model, and
+a standing first row — OpenSense's IMU placer calibrates from the first row only, so when the
+session has a calibration, that row is the mean orientation over its standing window. Missing
+samples hold the last orientation (OpenSense cannot read NaN).
+
+Targets are written atomically and never over an existing file unless `force`.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from app.calibration import mean_orientation
+from app.config import JOINTS, SEGMENTS
+from app.errors import UserError
+from app.evaluation import ProcessedSession
+from app.kinematics import joint_angles
+
+#: SEGMENTS → the Rajagopal2015 OpenSense model's IMU labels.
+OPENSENSE_LABELS = {
+    "pelvis": "pelvis_imu", "thigh_left": "femur_l_imu", "thigh_right": "femur_r_imu",
+    "shank_left": "tibia_l_imu", "shank_right": "tibia_r_imu",
+}  # fmt: skip
+ANGLE_COLUMNS = (
+    "knee_flexion_left", "knee_flexion_right", "hip_flexion_left", "hip_flexion_right",
+    "hip_abduction_left", "hip_abduction_right",
+)  # fmt: skip
+
+
+def _write(path: Path, text: str, force: bool) -> Path:
+    path = Path(path)
+    if path.exists() and not force:
+        raise UserError(f"{path}: already exists; choose another --out or add --force")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "w", encoding="utf-8", newline="\n") as fh:
+        fh.write(text)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+    return path
+
+
+def joints_csv(run: ProcessedSession) -> str:
+    """One row per tick: time (s), filtered joint positions in frame C (m), angles (°)."""
+    N = run.aligned.n_ticks
+    t = np.arange(N) * run.aligned.period_s
+    angles = joint_angles(run.q_filtered)
+    cols = [t]
+    names = ["time_s"]
+    for j, joint in enumerate(JOINTS):
+        for a, axis in enumerate("xyz"):
+            names.append(f"{joint}_{axis}_m")
+            cols.append(run.positions_filtered[:, j, a])
+    for name in ANGLE_COLUMNS:
+        names.append(f"{name}_deg")
+        cols.append(np.degrees(angles[name]))
+    data = np.column_stack(cols)
+    lines = [",".join(names)]
+    for row in data:
+        lines.append(",".join("" if not np.isfinite(v) else f"{v:.6g}" for v in row))
+    return "\n".join(lines) + "\n"
+
+
+def _hold(q: np.ndarray) -> np.ndarray:
+    """NaN rows take the previous valid orientation (the first valid one before it)."""
+    q = q.copy()
+    ok = np.all(np.isfinite(q), axis=-1)
+    if not ok.any():
+        raise UserError("export: a sensor has no filtered orientation at all")
+    idx = np.where(ok, np.arange(len(q)), -1)
+    idx = np.maximum.accumulate(idx)
+    idx[idx < 0] = np.flatnonzero(ok)[0]
+    return q[idx]
+
+
+def opensense_sto(run: ProcessedSession, standing_ticks: slice | None = None) -> str:
+    """The sensors' filtered orientations (sensor → world) as an OpenSense orientation table."""
+    Q = np.stack([_hold(run.filtered.Q[:, j]) for j in range(len(SEGMENTS))], axis=1)
+    rate = 1.0 / run.aligned.period_s
+    t = np.arange(Q.shape[0]) / rate
+    if standing_ticks is not None:  # a first row OpenSense's placer can calibrate from
+        first = np.stack([mean_orientation(Q[standing_ticks, j]) for j in range(len(SEGMENTS))])
+        Q = np.concatenate([first[None], Q[1:]])
+    labels = [OPENSENSE_LABELS[s] for s in SEGMENTS]
+    head = [
+        f"DataRate={rate:.6f}", "DataType=Quaternion", "version=3", "OpenSimVersion=4.1",
+        "endheader", "\t".join(["time", *labels]),
+    ]  # fmt: skip
+    rows = []
+    for k in range(Q.shape[0]):
+        cells = [",".join(f"{v:.9f}" for v in Q[k, j]) for j in range(len(SEGMENTS))]
+        rows.append("\t".join([f"{t[k]:.6f}", *cells]))
+    return "\n".join(head + rows) + "\n"
+
+
+def export(
+    run: ProcessedSession, kind: str, out: Path, *, force: bool, standing_ticks: slice | None = None
+) -> Path:
+    if kind == "csv":
+        return _write(out, joints_csv(run), force)
+    if kind == "sto":
+        return _write(out, opensense_sto(run, standing_ticks), force)
+    raise UserError(f"--to: expected csv or sto, got {kind!r}")

@@ -226,6 +226,32 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_report(args: argparse.Namespace) -> int:
+    from app.dashboard.analysis import score_session
+    from app.evaluation import evaluate, process_session, read_recordings
+    from app.export import write_new
+    from app.formats.session import read_session
+    from app.kinematics import joint_angles
+    from app.pedalling import pedalling_metrics
+    from app.report import build_report
+
+    session = read_session(Path(args.session), _base_config(args))
+    cfg = session.config
+    say = _progress(args.quiet)
+    recordings = read_recordings(session, say, _warn)
+    run = process_session(recordings, cfg, say)
+    reference = session.read_reference()
+    evaluation = cdf = None
+    if reference is not None:
+        evaluation = evaluate(session, cfg, recordings=recordings)
+        cdf = score_session(recordings, reference, cfg).error_cdf_cm()
+        say("scored against the reference")
+    cycling = pedalling_metrics(joint_angles(run.q_filtered), cfg.rate_hz)
+    out = Path(args.out) if args.out else session.path / "exports" / "report.html"
+    print(write_new(out, build_report(session, run, evaluation, cycling, cdf), args.force))
+    return 0
+
+
 def cmd_export(args: argparse.Namespace) -> int:
     from app.evaluation import process_session, read_recordings
     from app.export import export
@@ -715,6 +741,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--pedalling", metavar="START,END", help="a pedalling bout, s: the forward direction"
     )
     cb.set_defaults(func=cmd_calibrate)
+
+    rp = sub.add_parser("report", parents=[common], help="one self-contained HTML report")
+    rp.add_argument("session", metavar="SESSION", help="session folder")
+    rp.add_argument(
+        "--out", metavar="FILE", help="file to write (default SESSION/exports/report.html)"
+    )
+    rp.add_argument("--force", action="store_true", help="replace an existing file")
+    rp.set_defaults(func=cmd_report)
 
     ex = sub.add_parser(
         "export",

@@ -34,7 +34,8 @@ ANGLE_COLUMNS = (
 )  # fmt: skip
 
 
-def _write(path: Path, text: str, force: bool) -> Path:
+def write_new(path: Path, text: str, force: bool) -> Path:
+    """Write `text` to `path` atomically; an existing file only with `force`."""
     path = Path(path)
     if path.exists() and not force:
         raise UserError(f"{path}: already exists; choose another --out or add --force")
@@ -105,7 +106,7 @@ def export(
     run: ProcessedSession, kind: str, out: Path, *, force: bool, standing_ticks: slice | None = None
 ) -> Path:
     if kind == "csv":
-        return _write(out, joints_csv(run), force)
+        return write_new(out, joints_csv(run), force)
     if kind == "sto":
-        return _write(out, opensense_sto(run, standing_ticks), force)
+        return write_new(out, opensense_sto(run, standing_ticks), force)
     raise UserError(f"--to: expected csv or sto, got {kind!r}")

@@ -7,14 +7,14 @@ maximum and range of motion (ROM) of knee and hip flexion (rad inside, degrees i
 Symmetry index SI = (R − L) / (0.5 (R + L)) × 100 %, per revolution, on the ROM.
 
 Metrics are computed only where the motion is cycling: the hip flexion signals are periodic at
-18–150 rpm (a clear autocorrelation peak at one period, ≥ 0.6) and the legs move in anti-phase
-(left/right correlation ≤ −0.5), as on a bicycle; walking is anti-phase too but no recording here
-is walking, and a walk would show up as such in the numbers (ROM, cadence) anyway.
+18–150 rpm (a clear autocorrelation peak at one period, ≥ 0.6), the legs move in anti-phase
+(left/right correlation ≤ −0.5), and the hips stay flexed (5th percentile above 10°), as on a
+saddle — walking is periodic and anti-phase too, but extends the hips.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -25,6 +25,7 @@ Array = NDArray[np.float64]
 CADENCE_RANGE_RPM = (18.0, 150.0)
 MIN_PERIODICITY = 0.6
 MAX_LEG_CORRELATION = -0.5
+MIN_SEATED_HIP_FLEXION_DEG = 10.0
 ANGLES = ("knee_flexion_left", "knee_flexion_right", "hip_flexion_left", "hip_flexion_right")
 
 
@@ -92,6 +93,14 @@ def check_cycling(hip_left: Array, hip_right: Array, rate_hz: float) -> CyclingC
         return CyclingCheck(False, "less than 3 s of hip flexion", float("nan"))
     if np.std(left) < np.radians(3.0) or np.std(right) < np.radians(3.0):
         return CyclingCheck(False, "the hips hardly move (< 3° standard deviation)", float("nan"))
+    lowest = float(np.degrees(min(np.percentile(left, 5), np.percentile(right, 5))))
+    if lowest < MIN_SEATED_HIP_FLEXION_DEG:
+        return CyclingCheck(
+            False,
+            f"the hips extend to {lowest:.0f}° (seated pedalling keeps them above "
+            f"{MIN_SEATED_HIP_FLEXION_DEG:.0f}°; walking does not)",
+            float("nan"),
+        )
     ac = _autocorrelation(left)
     lo = int(rate_hz * 60.0 / CADENCE_RANGE_RPM[1])
     hi = min(ac.size - 1, int(rate_hz * 60.0 / CADENCE_RANGE_RPM[0]))
@@ -145,11 +154,51 @@ def revolutions(angles: dict[str, Array], rate_hz: float, period_s: float) -> Re
     return Revolutions(a, b, cadence, mins, maxs, rom)
 
 
+WINDOW_S, HOP_S = 10.0, 2.5
+
+
+def _concatenate(parts: list[Revolutions]) -> Revolutions:
+    cat = lambda key: np.concatenate([getattr(r, key) for r in parts])  # noqa: E731
+    per = lambda key: {n: np.concatenate([getattr(r, key)[n] for r in parts]) for n in ANGLES}  # noqa: E731
+    return Revolutions(
+        cat("start"), cat("end"), cat("cadence_rpm"), per("minimum"), per("maximum"), per("rom")
+    )
+
+
 def pedalling_metrics(
     angles: dict[str, Array], rate_hz: float
 ) -> tuple[CyclingCheck, Revolutions | None]:
-    """The check, and the revolutions when the motion is cycling."""
-    check = check_cycling(angles["hip_flexion_left"], angles["hip_flexion_right"], rate_hz)
-    if not check.cycling:
-        return check, None
-    return check, revolutions(angles, rate_hz, check.period_s)
+    """The check, and the revolutions where the motion is cycling.
+
+    A session may pedal only part of the time (a standing calibration first, pauses): the check
+    runs on 10 s windows every 2.5 s, and revolutions are counted on each stretch covered by
+    windows that pass (the revolution ticks stay those of the whole signal)."""
+    n = angles["hip_flexion_left"].size
+    whole = check_cycling(angles["hip_flexion_left"], angles["hip_flexion_right"], rate_hz)
+    if n <= WINDOW_S * rate_hz:
+        return whole, (revolutions(angles, rate_hz, whole.period_s) if whole.cycling else None)
+    w, hop = int(WINDOW_S * rate_hz), int(HOP_S * rate_hz)
+    covered = np.zeros(n, bool)
+    periods, reasons = [], []
+    for a in range(0, n - w + 1, hop):
+        c = check_cycling(
+            angles["hip_flexion_left"][a : a + w], angles["hip_flexion_right"][a : a + w], rate_hz
+        )
+        if c.cycling:
+            covered[a : a + w] = True
+            periods.append(c.period_s)
+        else:
+            reasons.append(c.reason)
+    if not covered.any():
+        return CyclingCheck(False, reasons[0] if reasons else whole.reason, float("nan")), None
+    period = float(np.median(periods))
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], covered.astype(int), [0]])))
+    parts = []
+    for a, b in zip(edges[::2], edges[1::2], strict=True):
+        part = revolutions({k: v[a:b] for k, v in angles.items()}, rate_hz, period)
+        parts.append(replace(part, start=part.start + a, end=part.end + a))
+    seconds = covered.sum() / rate_hz
+    check = CyclingCheck(
+        True, f"cycling at {60.0 / period:.0f} rpm for {seconds:.0f} of {n / rate_hz:.0f} s", period
+    )
+    return check, _concatenate(parts)

@@ -71,3 +71,11 @@ def test_still_legs_and_short_signals_are_not_cycling():
     assert "3 s" in check_cycling(still[:60], still[:60], 60.0).reason
     in_phase = np.radians(40.0) + np.radians(20.0) * np.sin(2 * np.pi * t)
     assert "anti-phase" in check_cycling(in_phase, in_phase, 60.0).reason
+
+
+def test_only_the_pedalling_stretch_of_a_session_that_starts_standing_is_measured():
+    sim = simulate(SimulationSettings(seconds=40, seed=6, standing_s=8.0))
+    check, revs = pedalling_metrics(joint_angles(sim.q_true), 60.0)
+    assert check.cycling and "of 40 s" in check.reason
+    assert revs.start.min() >= 8 * 60 - 2.5 * 60  # nothing counted while standing
+    assert abs(revs.cadence_rpm.mean() - 60.0) < 2.0

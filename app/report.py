@@ -1,0 +1,248 @@
+"""One self-contained HTML report of a session (no network, no scripts): metadata, calibration,
+the Table-1 errors when there is a reference, joint-angle curves, pedalling metrics per
+revolution, and the CDF of the 3-D joint error. Charts are inline SVG drawn here (a polyline per
+series), so the file opens anywhere and adds no dependency.
+"""
+
+from __future__ import annotations
+
+import html
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from app.config import SEGMENTS
+from app.evaluation import Evaluation, ProcessedSession
+from app.formats.session import Session
+from app.kinematics import joint_angles
+from app.pedalling import CyclingCheck, Revolutions
+
+COLOURS = ("#1f77b4", "#d62728", "#17becf", "#ff7f0e", "#2ca02c", "#9467bd")
+
+
+@dataclass(frozen=True)
+class Series:
+    label: str
+    x: np.ndarray
+    y: np.ndarray
+
+
+def svg_chart(
+    title: str,
+    series: list[Series],
+    x_label: str,
+    y_label: str,
+    width: int = 760,
+    height: int = 260,
+) -> str:
+    """A line chart as inline SVG (axes with min/max ticks, a legend); NaN breaks a line."""
+    left, right, top, bottom = 60, 10, 28, 40
+    xs = np.concatenate([s.x for s in series])
+    ys = np.concatenate([s.y[np.isfinite(s.y)] for s in series])
+    if ys.size == 0:
+        return f"<p>{html.escape(title)}: no data</p>"
+    x0, x1 = float(np.nanmin(xs)), float(np.nanmax(xs))
+    y0, y1 = float(ys.min()), float(ys.max())
+    if y1 - y0 < 1e-9:
+        y0, y1 = y0 - 1, y1 + 1
+    if x1 - x0 < 1e-9:
+        x1 = x0 + 1
+
+    def px(x: np.ndarray) -> np.ndarray:
+        return left + (x - x0) / (x1 - x0) * (width - left - right)
+
+    def py(y: np.ndarray) -> np.ndarray:
+        return top + (y1 - y) / (y1 - y0) * (height - top - bottom)
+
+    parts = [
+        f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" '
+        f'viewBox="0 0 {width} {height}" font-family="sans-serif" font-size="11">',
+        f'<text x="{width / 2}" y="16" text-anchor="middle" font-weight="bold">{html.escape(title)}</text>',
+        f'<rect x="{left}" y="{top}" width="{width - left - right}" height="{height - top - bottom}" '
+        'fill="none" stroke="#999"/>',
+        f'<text x="{left}" y="{height - 22}" text-anchor="middle">{x0:.4g}</text>',
+        f'<text x="{width - right}" y="{height - 22}" text-anchor="end">{x1:.4g}</text>',
+        f'<text x="{(left + width - right) / 2}" y="{height - 6}" text-anchor="middle">{html.escape(x_label)}</text>',
+        f'<text x="{left - 4}" y="{top + 4}" text-anchor="end">{y1:.4g}</text>',
+        f'<text x="{left - 4}" y="{height - bottom}" text-anchor="end">{y0:.4g}</text>',
+        f'<text x="12" y="{(top + height - bottom) / 2}" transform="rotate(-90 12 {(top + height - bottom) / 2})" '
+        f'text-anchor="middle">{html.escape(y_label)}</text>',
+    ]
+    for i, s in enumerate(series):
+        colour = COLOURS[i % len(COLOURS)]
+        step = max(1, s.x.size // 1500)  # a few thousand points are plenty for a page
+        x, y = s.x[::step], s.y[::step]
+        ok = np.isfinite(y)
+        runs = np.split(np.arange(x.size), np.flatnonzero(np.diff(ok.astype(int)) != 0) + 1)
+        for run in runs:
+            if run.size > 1 and ok[run[0]]:
+                pts = " ".join(
+                    f"{a:.1f},{b:.1f}" for a, b in zip(px(x[run]), py(y[run]), strict=True)
+                )
+                parts.append(
+                    f'<polyline fill="none" stroke="{colour}" stroke-width="1.2" points="{pts}"/>'
+                )
+        parts.append(
+            f'<text x="{left + 8 + 150 * i}" y="{top + 14}" fill="{colour}">{html.escape(s.label)}</text>'
+        )
+    parts.append("</svg>")
+    return "\n".join(parts)
+
+
+def _table(head: list[str], rows: list[list[str]]) -> str:
+    h = "".join(f"<th>{html.escape(c)}</th>" for c in head)
+    body = "".join(
+        "<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>" for r in rows
+    )
+    return f"<table><tr>{h}</tr>{body}</table>"
+
+
+def _fmt(v: float, digits: int = 2) -> str:
+    return "–" if not math.isfinite(v) else f"{v:.{digits}f}"
+
+
+def build_report(
+    session: Session,
+    run: ProcessedSession,
+    evaluation: Evaluation | None,
+    cycling: tuple[CyclingCheck, Revolutions | None],
+    cdf: tuple[np.ndarray, dict[str, np.ndarray]] | None,
+) -> str:
+    cfg = run.config
+    t = np.arange(run.aligned.n_ticks) * run.aligned.period_s
+    out = [
+        "<!DOCTYPE html><html><head><meta charset='utf-8'>",
+        f"<title>legcap report — {html.escape(session.path.name)}</title>",
+        "<style>body{font-family:sans-serif;max-width:820px;margin:2em auto;color:#222}"
+        "table{border-collapse:collapse;margin:.5em 0}td,th{border:1px solid #ccc;padding:2px 8px;"
+        "text-align:right}th{background:#f3f3f3}h2{border-bottom:1px solid #ddd}</style></head><body>",
+        f"<h1>legcap report: {html.escape(session.path.name)}</h1>",
+        "<h2>Session</h2>",
+    ]
+    rec = session.recording
+    meta = [
+        ["folder", str(session.path)],
+        ["duration", f"{run.aligned.n_ticks / cfg.rate_hz:.1f} s at {cfg.rate_hz:g} Hz"],
+        ["source", str(rec.get("source", "–"))],
+        ["started / ended", f"{rec.get('started', '–')} / {rec.get('ended', '–')}"],
+        ["time base", str(rec.get("time_base", "–"))],
+        ["filter", f"G = {cfg.filter.G}, R = {cfg.filter.R} (per-tick variances)"],
+        [
+            "thigh L_p left / right",
+            f"{cfg.body.thigh_length_m['left']:.3f} / {cfg.body.thigh_length_m['right']:.3f} m",
+        ],
+        [
+            "shank L_d left / right",
+            f"{cfg.body.shank_length_m['left']:.3f} / {cfg.body.shank_length_m['right']:.3f} m",
+        ],
+    ]
+    subject = rec.get("subject")
+    if isinstance(subject, dict):
+        meta += [[f"subject {k}", str(v)] for k, v in subject.items()]
+    missing = [int(m) for m in run.filtered.missing]
+    meta.append(
+        ["missing samples", ", ".join(f"{s} {m}" for s, m in zip(SEGMENTS, missing, strict=True))]
+    )
+    out.append(_table(["", ""], meta))
+
+    out.append("<h2>Calibration</h2>")
+    if session.calibrations:
+        c = session.calibrations[-1]
+        out.append(
+            f"<p>{len(session.calibrations)} calibration(s); the latest is applied: standing "
+            f"{c.get('standing_s')} s, pedalling {c.get('functional_s') or '–'}, forward from "
+            f"{html.escape(str(c.get('forward_from', '–')))}.</p>"
+        )
+        rows = [
+            [seg, ", ".join(f"{v:+.4f}" for v in cfg.sensors[seg].mounting)] for seg in SEGMENTS
+        ]
+        out.append(_table(["sensor", "mounting w, x, y, z"], rows))
+    else:
+        out.append(
+            "<p>None: the configured mountings are used (identity = the paper's assumption).</p>"
+        )
+
+    if evaluation is not None:
+        out.append("<h2>Joint position error against the reference (the paper's Table 1, cm)</h2>")
+        rows = []
+        for joint in ("knee_right", "ankle_right", "knee_left", "ankle_left"):
+            b, a = evaluation.rmse_cm[joint]["before"], evaluation.rmse_cm[joint]["after"]
+            for i, axis in enumerate("XYZ"):
+                rows.append([joint if i == 0 else "", axis, _fmt(b[i], 3), _fmt(a[i], 3)])
+        out.append(_table(["joint", "axis", "before filtering", "after filtering"], rows))
+        if evaluation.knee_flexion_rmse_deg:
+            k = evaluation.knee_flexion_rmse_deg
+            out.append(
+                f"<p>Knee flexion RMSE: left {_fmt(k['left']['before'])}° → {_fmt(k['left']['after'])}°, "
+                f"right {_fmt(k['right']['before'])}° → {_fmt(k['right']['after'])}°.</p>"
+            )
+    if cdf is not None:
+        prob, err = cdf
+        out.append(
+            svg_chart(
+                "CDF of the 3-D joint error (the paper's Figs. 8–9)",
+                [
+                    Series("before filtering", err["before"], prob),
+                    Series("after filtering", err["after"], prob),
+                ],
+                "error (cm)",
+                "fraction of frames",
+            )
+        )
+
+    out.append("<h2>Joint angles (filtered; °)</h2>")
+    out.append(
+        "<p>Knee flexion: the shank relative to the thigh about the thigh's y-axis, 0° straight, "
+        "positive when the ankle moves back. Hip flexion/ab-duction: the thigh relative to the "
+        "pelvis, flexion first, then ab/adduction; 0° standing.</p>"
+    )
+    angles = joint_angles(run.q_filtered)
+    for joint in ("knee_flexion", "hip_flexion", "hip_abduction"):
+        out.append(
+            svg_chart(
+                joint.replace("_", " "),
+                [
+                    Series(side, t, np.degrees(angles[f"{joint}_{side}"]))
+                    for side in ("left", "right")
+                ],
+                "time (s)",
+                "°",
+            )
+        )
+
+    check, revs = cycling
+    out.append("<h2>Pedalling</h2>")
+    if revs is None or revs.cadence_rpm.size == 0:
+        out.append(f"<p>Not cycling: {html.escape(check.reason)}; no pedalling metrics.</p>")
+    else:
+        m = revs.summary()
+        out.append(
+            f"<p>{html.escape(check.reason)}; {int(m['revolutions'])} revolutions, mean cadence "
+            f"{m['cadence_rpm']:.1f} rpm; symmetry index (R − L)/mean of the ROM: knee "
+            f"{m['knee_symmetry_index_percent']:+.1f} %, hip {m['hip_symmetry_index_percent']:+.1f} %.</p>"
+        )
+        rows = []
+        for i in range(revs.cadence_rpm.size):
+            rows.append(
+                [str(i + 1), f"{revs.start[i] / cfg.rate_hz:.2f}", _fmt(revs.cadence_rpm[i], 1)]
+                + [
+                    _fmt(math.degrees(revs.rom[n][i]), 1)
+                    for n in (
+                        "knee_flexion_left",
+                        "knee_flexion_right",
+                        "hip_flexion_left",
+                        "hip_flexion_right",
+                    )
+                ]
+                + [_fmt(revs.symmetry_index("knee")[i], 1)]
+            )
+        out.append(
+            _table(
+                ["rev.", "start (s)", "cadence (rpm)", "knee ROM L (°)", "knee ROM R (°)",
+                 "hip ROM L (°)", "hip ROM R (°)", "SI knee (%)"],
+                rows,
+            )
+        )  # fmt: skip
+    out.append("<p style='color:#888'>Written by legcap.</p></body></html>")
+    return "\n".join(out)

@@ -1,0 +1,52 @@
+"""`legcap report`: one self-contained HTML file."""
+
+import subprocess
+import sys
+
+from app.sources.simulator import SimulationSettings, simulate, write_simulation
+from conftest import ROOT
+
+
+def legcap(*args):
+    return subprocess.run(
+        [sys.executable, "-m", "app", *args], capture_output=True, text=True, cwd=ROOT
+    )
+
+
+def test_the_report_is_one_offline_html_file_with_the_sessions_results(tmp_path):
+    path = write_simulation(
+        tmp_path / "s", simulate(SimulationSettings(seconds=20, seed=4, standing_s=4.0))
+    )
+    assert legcap("calibrate", str(path), "--standing", "0.5,3.5", "--quiet").returncode == 0
+    out = tmp_path / "r.html"
+    run = legcap("report", str(path), "--out", str(out), "--quiet")
+    assert run.returncode == 0, run.stderr
+    text = out.read_text()
+    for needle in (
+        "Table 1",
+        "Calibration",
+        "forward from",
+        "Knee flexion RMSE",
+        "<svg",
+        "Pedalling",
+        "revolutions",
+    ):
+        assert needle in text, needle
+    assert "<script" not in text and "http://" not in text.replace(
+        'xmlns="http://www.w3.org/2000/svg"', ""
+    )
+    again = legcap("report", str(path), "--out", str(out), "--quiet")
+    assert again.returncode == 2 and "already exists" in again.stderr
+
+
+def test_a_report_without_a_reference_or_cycling_says_so():
+    out = legcap(
+        "report",
+        str(ROOT / "recordings" / "qmt_legs"),
+        "--out",
+        "/dev/stdout",
+        "--force",
+        "--quiet",
+    )
+    assert out.returncode == 0, out.stderr
+    assert "Not cycling" in out.stdout and "Table 1" not in out.stdout

@@ -37,6 +37,8 @@ ANGLE_COLUMNS = (
 def write_new(path: Path, text: str, force: bool) -> Path:
     """Write `text` to `path` atomically; an existing file only with `force`."""
     path = Path(path)
+    if (path.exists() or path.is_symlink()) and not (path.is_file() and not path.is_symlink()):
+        raise UserError(f"{path}: not a regular file; choose a file name for --out")
     if path.exists() and not force:
         raise UserError(f"{path}: already exists; choose another --out or add --force")
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -500,6 +500,15 @@ class Dashboard:
             raise UserError(f"identify {segment}: {exc}") from None
         return f"{segment}: the LED blinks"
 
+    def heading_reset(self) -> str:
+        """The DOTs' own heading reset on every connected sensor (before a calibration, so that
+        all share one heading)."""
+        live = self.ctx.live
+        if live is None:
+            raise UserError("heading reset: only for live sensors")
+        asyncio.run_coroutine_threadsafe(live.heading_reset(), self.loop).result(15.0)
+        return "heading reset sent to every connected DOT (see the log for any that refused)"
+
     def reassign(self, segment: object, address: object) -> str:
         live = self.ctx.live
         if live is None or segment not in SEGMENTS or not isinstance(address, str):

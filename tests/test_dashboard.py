@@ -394,7 +394,7 @@ def test_the_pedalling_line_reports_cadence_from_the_trace_window_and_says_when_
     assert "not cycling" in pedalling_text(d, 10.0)
     t = np.arange(900) / 60.0
     phase = 2 * np.pi * (50.0 / 60.0) * t  # 50 rpm
-    traces.angles[:900] = np.radians(
+    traces.angles[:900, :4] = np.radians(
         np.stack(
             [
                 70 - 40 * np.cos(phase),

@@ -283,14 +283,22 @@ def _traces(d: Dashboard, p: ClientPanel) -> None:
     ang_series = [{"label": "t (s)"}] + [
         {"label": f"{n} (°)", "stroke": c, "width": 2}
         for n, c in zip(
-            ("knee flexion L", "knee flexion R", "hip flexion L", "hip flexion R"),
-            ("#1f77b4", "#d62728", "#17becf", "#ff7f0e"),
+            (
+                "knee flexion L",
+                "knee flexion R",
+                "hip flexion L",
+                "hip flexion R",
+                "hip abduction L",
+                "hip abduction R",
+            ),
+            ("#1f77b4", "#d62728", "#17becf", "#ff7f0e", "#2ca02c", "#9467bd"),
             strict=True,
         )
     ]
     h["angles"] = gui.add_uplot(
-        data=(np.zeros(2),) * 5, series=tuple(ang_series),
-        title="Knee and hip flexion (°, filtered)", scales={"x": {"time": False}}, aspect=1.8,
+        data=(np.zeros(2),) * 7, series=tuple(ang_series),
+        title="Joint angles (°, filtered; flexion first, then ab/adduction; 0° standing, knee 0° straight)",
+        scales={"x": {"time": False}}, aspect=1.8,
     )  # fmt: skip
 
 
@@ -454,7 +462,7 @@ def pedalling_text(d: Dashboard, window_s: float) -> str:
     tr = d.traces
     idx = tr.last(seconds, d.rate_hz)
     with tr.lock:
-        a = tr.angles[idx].copy()
+        a = tr.angles[idx, : len(ANGLES)].copy()
     angles = dict(zip(ANGLES, a.T, strict=True))
     check, revs = pedalling_metrics(angles, d.rate_hz)
     if revs is None or revs.cadence_rpm.size == 0:

@@ -92,7 +92,8 @@ class TraceWindow:
         self.p_raw = np.zeros((capacity, 6, 3))
         self.p_f = np.zeros((capacity, 6, 3))
         self.p_ref = np.full((capacity, 6, 3), np.nan)
-        self.angles = np.zeros((capacity, 4))  # knee L, knee R, hip L, hip R flexion (rad)
+        # knee flexion L, R; hip flexion L, R; hip abduction L, R (rad): pedalling.ANGLES first
+        self.angles = np.zeros((capacity, 6))
         self.lock = threading.Lock()
 
     def append(self, f: PipelineFrame, ref: np.ndarray | None) -> None:
@@ -106,6 +107,7 @@ class TraceWindow:
             self.angles[i] = (
                 a["knee_flexion_left"], a["knee_flexion_right"],
                 a["hip_flexion_left"], a["hip_flexion_right"],
+                a["hip_abduction_left"], a["hip_abduction_right"],
             )  # fmt: skip
             self.head = (i + 1) % self.capacity
             self.n = min(self.n + 1, self.capacity)

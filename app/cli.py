@@ -574,12 +574,7 @@ def cmd_scan(args: argparse.Namespace) -> int:
             rows.append((d.address, d.name or "", d.rssi, tag))
         return rows
 
-    try:
-        rows = asyncio.run(run())
-    except Exception as exc:
-        raise UserError(
-            f"scan: Bluetooth is not available here ({type(exc).__name__}: {exc})"
-        ) from None
+    rows = asyncio.run(run())  # acquisition.scan turns a missing Bluetooth into a UserError
     if not rows:
         print("no Xsens/Movella DOT found")
     for address, name, rssi, tag in rows:

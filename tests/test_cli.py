@@ -185,3 +185,24 @@ def test_tune_prints_the_maximum_likelihood_noise_and_flags_a_value_at_the_range
     assert result["log_likelihood"] > result["start_log_likelihood"]
     out = legcap("tune", str(ROOT / "recordings" / "qmt_legs"), "--quiet")
     assert out.returncode == 0 and "edge of the search range" in out.stdout
+
+
+@pytest.mark.parametrize(
+    "command", [("scan", "--timeout", "1"), ("live", "--duration", "1", "--no-dashboard")]
+)
+def test_without_bluetooth_scan_and_live_say_so_in_one_line(tmp_path, command):
+    """Regression: `legcap live` on a machine without BlueZ was an internal FileNotFoundError."""
+    import os
+
+    env = dict(os.environ, DBUS_SYSTEM_BUS_ADDRESS=f"unix:path={tmp_path}/no-such-bus")
+    out = subprocess.run(
+        [sys.executable, "-m", "app", *command],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        env=env,
+        timeout=60,
+    )
+    assert out.returncode == 2, out.stderr
+    assert "Bluetooth is not available" in out.stderr and "--emulate" in out.stderr
+    assert "Traceback" not in out.stderr and len(out.stderr.strip().splitlines()) == 1

@@ -75,7 +75,17 @@ async def scan(timeout_s: float = 5.0, scanner: Any = None) -> list[Discovered]:
     """DOTs from advertisements alone (name "Xsens DOT"/"Movella DOT" or manufacturer id 2182)."""
     if scanner is None:
         from bleak import BleakScanner as scanner
-    found = await scanner.discover(timeout=timeout_s, return_adv=True)
+    try:
+        found = await scanner.discover(timeout=timeout_s, return_adv=True)
+    except (OSError, EOFError) as exc:  # no system D-Bus socket, BlueZ not running
+        raise UserError(
+            f"Bluetooth is not available here ({type(exc).__name__}: {exc}); is bluetoothd "
+            "running and an adapter present? Try `legcap live --emulate` without sensors"
+        ) from None
+    except Exception as exc:
+        if type(exc).__module__.startswith("bleak"):  # BleakError, BleakDBusError: no adapter …
+            raise UserError(f"Bluetooth scan failed: {exc}") from None
+        raise
     out = []
     for device, adv in found.values():
         name = adv.local_name or getattr(device, "name", None)

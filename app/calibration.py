@@ -123,7 +123,13 @@ def _horizontal(v: Array) -> Array:
 
 def pelvis_forward(q_pelvis_mean: Array) -> Array:
     """The pelvis sensor's x-axis, made horizontal (the default mounting's forward)."""
-    return _horizontal(quat.rotate(q_pelvis_mean, [1.0, 0.0, 0.0]))
+    x = quat.rotate(q_pelvis_mean, [1.0, 0.0, 0.0])
+    if np.linalg.norm(x - np.dot(x, UP) * UP) < 0.2:
+        raise UserError(
+            "calibration: the pelvis sensor's x-axis is nearly vertical, so it cannot say where "
+            "forward is; add a pedalling bout (--pedalling START,END, needs the gyroscope)"
+        )
+    return _horizontal(x)
 
 
 def functional_forward(q: Array, omega: Array, rough_forward: Array) -> tuple[Array, float]:

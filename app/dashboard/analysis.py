@@ -9,6 +9,7 @@ seconds cost O(1) per screen update. Recomputed whenever G, R or the body model 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -54,6 +55,11 @@ class SessionScores:
                 sq = self._cum_sq[stage][last, j] - self._cum_sq[stage][first, j]
                 out[joint][stage] = [float(v) for v in 100 * np.sqrt(np.maximum(sq, 0) / n[j])]
         return out
+
+    @cached_property
+    def cdf(self) -> tuple[Array, dict[str, Array]]:
+        """`error_cdf_cm()`, computed once per set of parameters (the panels ask at 2 Hz)."""
+        return self.error_cdf_cm()
 
     def error_cdf_cm(self, points: int = 101) -> tuple[Array, dict[str, Array]]:
         """The CDF of the 3-D joint error over the whole session, all scored joints pooled (the

@@ -540,7 +540,7 @@ def refresh_text(d: Dashboard, p: ClientPanel) -> None:
     h["calibration"].content = d.calibration.status
     s = d.scores
     if s is not None and h["cdf"].visible:
-        prob, cdf = s.error_cdf_cm()
+        prob, cdf = s.cdf
         h["cdf"].data = _cdf_series(prob, cdf)
 
 

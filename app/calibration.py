@@ -35,6 +35,8 @@ UP = np.array([0.0, 0.0, 1.0])
 MAX_STILL_RATE_RAD_S = 0.15
 #: … or, without a gyroscope, when its orientation spreads more than this (95th percentile, °).
 MAX_STILL_SPREAD_DEG = 8.0
+#: Apparent knee ab/adduction while pedalling above which a calibration is flagged (°).
+KNEE_SIDEWAYS_WARN_DEG = 4.0
 
 
 @dataclass(frozen=True)
@@ -46,6 +48,19 @@ class Calibration:
     forward: Array
     forward_from: str
     motion: dict[str, float]
+    #: With a pedalling bout: the knees' apparent ab/adduction RMS (°) with these mountings. A
+    #: hinge-like knee shows ~2–3° (noise); sensors whose headings differ show more.
+    knee_sideways_deg: float | None = None
+
+    @property
+    def warning(self) -> str | None:
+        if self.knee_sideways_deg is not None and self.knee_sideways_deg > KNEE_SIDEWAYS_WARN_DEG:
+            return (
+                f"the knees seem to bend sideways by {self.knee_sideways_deg:.1f}° RMS while "
+                f"pedalling (a hinge shows under {KNEE_SIDEWAYS_WARN_DEG:.0f}°): the sensors' "
+                "headings may differ — do a heading reset of the DOTs and calibrate again"
+            )
+        return None
 
     def to_mapping(
         self, standing_s: tuple[float, float], functional_s: tuple[float, float] | None
@@ -185,4 +200,21 @@ def calibrate(
         source = f"the knees' flexion axis while pedalling ({100 * share:.0f} % of the rotation)"
     mounting = quat.multiply(quat.conjugate(means), standing_targets(forward))
     mounting = np.where(mounting[:, :1] < 0, -mounting, mounting)
-    return Calibration(mounting, forward, source, motion)
+    sideways = None
+    if q_pedalling is not None:
+        sideways = knee_sideways_rms_deg(quat.multiply(q_pedalling, mounting))
+    return Calibration(mounting, forward, source, motion, sideways)
+
+
+def knee_sideways_rms_deg(q_segment: Array) -> float:
+    """RMS of the knees' ab/adduction (°) over `(M, 5, 4)` segment orientations: the angle of
+    the shank's x-axis out of the thigh's x–z plane, both legs."""
+    values = []
+    for side in ("left", "right"):
+        t, s = SEGMENTS.index(f"thigh_{side}"), SEGMENTS.index(f"shank_{side}")
+        e = quat.rotate(
+            quat.conjugate(q_segment[:, t]), quat.rotate(q_segment[:, s], [1.0, 0.0, 0.0])
+        )
+        values.append(np.arcsin(np.clip(e[:, 1], -1.0, 1.0)))
+    v = np.concatenate(values)
+    return float(np.degrees(np.sqrt(np.nanmean(v**2))))

@@ -98,6 +98,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     settings = make(
         seconds=args.seconds, seed=args.seed, loss=args.loss, rate_hz=cfg.rate_hz, body=cfg.body,
         standing_s=args.standing, mounting_error_deg=args.mounting_error,
+        heading_offset_deg=args.heading_offset,
     )  # fmt: skip
     sim = simulate(settings)
     say(f"simulated {args.seconds:g} s of pedalling ({sim.time_us.size} ticks, seed {args.seed})")
@@ -212,6 +213,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         f"{session.path}: calibration {index} appended (earlier ones kept; replays use the latest)"
     )
     print(f"forward direction from {result.forward_from}")
+    if result.warning:
+        _warn(f"warning: {result.warning}")
     truth = session.recording.get("true_mounting")
     for j, seg in enumerate(SEGMENTS):
         m = result.mounting[j]
@@ -705,6 +708,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--mounting-error", type=float, default=0.0, metavar="DEG",
         help="strap each sensor rotated by DEG° (random axes; the truth goes into session.yaml)",
+    )  # fmt: skip
+    s.add_argument(
+        "--heading-offset", type=float, default=0.0, metavar="DEG",
+        help="each sensor's own heading off by up to ±DEG° (DOTs without a heading reset)",
     )  # fmt: skip
     s.add_argument("--white-noise", action="store_true", help="white noise only (known g, r)")
     s.set_defaults(func=cmd_simulate)

@@ -117,3 +117,33 @@ def test_calibration_runs_on_the_real_qmt_recording_and_reports_plausible_mounti
     c = calibrate(a.Z[:120], a.omega[:120])  # the recording starts standing still
     assert np.all(np.isfinite(c.mounting))
     np.testing.assert_allclose(np.linalg.norm(c.mounting, axis=1), 1.0)
+
+
+def test_sensors_whose_headings_differ_are_flagged_after_the_pedalling_step(tmp_path):
+    """A standing pose cannot see per-sensor heading offsets; the knees bending 'sideways' while
+    pedalling can (and a clean calibration is not flagged)."""
+    results = {}
+    for offset in (0.0, 40.0):
+        sim = simulate(
+            SimulationSettings(
+                seconds=30,
+                seed=13,
+                standing_s=5.0,
+                mounting_error_deg=20.0,
+                heading_offset_deg=offset,
+            )
+        )
+        a = align(
+            read_recordings(
+                session := read_session(write_simulation(tmp_path / f"h{offset:g}", sim))
+            ),
+            session.config,
+        )
+        results[offset] = calibrate(
+            a.Z[STANDING],
+            a.omega[STANDING],
+            q_pedalling=a.Z[PEDALLING],
+            omega_pedalling=a.omega[PEDALLING],
+        )
+    assert results[0.0].warning is None and results[0.0].knee_sideways_deg < 4.0
+    assert results[40.0].warning is not None and "heading reset" in results[40.0].warning

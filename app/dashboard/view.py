@@ -461,6 +461,8 @@ class Dashboard:
             "off their segments. Press Apply."
             + ("" if run.pedalling else " (Optional: the pedalling step refines the heading.)")
         )
+        if run.result.warning:
+            run.status += f" ⚠ {run.result.warning}."
 
     def apply_calibration(self) -> str:
         run = self.calibration

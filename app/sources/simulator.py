@@ -46,6 +46,7 @@ class SimulationSettings:
     gyro_bias_rad_s: float = 0.01  # constant per sensor and axis (1σ)
     standing_s: float = 0.0  # a still standing pose first (legs straight), then 2 s into pedalling
     mounting_error_deg: float = 0.0  # each sensor strapped rotated by this angle (random axes)
+    heading_offset_deg: float = 0.0  # each sensor's own heading differs by up to ± this (no reset)
     body: BodyModel = field(default_factory=BodyModel)
 
     @classmethod
@@ -190,6 +191,9 @@ def simulate(s: SimulationSettings) -> Simulation:
     for i in range(1, N):  # AR(1); N × 15 values, cheap
         corr[i] = a * corr[i - 1] + shocks[i]
     white = rng.normal(0.0, np.radians(s.orientation_noise_deg), (N, 5, 3))
+    if s.heading_offset_deg > 0:  # each DOT's navigation frame turned about the vertical
+        offsets = np.radians(rng.uniform(-s.heading_offset_deg, s.heading_offset_deg, 5))
+        q_drift = quat.multiply(quat.from_axis_angle(np.array([0.0, 0.0, 1.0]), offsets), q_drift)
     q_meas = quat.multiply(quat.multiply(q_drift, q_sensor), _small_rotations(corr + white))
     q_meas = np.where(q_meas[..., :1] < 0, -q_meas, q_meas)  # the w ≥ 0 convention
 

@@ -70,6 +70,9 @@ class Calibration:
             "standing_s": [round(standing_s[0], 3), round(standing_s[1], 3)],
             "functional_s": None if functional_s is None else [round(v, 3) for v in functional_s],
             "forward_from": self.forward_from,
+            "knee_sideways_deg": None
+            if self.knee_sideways_deg is None
+            else round(self.knee_sideways_deg, 2),
             "mounting": {
                 seg: [round(float(v), 9) for v in self.mounting[j]]
                 for j, seg in enumerate(SEGMENTS)

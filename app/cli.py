@@ -214,7 +214,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     )
     print(f"forward direction from {result.forward_from}")
     if result.warning:
-        _warn(f"warning: {result.warning}")
+        _warn(result.warning)
     truth = session.recording.get("true_mounting")
     for j, seg in enumerate(SEGMENTS):
         m = result.mounting[j]

@@ -360,6 +360,7 @@ def test_live_sensors_can_be_identified_swapped_and_saved_from_the_dashboard(tmp
                 time.sleep(0.05)
             out["identify"] = d.identify("thigh_left")
             out["reset"] = d.heading_reset()
+            out["scan"] = d.scan()
             out["swap"] = d.reassign("thigh_left", dots["thigh_right"].address)
             with pytest.raises(Exception, match="not one of"):
                 d.reassign("thigh_left", "00:11:22:33:44:55")
@@ -376,6 +377,7 @@ def test_live_sensors_can_be_identified_swapped_and_saved_from_the_dashboard(tmp
     asyncio.run(run())
     assert dots["thigh_left"].identified == 1 and "blinks" in out["identify"]
     assert all(dot.heading_resets == 1 for dot in dots.values()) and "heading reset" in out["reset"]
+    assert dots["pelvis"].address in out["scan"] and "dBm" in out["scan"]
     saved = yaml.safe_load(Path(out["saved"]).read_text())
     assert saved["sensors"]["thigh_left"]["address"] == dots["thigh_right"].address
     assert saved["sensors"]["thigh_right"]["address"] == dots["thigh_left"].address

@@ -232,6 +232,8 @@ def _sensors(d: Dashboard, p: ClientPanel, viewer: bool) -> None:
             blink = gui.add_button(f"Identify {seg}", disabled=viewer)
             blink.on_click(lambda e, s=seg: _notify(e, "Identify", lambda: d.identify(s)))
             h[f"sensor_{seg}"] = pick
+        scan = gui.add_button("Scan for DOTs nearby", disabled=viewer)
+        scan.on_click(lambda e: _notify(e, "Scan", d.scan))
         reset = gui.add_button("Heading reset (all DOTs)", disabled=viewer,
                                hint="gives every sensor one heading; do it before calibrating")  # fmt: skip
         reset.on_click(lambda e: _notify(e, "Heading reset", d.heading_reset))

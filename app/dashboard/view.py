@@ -504,6 +504,22 @@ class Dashboard:
             raise UserError(f"identify {segment}: {exc}") from None
         return f"{segment}: the LED blinks"
 
+    def scan(self) -> str:
+        """DOTs advertising nearby now (connected ones do not advertise), one line each."""
+        live = self.ctx.live
+        if live is None:
+            raise UserError("scan: only for live sensors")
+        from app.ble.acquisition import scan
+
+        found = asyncio.run_coroutine_threadsafe(scan(3.0, live.scanner), self.loop).result(15.0)
+        mapping = {a: seg for seg, a in live.mapping().items()}
+        if not found:
+            return "no other DOT is advertising nearby"
+        return "; ".join(
+            f"{d.address} ({d.rssi} dBm){' = ' + mapping[d.address] if d.address in mapping else ''}"
+            for d in found
+        )
+
     def heading_reset(self) -> str:
         """The DOTs' own heading reset on every connected sensor (before a calibration, so that
         all share one heading)."""

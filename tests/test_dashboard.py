@@ -240,6 +240,10 @@ def test_no_message_can_make_viser_open_its_share_tunnel(protected, monkeypatch,
 # -- clients coming and going ---------------------------------------------------------------------
 
 
+# The test aborts half of its connections mid-stream (a laptop lid closing); a server thread that
+# is shutting down may then leave the socket of such a connection to the garbage collector. That
+# warning is expected here, so it is collected (gc) and ignored in this test only.
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 def test_ten_clients_connecting_and_leaving_never_disturb_the_stream_or_the_recording(tmp_path):
     frames = []
     out = tmp_path / "rec"
@@ -281,6 +285,9 @@ def test_ten_clients_connecting_and_leaving_never_disturb_the_stream_or_the_reco
         assert session.read_sensor(seg).rows == counters[j].received
     ticks = [f.tick for f in frames]
     assert ticks == list(range(ticks[0], ticks[0] + len(ticks)))  # every tick, in order
+    import gc
+
+    gc.collect()  # the aborted connections' sockets, if any, go now (see the mark above)
 
 
 def test_opening_another_recording_from_the_dashboard_replaces_the_replay():

@@ -320,7 +320,6 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from app.formats.session import read_session
 
     session = read_session(DEMO_SESSION, load_config())
-    recordings = None
     if args.no_dashboard:
         result = evaluate(session, progress=_progress(args.quiet), warn=_warn)
         print(
@@ -335,11 +334,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         )
         return 0
     return _replay(
-        args,
-        session,
-        recordings,
-        loop=True,
-        title=f"demo: {DEMO_SESSION.name} (simulated pedalling, looping)",
+        args, session, loop=True, title=f"demo: {DEMO_SESSION.name} (simulated pedalling, looping)"
     )
 
 
@@ -347,10 +342,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from app.formats.session import read_session
 
     session = read_session(Path(args.session), _base_config(args))
-    return _replay(args, session, None, loop=args.loop, title=f"replay of {session.path}")
+    return _replay(args, session, loop=args.loop, title=f"replay of {session.path}")
 
 
-def _replay(args: argparse.Namespace, session, recordings, *, loop: bool, title: str) -> int:  # type: ignore[no-untyped-def]
+def _replay(args: argparse.Namespace, session, *, loop: bool, title: str) -> int:  # type: ignore[no-untyped-def]
     import asyncio
 
     from app.evaluation import read_recordings
@@ -364,8 +359,8 @@ def _replay(args: argparse.Namespace, session, recordings, *, loop: bool, title:
     say = _progress(args.quiet)
     status = TerminalStatus(quiet=args.quiet or not args.no_dashboard)
 
-    def build(session, recordings, record: str | None, title: str):  # type: ignore[no-untyped-def]
-        recordings = recordings or read_recordings(session, say, _warn)
+    def build(session, record: str | None, title: str):  # type: ignore[no-untyped-def]
+        recordings = read_recordings(session, say, _warn)
         source = ReplaySource(recordings, session.config, speed=args.speed, loop=loop)
         recorder = None
         if record:
@@ -389,7 +384,7 @@ def _replay(args: argparse.Namespace, session, recordings, *, loop: bool, title:
         )  # fmt: skip
         return pipeline, context
 
-    pipeline, context = build(session, recordings, args.record, title)
+    pipeline, context = build(session, args.record, title)
     if args.no_dashboard:
         asyncio.run(_run_until_signal(pipeline, args.duration))
     else:
@@ -397,7 +392,7 @@ def _replay(args: argparse.Namespace, session, recordings, *, loop: bool, title:
 
         def reopen(path: Path):  # type: ignore[no-untyped-def]
             other = read_session(path, _base_config(args))
-            return build(other, None, None, f"replay of {other.path}")
+            return build(other, None, f"replay of {other.path}")
 
         pipeline = asyncio.run(
             _run_with_dashboard(pipeline, context, args, keep_open=not loop, reopen=reopen)
@@ -650,7 +645,7 @@ def cmd_live(args: argparse.Namespace) -> int:
             from app.dashboard.view import DashboardContext
 
             title = "live: five DOTs" + (f" (emulated, {args.emulate})" if args.emulate else "")
-            context = DashboardContext(title=title, health=lambda: list(source.health), live=source)
+            context = DashboardContext(title=title, live=source)
             asyncio.run(_run_with_dashboard(pipeline, context, args, keep_open=False))
     print(status.summary(pipeline))
     for h in source.health:
@@ -716,22 +711,24 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--white-noise", action="store_true", help="white noise only (known g, r)")
     s.set_defaults(func=cmd_simulate)
 
-    e = sub.add_parser(
-        "evaluate", parents=[common], help="Table-1 errors of a session with a reference"
+    # SESSION, --G, --R, --json: the commands that score a session with a chosen filter
+    scored = _Parser(add_help=False)
+    scored.add_argument("session", metavar="SESSION", help="session folder")
+    scored.add_argument("--G", metavar="g", help="process noise: a number or four comma-separated")
+    scored.add_argument(
+        "--R", metavar="r", help="measurement noise: a number or four comma-separated"
     )
-    e.add_argument("session", metavar="SESSION", help="session folder")
-    e.add_argument("--G", metavar="g", help="process noise: a number or four comma-separated")
-    e.add_argument("--R", metavar="r", help="measurement noise: a number or four comma-separated")
-    e.add_argument("--json", action="store_true", help="print one JSON object")
+    scored.add_argument("--json", action="store_true", help="print one JSON object")
+
+    e = sub.add_parser(
+        "evaluate", parents=[common, scored], help="Table-1 errors of a session with a reference"
+    )
     e.set_defaults(func=cmd_evaluate)
 
     pd = sub.add_parser(
-        "pedalling", parents=[common], help="cadence, range of motion and symmetry per revolution"
-    )
-    pd.add_argument("session", metavar="SESSION", help="session folder")
-    pd.add_argument("--G", metavar="g", help="process noise: a number or four comma-separated")
-    pd.add_argument("--R", metavar="r", help="measurement noise: a number or four comma-separated")
-    pd.add_argument("--json", action="store_true", help="print one JSON object")
+        "pedalling", parents=[common, scored],
+        help="cadence, range of motion and symmetry per revolution",
+    )  # fmt: skip
     pd.set_defaults(func=cmd_pedalling)
 
     cb = sub.add_parser(

@@ -358,7 +358,7 @@ def test_live_sensors_can_be_identified_swapped_and_saved_from_the_dashboard(tmp
     async def run() -> None:
         pipeline = Pipeline(source, cfg)
         pipeline.add_sink(frames.append, maxsize=10**6)
-        context = DashboardContext("live test", health=lambda: list(source.health), live=source)
+        context = DashboardContext("live test", live=source)
         served = serve_dashboard(pipeline, context, asyncio.get_running_loop(), port=0)
         d = served.dashboard
 

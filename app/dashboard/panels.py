@@ -499,7 +499,7 @@ def health_text(d: Dashboard) -> str:
     f = d.frame
     if f is None:
         return ""
-    live = {h.segment: h for h in d.ctx.health()} if d.ctx.health is not None else {}
+    live = {h.segment: h for h in d.ctx.live.health} if d.ctx.live is not None else {}
     rates = d.rates
     head = "| Sensor | Received | Samples/s | Missing | Loss % | Late |"
     if live:

@@ -65,8 +65,7 @@ class DashboardContext:
     record_root: Path = Path("recordings")
     session_path: Path | None = None  # the replayed session
     recordings_dir: Path | None = None  # replays: sessions that can be opened from the panel
-    health: Callable[[], list[Any]] | None = None  # live: per-sensor health records
-    live: Any = None  # live: the DotSource (identify, reassign, mapping)
+    live: Any = None  # live: the DotSource (health, identify, reassign, mapping)
     loss_alert_percent: float = 5.0
     low_battery_percent: float = 15.0
 
@@ -179,6 +178,7 @@ class Dashboard:
         self.handover: BoundedHandover | None = None  # this sink's inbox in the pipeline
         self.tokens: Tokens | None = None  # set by the server: roles come through its proxy
         self.rates = np.full(len(SEGMENTS), np.nan)
+        self._rate_state: tuple[float, np.ndarray] | None = None  # (time, counts) of the last call
         self.last_rescore_s = float("nan")
         self.calibration = CalibrationRun()
         self.calibration_timing = (COUNTDOWN_S, STANDING_S, PEDALLING_S)  # s: countdown, steps
@@ -236,14 +236,15 @@ class Dashboard:
     def on_frame(self, frame: PipelineFrame) -> None:
         """Every frame goes into the traces; the scene is drawn for the newest of a burst."""
         self.frame = frame
-        self.traces.append(frame, self._reference_at(frame))
+        ref = self._reference_at(frame)
+        self.traces.append(frame, ref)
         run = self.calibration
         if run.phase in ("standing", "pedalling"):
             run.q.append(frame.q_sensor)
             run.w.append(frame.omega)
             run.t.append(frame.time_s)
         if self.handover is None or self.handover.queue.empty():
-            self._draw(frame.positions_filtered, frame.positions_raw, frame.q_filtered)
+            self._draw(frame.positions_filtered, frame.positions_raw, frame.q_filtered, ref)
             self.frames_shown += 1
 
     def _reference_tick(self, frame: PipelineFrame) -> int | None:
@@ -297,13 +298,18 @@ class Dashboard:
         self._last_ok[which][ok] = p[ok]
         return np.vstack([[0.0, 0.0, self._lift()], self._last_ok[which]])
 
-    def _draw(self, p_filtered: np.ndarray, p_raw: np.ndarray, q_segments: np.ndarray) -> None:
-        """Positions `(6, 3)` in frame C (m), segment orientations `(5, 4)`."""
+    def _draw(
+        self,
+        p_filtered: np.ndarray,
+        p_raw: np.ndarray,
+        q_segments: np.ndarray,
+        ref: np.ndarray | None,
+    ) -> None:
+        """Positions `(6, 3)` in frame C (m) (the reference's, or None), orientations `(5, 4)`."""
         rot = display_rotation(q_segments[0])
         lift = np.array([0.0, 0.0, self._lift()])
         bones = np.array(BONES)
         pts = self._points(quat.rotate(rot, p_filtered) + lift, 0)
-        ref = self._reference_for_draw()
         with self.server.atomic():
             self.h_filtered.points = pts[bones]
             self.h_raw.points = self._points(quat.rotate(rot, p_raw) + lift, 1)[bones]
@@ -316,11 +322,6 @@ class Dashboard:
                 self.h_axes.batched_wxyzs = q_disp
                 self.h_axes.batched_positions = pts[[0, 1, 2, 3, 4]]
 
-    def _reference_for_draw(self) -> np.ndarray | None:
-        if self.frame is None:
-            return None
-        return self._reference_at(self.frame)
-
     def redraw(self) -> None:
         """Draw the last frame again with the current body model (e.g. while paused)."""
         f = self.frame
@@ -329,7 +330,7 @@ class Dashboard:
         p_f = joint_positions(f.q_filtered, self.body)
         p_r = joint_positions(f.q_raw, self.body)
         self.frame = replace(f, positions_filtered=p_f, positions_raw=p_r, body=self.body)
-        self._draw(p_f, p_r, f.q_filtered)
+        self._draw(p_f, p_r, f.q_filtered, self._reference_at(f))
 
     # -- parameters (any thread; values already validated) --------------------------------------
     def _say(self, message: str | None) -> None:
@@ -708,7 +709,7 @@ class Dashboard:
         """Samples/s per sensor since the previous call (from the pipeline's counters)."""
         f, now = self.frame, time.monotonic()
         received = np.array([c.received for c in f.health], float) if f else np.zeros(5)
-        prev_t, prev = getattr(self, "_rate_state", (now, received))
+        prev_t, prev = self._rate_state or (now, received)
         self._rate_state = (now, received)
         dt = now - prev_t
         return (received - prev) / dt if dt > 0 else np.full(5, np.nan)

@@ -1,5 +1,6 @@
 """Sensor-to-segment calibration (pure numerics): each sensor's `mounting` from a standing pose,
-with the body's forward direction from the pelvis sensor or, better, from a short pedalling bout.
+with the body's forward direction from the pelvis sensor or, better, from a short pedalling bout,
+which also finds and removes heading differences between the DOTs.
 
 Standing still with straight legs, every segment's orientation in the (shared) navigation frame is
 known up to the subject's heading (conventions.md): pelvis x anterior, y left, z up; thighs and
@@ -7,26 +8,33 @@ shanks x down (distal), y left, z anterior. With the sensor's mean orientation q
 and that target q*, the mounting is m = q̄⁻¹ ⊗ q* (so that q_segment = q_sensor ⊗ m).
 
 The forward direction F (horizontal) is the one thing a static pose cannot give: the pelvis
-sensor's own x-axis is used unless a functional step is available. The functional step takes the
-shanks' angular velocity relative to the thighs, in the navigation frame, during pedalling: its
-principal axis is the knees' flexion axis, the body's left–right axis L, and F = L × up (the
-pelvis sensor only picks the sign). Cycling studies find this more accurate than a pose alone (Cordillet et al. 2019).
+sensor's own x-axis is used unless a functional step is available. The functional step fits each
+knee as a hinge from the thigh's and shank's angular velocities during pedalling: the hinge axis
+is the body's left–right axis L, and F = L × up. Cycling studies find this more accurate than a
+pose alone (Cordillet et al. 2019).
 
-Assumes the sensors share one navigation frame (the DOTs' heading reset, or a common magnetic
-heading): a heading offset between sensors cannot be told apart from a strap rotation about the
-vertical segment in a standing pose.
+Headings. DOTs without a common heading reset each report orientation in their own navigation
+frame, turned about the vertical by an unknown angle. A standing pose cannot tell such a turn from
+a strap rotated about the vertical segment, but pedalling can: the knee hinge only stays a hinge
+with the right shank-to-thigh turn, and both knees' axes point left. Each sensor then gets a
+`heading` (rad), the turn applied first: q_segment = R_z(heading) ⊗ q_sensor ⊗ m. It is applied
+only when the sensors' headings differ by more than HEADINGS_SHARED_DEG; below that they are
+taken as shared, so the anatomical difference between two knees' axes is not "corrected" away.
+The pelvis sensor's heading against the thighs' stays unseen (the pelvis hardly turns on a
+bicycle); after a DOT heading reset all of this is zero.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.optimize import minimize_scalar
 from scipy.spatial.transform import Rotation
 
 from app import quaternion as quat
-from app.config import SEGMENTS
+from app.config import SEGMENTS, SIDES
 from app.errors import UserError
 
 Array = NDArray[np.float64]
@@ -37,12 +45,16 @@ MAX_STILL_RATE_RAD_S = 0.15
 MAX_STILL_SPREAD_DEG = 8.0
 #: Apparent knee ab/adduction while pedalling above which a calibration is flagged (°).
 KNEE_SIDEWAYS_WARN_DEG = 4.0
+#: Heading differences the knees show below this are noise or anatomy, not the DOTs (°).
+HEADINGS_SHARED_DEG = 3.0
 
 
 @dataclass(frozen=True)
 class Calibration:
     """mounting `(5, 4)` in SEGMENTS order; forward `(3,)` the body's forward direction in the
-    navigation frame; how it was found; the motion seen during the pose (rad/s, or ° of spread)."""
+    shared navigation frame; how it was found; the motion seen during the pose (rad/s, or ° of
+    spread); heading `(5,)` the turns applied (rad, module docstring) and, with a pedalling bout,
+    the turns found (applied only when they exceed HEADINGS_SHARED_DEG)."""
 
     mounting: Array
     forward: Array
@@ -51,14 +63,19 @@ class Calibration:
     #: With a pedalling bout: the knees' apparent ab/adduction RMS (°) with these mountings. A
     #: hinge-like knee shows ~2–3° (noise); sensors whose headings differ show more.
     knee_sideways_deg: float | None = None
+    heading: Array = field(default_factory=lambda: np.zeros(5))
+    heading_found: Array | None = None
+    #: Says how heading differences were removed, when there were any.
+    heading_note: str | None = None
 
     @property
     def warning(self) -> str | None:
         if self.knee_sideways_deg is not None and self.knee_sideways_deg > KNEE_SIDEWAYS_WARN_DEG:
             return (
                 f"the knees seem to bend sideways by {self.knee_sideways_deg:.1f}° RMS while "
-                f"pedalling (a hinge shows under {KNEE_SIDEWAYS_WARN_DEG:.0f}°): the sensors' "
-                "headings may differ — do a heading reset of the DOTs and calibrate again"
+                f"pedalling (a hinge shows under {KNEE_SIDEWAYS_WARN_DEG:.0f}°): a sensor may have "
+                "slipped or turned on its strap — check the straps, do a heading reset of the DOTs "
+                "and calibrate again"
             )
         return None
 
@@ -75,6 +92,16 @@ class Calibration:
             else round(self.knee_sideways_deg, 2),
             "mounting": {
                 seg: [round(float(v), 9) for v in self.mounting[j]]
+                for j, seg in enumerate(SEGMENTS)
+            },
+            "heading_note": self.heading_note,
+            "heading_rad": {
+                seg: round(float(self.heading[j]), 6) for j, seg in enumerate(SEGMENTS)
+            },
+            "heading_found_deg": None
+            if self.heading_found is None
+            else {
+                seg: round(float(np.degrees(self.heading_found[j])), 2)
                 for j, seg in enumerate(SEGMENTS)
             },
         }
@@ -150,36 +177,128 @@ def pelvis_forward(q_pelvis_mean: Array) -> Array:
     return _horizontal(x)
 
 
-def functional_forward(q: Array, omega: Array, rough_forward: Array) -> tuple[Array, float]:
-    """Forward from the knees' flexion axis during pedalling: q `(M, 5, 4)` sensor orientations,
-    omega `(M, 5, 3)` body-frame rates (rad/s); `rough_forward` only chooses the sign.
+def _turn_about_up(v: Array, angle: Array | float) -> Array:
+    """`v` `(..., 3)` turned about the vertical by `angle` (rad)."""
+    c, s = np.cos(angle), np.sin(angle)
+    x, y, z = np.broadcast_arrays(
+        c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1], v[..., 2]
+    )
+    return np.stack([x, y, z], -1)
 
-    The knee is nearly a hinge: the shank's angular velocity relative to the thigh (both in the
-    navigation frame) is along the flexion axis, the body's left–right axis; its principal
-    direction over the bout, made horizontal, is L, and forward = L × up. (The thigh alone also
-    turns about the hip's ab/adduction and rotation axes, which tilts its principal axis.)
-    Returns (forward, how dominant the axis is: first eigenvalue share, 0–1)."""
-    axes, shares = [], []
+
+def _yaw(v: Array) -> float:
+    """The heading (rad) of a direction's horizontal part; refuses a nearly vertical one."""
+    h = _horizontal(v)
+    return float(np.arctan2(h[1], h[0]))
+
+
+@dataclass(frozen=True)
+class KneeHinge:
+    """One knee seen by its two sensors while pedalling.
+
+    turn: the rotation about the vertical (rad) that takes the shank sensor's navigation frame
+    into the thigh sensor's (0 when the two DOTs share a heading); axis `(3,)`: the flexion axis
+    in the thigh sensor's frame, signed so that flexion is a positive turn about it (it points to
+    the subject's left); share: the fraction of the relative rotation about that axis (0–1)."""
+
+    turn: float
+    axis: Array
+    share: float
+
+
+def knee_hinge(
+    q_thigh: Array,
+    omega_thigh: Array,
+    q_shank: Array,
+    omega_shank: Array,
+    q_thigh_standing: Array,
+    q_shank_standing: Array,
+) -> KneeHinge:
+    """Fit the knee as a hinge: q `(M, 4)` sensor orientations and omega `(M, 3)` body-frame
+    rates (rad/s, bias removed) of one leg's thigh and shank during pedalling, and their mean
+    orientations `(4,)` in the standing pose (to sign the axis).
+
+    With the right turn, the shank's angular velocity relative to the thigh, in the thigh's frame,
+    keeps one direction (the hinge axis). A wrong turn adds the shank's velocity turned about the
+    vertical, which changes direction in the thigh's frame as the thigh flexes — so the turn that
+    makes the relative velocity most one-dimensional is the heading difference of the two DOTs."""
+    u = quat.rotate(q_shank, omega_shank)  # the shank's rate in its own navigation frame
+    to_thigh = quat.as_matrix(quat.conjugate(q_thigh))  # (M, 3, 3)
+
+    def relative(turn: Array) -> Array:  # (G, M, 3) for G turns
+        v = _turn_about_up(u[None], np.asarray(turn)[:, None])
+        return np.einsum("mij,gmj->gmi", to_thigh, v) - omega_thigh[None]
+
+    def off_axis(turn: Array) -> Array:  # the share of the rotation not about the main axis
+        w = relative(turn)
+        vals = np.linalg.eigvalsh(np.einsum("gmi,gmj->gij", w, w))
+        return 1.0 - vals[:, -1] / vals.sum(axis=-1)
+
+    grid = np.radians(np.arange(-180.0, 180.0, 2.0))
+    best = float(grid[np.argmin(off_axis(grid))])
+    found = minimize_scalar(
+        lambda x: float(off_axis(np.array([x]))[0]),
+        bounds=(best - np.radians(2.0), best + np.radians(2.0)),
+        method="bounded",
+        options={"xatol": 1e-5},
+    )
+    turn = float(np.angle(np.exp(1j * found.x)))
+    w = relative(np.array([turn]))[0]
+    vals, vecs = np.linalg.eigh(w.T @ w)
+    axis = vecs[:, -1]
+    # Sign: the knee only bends one way from straight; its flexion since the standing pose is a
+    # positive turn about the axis (a hinge's angle, from the relative rotation's vector).
+    standing = quat.multiply(
+        quat.conjugate(q_thigh_standing), _turn_quaternion(turn, q_shank_standing)
+    )
+    now = quat.multiply(quat.conjugate(q_thigh), _turn_quaternion(turn, q_shank))
+    bend = _to_scipy(quat.multiply(now, quat.conjugate(standing))).as_rotvec()
+    if np.nanmean(bend @ axis) < 0:
+        axis = -axis
+    return KneeHinge(turn, axis, float(vals[-1] / vals.sum()))
+
+
+def _turn_quaternion(turn: Array | float, q: Array) -> Array:
+    """A turn about the vertical (rad) applied to orientations in their navigation frame."""
+    return quat.multiply(quat.from_axis_angle(UP, np.asarray(turn)), q)
+
+
+def functional_headings(
+    q: Array, omega: Array, means: Array, bias: Array | None = None
+) -> tuple[Array, float, float]:
+    """The DOTs' heading offsets and the body's lateral direction from a pedalling bout: q
+    `(M, 5, 4)` sensor orientations, omega `(M, 5, 3)` body-frame rates (rad/s), means `(5, 4)`
+    the standing pose's mean orientations, bias `(5, 3)` the gyroscopes' standing-still rates.
+
+    Returns (turn `(5,)`: rotation about the vertical (rad) taking each sensor's navigation frame
+    into the shared one (the pelvis sensor's, so turn[0] = 0); the left direction's heading in
+    the shared frame (rad); the weaker knee's hinge share, 0–1).
+
+    The knees' axes fix the shank-to-thigh turns exactly (a hinge, `knee_hinge`) and, standing
+    straight, both point to the left: the thighs are turned so that they agree, half each way.
+    The pelvis sensor's own heading against the thighs' cannot be seen (the pelvis hardly turns
+    while pedalling); it is taken as theirs on average."""
+    w = omega if bias is None else omega - bias
+    turn = np.zeros(5)
+    lateral, shares = [], []
     for side in ("left", "right"):
         t, s = SEGMENTS.index(f"thigh_{side}"), SEGMENTS.index(f"shank_{side}")
         ok = np.all(np.isfinite(q[:, [t, s]]), axis=(-2, -1))
-        ok &= np.all(np.isfinite(omega[:, [t, s]]), axis=(-2, -1))
+        ok &= np.all(np.isfinite(w[:, [t, s]]), axis=(-2, -1))
         if ok.sum() < 60:
             raise UserError(
                 f"calibration: too few {side}-leg samples with a gyroscope while pedalling"
             )
-        w = quat.rotate(q[ok, s], omega[ok, s]) - quat.rotate(q[ok, t], omega[ok, t])
-        vals, vecs = np.linalg.eigh(w.T @ w)
-        axis = vecs[:, -1]
-        if axes and np.dot(axis, axes[0]) < 0:
-            axis = -axis
-        axes.append(axis)
-        shares.append(float(vals[-1] / vals.sum()))
-    lateral = _horizontal(np.mean(axes, axis=0))
-    forward = np.cross(lateral, UP)
-    if np.dot(forward, rough_forward) < 0:
-        forward = -forward
-    return forward, float(min(shares))
+        hinge = knee_hinge(q[ok, t], w[ok, t], q[ok, s], w[ok, s], means[t], means[s])
+        turn[s] = hinge.turn
+        lateral.append(_yaw(quat.rotate(means[t], hinge.axis)))
+        shares.append(hinge.share)
+    left = float(np.angle(np.exp(1j * lateral[0]) + np.exp(1j * lateral[1])))
+    for side, heading in zip(("left", "right"), lateral, strict=True):
+        t, s = SEGMENTS.index(f"thigh_{side}"), SEGMENTS.index(f"shank_{side}")
+        turn[t] = np.angle(np.exp(1j * (left - heading)))
+        turn[s] = np.angle(np.exp(1j * (turn[t] + turn[s])))
+    return turn, left, float(min(shares))
 
 
 def calibrate(
@@ -190,23 +309,54 @@ def calibrate(
     omega_pedalling: Array | None = None,
 ) -> Calibration:
     """Mountings from a standing window (`(M, 5, 4)` sensor quaternions, `(M, 5, 3)` rad/s or
-    None) and optionally a pedalling window for the forward direction."""
+    None) and optionally a pedalling window for the forward direction and the DOTs' headings."""
     motion = {}
     means = np.empty((5, 4))
     for j, seg in enumerate(SEGMENTS):
         om = None if omega_standing is None else omega_standing[:, j]
         motion[seg] = _check_still(seg, q_standing[:, j], om)
         means[j] = mean_orientation(q_standing[:, j])
-    forward, source = pelvis_forward(means[0]), "the pelvis sensor's x-axis"
+    heading, found, note = np.zeros(5), None, None
     if q_pedalling is not None and omega_pedalling is not None:
-        forward, share = functional_forward(q_pedalling, omega_pedalling, forward)
-        source = f"the knees' flexion axis while pedalling ({100 * share:.0f} % of the rotation)"
-    mounting = quat.multiply(quat.conjugate(means), standing_targets(forward))
+        bias = None
+        if omega_standing is not None and np.isfinite(omega_standing).any():
+            bias = np.nanmedian(omega_standing, axis=0)  # still: the gyroscopes' own offsets
+        found, left, share = functional_headings(q_pedalling, omega_pedalling, means, bias)
+        forward = np.array([np.sin(left), -np.cos(left), 0.0])  # left × up
+        source = f"the knees' flexion axis while pedalling ({100 * share:.1f} % of the rotation)"
+        spread = _heading_spread_deg(found)
+        if spread > HEADINGS_SHARED_DEG:
+            heading = found.copy()
+            # The pelvis hardly turns on a bicycle, so only its x-axis (forward when strapped
+            # as by default) can say how its DOT's heading sits against the legs'.
+            px = pelvis_forward(means[0])
+            heading[0] = np.angle(np.exp(1j * (_yaw(forward) - _yaw(px))))
+            note = (
+                f"the DOTs' headings differed by up to {spread:.0f}°: turned into one frame "
+                "(the legs' from their knees, the pelvis sensor's from its x-axis, taken as "
+                "pointing forward); a heading reset of the DOTs before calibrating avoids this"
+            )
+    else:
+        forward, source = pelvis_forward(means[0]), "the pelvis sensor's x-axis"
+    aligned = quat.multiply(quat.from_axis_angle(UP, heading), means)
+    mounting = quat.multiply(quat.conjugate(aligned), standing_targets(forward))
     mounting = np.where(mounting[:, :1] < 0, -mounting, mounting)
     sideways = None
     if q_pedalling is not None:
-        sideways = knee_sideways_rms_deg(quat.multiply(q_pedalling, mounting))
-    return Calibration(mounting, forward, source, motion, sideways)
+        q = quat.multiply(quat.from_axis_angle(UP, heading)[None], q_pedalling)
+        sideways = knee_sideways_rms_deg(quat.multiply(q, mounting))
+    return Calibration(mounting, forward, source, motion, sideways, heading, found, note)
+
+
+def _heading_spread_deg(turn: Array) -> float:
+    """The largest heading difference the knees show (°): shank against thigh, and thigh against
+    thigh (`functional_headings`' turns)."""
+    t, s = (
+        [SEGMENTS.index(f"thigh_{x}") for x in SIDES],
+        [SEGMENTS.index(f"shank_{x}") for x in SIDES],
+    )
+    diffs = np.concatenate([turn[s] - turn[t], [turn[t[0]] - turn[t[1]]]])
+    return float(np.degrees(np.abs(np.angle(np.exp(1j * diffs)))).max())
 
 
 def knee_sideways_rms_deg(q_segment: Array) -> float:

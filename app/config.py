@@ -37,6 +37,9 @@ class SensorConfig:
 
     device_tag / address: how the DOT is found (its tag, or its Bluetooth address).
     mounting: constant quaternion m with q_segment = q_sensor ⊗ m (identity = the paper's assumption).
+    heading_rad: the turn about the vertical (rad) from this DOT's navigation frame into the one
+        all sensors share, applied first: q_segment = R_z(heading) ⊗ q_sensor ⊗ m (0 after a
+        common heading reset; a calibration with a pedalling bout finds it otherwise).
     file: the sensor's CSV inside a session folder (sessions only).
     clock_offset_us, clock_drift_ppm: session clock = sensor clock + offset + drift·(t − t_first).
     """
@@ -44,6 +47,7 @@ class SensorConfig:
     device_tag: str | None = None
     address: str | None = None
     mounting: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    heading_rad: float = 0.0
     file: str | None = None
     clock_offset_us: float = 0.0
     clock_drift_ppm: float = 0.0
@@ -81,6 +85,11 @@ class Config:
     def mountings(self) -> np.ndarray:
         """`(5, 4)` mounting quaternions in SEGMENTS order."""
         return np.array([self.sensors[s].mounting for s in SEGMENTS], dtype=float)
+
+    def headings(self) -> np.ndarray:
+        """`(5, 4)` quaternions of the sensors' heading turns (`SensorConfig.heading_rad`)."""
+        half = 0.5 * np.array([self.sensors[s].heading_rad for s in SEGMENTS], dtype=float)
+        return np.column_stack([np.cos(half), np.zeros((5, 2)), np.sin(half)])
 
 
 # ------------------------------------------------------------------------------------------------
@@ -216,7 +225,7 @@ def parse_mounting_option(segment: str, text: str) -> tuple[float, float, float,
 def _sensor(value: Any, at: _Where, *, in_session: bool) -> dict[str, Any]:
     if isinstance(value, str) and in_session:
         return {"file": value}  # shorthand: `pelvis: pelvis.csv`
-    keys = ("file", "device_tag", "address", "mounting", "clock")
+    keys = ("file", "device_tag", "address", "mounting", "heading_rad", "clock")
     data = _mapping(value, at, keys, "a sensor's settings")
     out: dict[str, Any] = {}
     for key in ("device_tag", "address", "file"):
@@ -229,6 +238,9 @@ def _sensor(value: Any, at: _Where, *, in_session: bool) -> dict[str, Any]:
         raise (at / "file").fail("a file name inside the session folder", data["file"])
     if "mounting" in data:
         out["mounting"] = _unit_quaternion(data["mounting"], at / "mounting")
+    if "heading_rad" in data:
+        v = _number(data["heading_rad"], at / "heading_rad", what="an angle in radians")
+        out["heading_rad"] = math.remainder(v, 2 * math.pi)
     if "clock" in data:
         clock = _mapping(data["clock"], at / "clock", ("offset_us", "drift_ppm"), "clock mapping")
         if "offset_us" in clock:
@@ -327,6 +339,8 @@ def config_to_mapping(cfg: Config, *, in_session: bool = False) -> dict[str, Any
         if s.address:
             entry["address"] = s.address
         entry["mounting"] = [float(v) for v in s.mounting]
+        if s.heading_rad:
+            entry["heading_rad"] = float(s.heading_rad)
         if in_session:
             entry["clock"] = {
                 "offset_us": float(s.clock_offset_us),

@@ -81,10 +81,10 @@ def process_session(
         f"filtered {aligned.n_ticks} ticks × {len(SEGMENTS)} sensors in {time.perf_counter() - t:.2f} s"
     )
     accepted = accepted_samples(aligned.Z, aligned.valid, settings.max_norm_error)
-    mounting = config.mountings()
+    mounting, heading = config.mountings(), config.headings()
     z_raw = np.where(accepted[..., None], quat.normalize(aligned.Z), np.nan)
-    q_raw = segment_orientations(z_raw, mounting)
-    q_filtered = segment_orientations(filtered.Q, mounting)
+    q_raw = segment_orientations(z_raw, mounting, heading)
+    q_filtered = segment_orientations(filtered.Q, mounting, heading)
     return ProcessedSession(
         config=config,
         aligned=aligned,

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from app import quaternion as quat
 from app.calibration import mean_orientation
 from app.config import JOINTS, SEGMENTS
 from app.errors import UserError
@@ -85,8 +86,10 @@ def _hold(q: np.ndarray) -> np.ndarray:
 
 
 def opensense_sto(run: ProcessedSession, standing_ticks: slice | None = None) -> str:
-    """The sensors' filtered orientations (sensor → world) as an OpenSense orientation table."""
-    Q = np.stack([_hold(run.filtered.Q[:, j]) for j in range(len(SEGMENTS))], axis=1)
+    """The sensors' filtered orientations (sensor → world) as an OpenSense orientation table, all
+    in the shared navigation frame (the calibration's heading turns applied)."""
+    Q = quat.multiply(run.config.headings(), run.filtered.Q)
+    Q = np.stack([_hold(Q[:, j]) for j in range(len(SEGMENTS))], axis=1)
     rate = 1.0 / run.aligned.period_s
     t = np.arange(Q.shape[0]) / rate
     if standing_ticks is not None:  # a first row OpenSense's placer can calibrate from

@@ -27,9 +27,13 @@ _SEG = {s: i for i, s in enumerate(SEGMENTS)}
 _X = np.array([1.0, 0.0, 0.0])
 
 
-def segment_orientations(q_sensor: ArrayLike, mounting: ArrayLike) -> Array:
-    """`q_segment = q_sensor ⊗ m`: q_sensor `(..., 5, 4)` in SEGMENTS order, mounting `(5, 4)`."""
-    return quat.multiply(q_sensor, mounting)
+def segment_orientations(
+    q_sensor: ArrayLike, mounting: ArrayLike, heading: ArrayLike | None = None
+) -> Array:
+    """`q_segment = h ⊗ q_sensor ⊗ m`: q_sensor `(..., 5, 4)` in SEGMENTS order, mounting `(5, 4)`,
+    heading `(5, 4)` the turns into the shared navigation frame (`Config.headings`; None: none)."""
+    q = q_sensor if heading is None else quat.multiply(heading, q_sensor)
+    return quat.multiply(q, mounting)
 
 
 def _x_axis_in_pelvis(q_pelvis: Array, q_segment: Array) -> Array:
@@ -146,16 +150,24 @@ def shank_from_knee_angle(q_thigh: ArrayLike, flexion: ArrayLike) -> Array:
 
 
 @njit(cache=True)
-def _frame_kernel(q_sensor, mounting, lengths, hips, q_segment, positions, angles):  # type: ignore[no-untyped-def]
+def _multiply(a0, a1, a2, a3, b0, b1, b2, b3):  # type: ignore[no-untyped-def]
+    return (
+        a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
+        a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
+        a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1,
+        a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0,
+    )
+
+
+@njit(cache=True)
+def _frame_kernel(q_sensor, mounting, heading, lengths, hips, q_segment, positions, angles):  # type: ignore[no-untyped-def]
     K = q_sensor.shape[0]
     R = np.empty((5, 3, 3))
     for k in range(K):
         for s in range(5):
-            a, b = q_sensor[k, s], mounting[s]
-            w = a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3]  # q_segment = q_sensor ⊗ m
-            x = a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2]
-            y = a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1]
-            z = a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0]
+            a, b, h = q_sensor[k, s], mounting[s], heading[s]
+            w, x, y, z = _multiply(h[0], h[1], h[2], h[3], a[0], a[1], a[2], a[3])
+            w, x, y, z = _multiply(w, x, y, z, b[0], b[1], b[2], b[3])  # q_segment = h ⊗ q ⊗ m
             q_segment[k, s, 0], q_segment[k, s, 1], q_segment[k, s, 2], q_segment[k, s, 3] = (
                 w,
                 x,
@@ -212,11 +224,12 @@ FRAME_ANGLES = tuple(
 
 
 def frame_kinematics(
-    q_sensor: ArrayLike, mounting: ArrayLike, body: BodyModel
+    q_sensor: ArrayLike, mounting: ArrayLike, body: BodyModel, heading: ArrayLike | None = None
 ) -> tuple[Array, Array, Array]:
     """Segment orientations `(K, 5, 4)`, joint positions `(K, 6, 3)` (m, frame C) and angles
     `(K, 6)` (rad, FRAME_ANGLES order) for K sensor poses `(K, 5, 4)`: `segment_orientations`,
     `joint_positions` and `joint_angles` in one compiled call, for the live path."""
+    h = np.tile([1.0, 0.0, 0.0, 0.0], (5, 1)) if heading is None else heading
     q = np.ascontiguousarray(q_sensor, dtype=float)
     lengths = np.array(
         [
@@ -230,6 +243,13 @@ def frame_kinematics(
     K = q.shape[0]
     q_segment, positions, angles = np.empty((K, 5, 4)), np.empty((K, 6, 3)), np.empty((K, 6))
     _frame_kernel(
-        q, np.ascontiguousarray(mounting, dtype=float), lengths, hips, q_segment, positions, angles
+        q,
+        np.ascontiguousarray(mounting, dtype=float),
+        np.ascontiguousarray(h, dtype=float),
+        lengths,
+        hips,
+        q_segment,
+        positions,
+        angles,
     )
     return q_segment, positions, angles

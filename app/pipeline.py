@@ -135,7 +135,10 @@ class Pipeline:
         # Load the compiled kernels now: loading one at the first frame holds the loop ~10 ms.
         warm_up()
         frame_kinematics(
-            np.tile([1.0, 0.0, 0.0, 0.0], (2, len(SEGMENTS), 1)), self._mounting, config.body
+            np.tile([1.0, 0.0, 0.0, 0.0], (2, len(SEGMENTS), 1)),
+            self._mounting,
+            config.body,
+            self._heading,
         )
 
     def _reset(self) -> None:
@@ -145,7 +148,7 @@ class Pipeline:
             len(SEGMENTS), cfg.rate_hz, offsets_us=offsets, lateness_s=self.lateness_s
         )
         self.bank = FilterBank(len(SEGMENTS), filter_settings(cfg))
-        self._mounting = cfg.mountings()
+        self._mounting, self._heading = cfg.mountings(), cfg.headings()
 
     # -- controls (thread-safe) ----------------------------------------------------------------
     def add_sink(self, consumer: Consumer, maxsize: int = 32) -> BoundedHandover:
@@ -167,8 +170,8 @@ class Pipeline:
             self._pending["body"] = body
 
     def set_calibration(self, entry: dict[str, Any]) -> None:
-        """New mountings (a calibration's session.yaml entry, `mounting`: {segment: [w,x,y,z]});
-        recorded into the session's `calibrations` when recording."""
+        """New mountings and heading turns (a calibration's session.yaml entry, `mounting`:
+        {segment: [w,x,y,z]}, optional `heading_rad`: {segment: rad}); recorded into the session's `calibrations` when recording."""
         with self._lock:
             self._pending["calibration"] = entry
 
@@ -260,12 +263,17 @@ class Pipeline:
         self.config = replace(self.config, filter=flt, body=body)
         calibration = pending.pop("calibration", None)
         if calibration is not None:
+            heading = calibration.get("heading_rad") or {}
             sensors = {
-                seg: replace(sc, mounting=tuple(calibration["mounting"][seg]))
+                seg: replace(
+                    sc,
+                    mounting=tuple(calibration["mounting"][seg]),
+                    heading_rad=float(heading.get(seg, 0.0)),
+                )
                 for seg, sc in self.config.sensors.items()
             }
             self.config = replace(self.config, sensors=sensors)
-            self._mounting = self.config.mountings()
+            self._mounting, self._heading = self.config.mountings(), self.config.headings()
             if self.recorder is not None:
                 self.recorder.add_calibration(calibration)
         if self.recorder is not None and pending:
@@ -292,7 +300,7 @@ class Pipeline:
             z_raw = np.where(ok[:, None], quat.normalize(f.Z), np.nan)
             body = self.config.body
             (q_raw, q_f), (p_raw, p_f), angles = frame_kinematics(
-                np.stack([z_raw, res.Q[0]]), self._mounting, body
+                np.stack([z_raw, res.Q[0]]), self._mounting, body, self._heading
             )
             self.statistics.update(
                 res.normalized_innovation_squared[0],

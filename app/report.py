@@ -154,10 +154,17 @@ def build_report(
             f"{c.get('standing_s')} s, pedalling {c.get('functional_s') or '–'}, forward from "
             f"{html.escape(str(c.get('forward_from', '–')))}.</p>"
         )
+        if c.get("heading_note"):
+            out.append(f"<p>{html.escape(str(c['heading_note']))}.</p>")
         rows = [
-            [seg, ", ".join(f"{v:+.4f}" for v in cfg.sensors[seg].mounting)] for seg in SEGMENTS
+            [
+                seg,
+                ", ".join(f"{v:+.4f}" for v in cfg.sensors[seg].mounting),
+                f"{math.degrees(cfg.sensors[seg].heading_rad):+.1f}",
+            ]
+            for seg in SEGMENTS
         ]
-        out.append(_table(["sensor", "mounting w, x, y, z"], rows))
+        out.append(_table(["sensor", "mounting w, x, y, z", "heading turn (°)"], rows))
     else:
         out.append(
             "<p>None: the configured mountings are used (identity = the paper's assumption).</p>"

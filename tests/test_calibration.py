@@ -7,7 +7,7 @@ import pytest
 
 from app import quaternion as quat
 from app.alignment import align
-from app.calibration import calibrate, standing_targets
+from app.calibration import Calibration, calibrate, knee_sideways_rms_deg, standing_targets
 from app.config import SEGMENTS
 from app.errors import UserError
 from app.evaluation import evaluate, read_recordings
@@ -15,6 +15,7 @@ from app.formats.session import read_session
 from app.sources.simulator import SimulationSettings, simulate, write_simulation
 from conftest import ROOT
 
+UP = np.array([0.0, 0.0, 1.0])
 STANDING, PEDALLING = slice(30, 290), slice(600, 1500)  # ticks at 60 Hz: 0.5–4.8 s, 10–25 s
 
 
@@ -119,31 +120,92 @@ def test_calibration_runs_on_the_real_qmt_recording_and_reports_plausible_mounti
     np.testing.assert_allclose(np.linalg.norm(c.mounting, axis=1), 1.0)
 
 
-def test_sensors_whose_headings_differ_are_flagged_after_the_pedalling_step(tmp_path):
-    """A standing pose cannot see per-sensor heading offsets; the knees bending 'sideways' while
-    pedalling can (and a clean calibration is not flagged)."""
-    results = {}
-    for offset in (0.0, 40.0):
-        sim = simulate(
-            SimulationSettings(
-                seconds=30,
-                seed=13,
-                standing_s=5.0,
-                mounting_error_deg=20.0,
-                heading_offset_deg=offset,
-            )
+def _offset_headings(tmp_path, offset_deg: float, seed: int):
+    sim = simulate(
+        SimulationSettings(
+            seconds=30,
+            seed=seed,
+            standing_s=5.0,
+            mounting_error_deg=20.0,
+            heading_offset_deg=offset_deg,
+            loss=0.02,
         )
-        a = align(
-            read_recordings(
-                session := read_session(write_simulation(tmp_path / f"h{offset:g}", sim))
-            ),
-            session.config,
-        )
-        results[offset] = calibrate(
-            a.Z[STANDING],
-            a.omega[STANDING],
-            q_pedalling=a.Z[PEDALLING],
-            omega_pedalling=a.omega[PEDALLING],
-        )
-    assert results[0.0].warning is None and results[0.0].knee_sideways_deg < 4.0
-    assert results[40.0].warning is not None and "heading reset" in results[40.0].warning
+    )
+    session = read_session(write_simulation(tmp_path / f"h{offset_deg:g}_{seed}", sim))
+    recordings = read_recordings(session)
+    a = align(recordings, session.config)
+    c = calibrate(
+        a.Z[STANDING],
+        a.omega[STANDING],
+        q_pedalling=a.Z[PEDALLING],
+        omega_pedalling=a.omega[PEDALLING],
+    )
+    return sim, session, recordings, c
+
+
+def _calibrated(cfg, c):
+    return replace(
+        cfg,
+        sensors={
+            s: replace(cfg.sensors[s], mounting=tuple(c.mounting[j]), heading_rad=c.heading[j])
+            for j, s in enumerate(SEGMENTS)
+        },
+    )
+
+
+@pytest.mark.parametrize(("offset_deg", "seed"), [(30.0, 11), (180.0, 13)])
+def test_calibration_removes_heading_differences_between_the_dots(tmp_path, offset_deg, seed):
+    """DOTs without a common heading reset: the pedalling step finds each leg sensor's heading
+    against the others (the pelvis's is not observable on a bicycle: it comes from its x-axis),
+    and the knee angles are right again."""
+    sim, session, recordings, c = _offset_headings(tmp_path, offset_deg, seed)
+    legs = [SEGMENTS.index(s) for s in SEGMENTS[1:]]
+    true_turn = -sim.heading_offset  # the simulator turned each navigation frame by the offset
+    error = np.angle(np.exp(1j * ((c.heading - c.heading[1]) - (true_turn - true_turn[1]))))
+    assert np.degrees(np.abs(error[legs])).max() < 2.0, np.degrees(error)
+    leg_mounting_error = np.degrees(quat.angle_between(c.mounting[legs], sim.mounting[legs]))
+    assert leg_mounting_error.max() < 2.0
+    assert c.heading_note is not None and "heading reset" in c.heading_note
+    assert c.warning is None
+    uncorrected = evaluate(session, recordings=recordings).knee_flexion_rmse_deg
+    after = evaluate(session, _calibrated(session.config, c), recordings=recordings)
+    for side in ("left", "right"):
+        assert after.knee_flexion_rmse_deg[side]["after"] < 2.0
+    assert max(v["after"] for v in uncorrected.values()) > 5.0
+
+
+def test_dots_that_share_a_heading_get_no_heading_turn(tmp_path):
+    _, _, _, c = _offset_headings(tmp_path, 0.0, 12)
+    assert c.heading_found is not None and np.all(c.heading == 0.0)
+    assert c.heading_note is None and c.warning is None and c.knee_sideways_deg < 4.0
+
+
+def test_a_calibration_without_the_pedalling_step_leaves_the_headings_alone(tmp_path):
+    _, _, _, a = _crooked(tmp_path, 20.0, 12)
+    c = calibrate(a.Z[STANDING], a.omega[STANDING])
+    assert np.all(c.heading == 0.0) and c.heading_found is None
+    assert c.to_mapping((0.5, 4.8), None)["heading_found_deg"] is None
+
+
+def test_heading_turns_are_stored_with_the_calibration_and_applied_on_read(tmp_path):
+    from app.formats.session import append_calibration
+
+    sim, session, _, c = _offset_headings(tmp_path, 90.0, 14)
+    append_calibration(session.path, c.to_mapping((0.5, 4.8), (10.0, 25.0)))
+    back = read_session(session.path)
+    np.testing.assert_allclose(
+        back.config.headings(), quat.from_axis_angle(UP, c.heading), atol=1e-6
+    )
+    older = {"mounting": back.calibrations[0]["mounting"]}  # an entry from before heading turns
+    append_calibration(session.path, older)
+    assert all(read_session(session.path).config.sensors[s].heading_rad == 0.0 for s in SEGMENTS)
+
+
+def test_a_knee_seen_bending_sideways_is_flagged_with_what_to_check():
+    legs = standing_targets(np.array([1.0, 0.0, 0.0]))
+    q = np.tile(legs, (100, 1, 1))
+    sideways = quat.from_axis_angle(np.array([0.0, 0.0, 1.0]), np.radians(10.0))  # z: anterior
+    q[:, 3] = quat.multiply(q[:, 3], sideways)  # the left shank out of the thigh's plane
+    assert knee_sideways_rms_deg(q) == pytest.approx(10.0 / np.sqrt(2), rel=1e-6)  # 1 of 2 knees
+    c = Calibration(np.tile([1.0, 0, 0, 0], (5, 1)), np.zeros(3), "test", {}, 7.1)
+    assert c.warning is not None and "strap" in c.warning and "heading reset" in c.warning

@@ -420,11 +420,16 @@ def test_the_pedalling_line_reports_cadence_from_the_trace_window_and_says_when_
 
 
 def test_the_guided_calibration_counts_down_records_passes_and_applies(tmp_path):
+    """Crooked straps on DOTs that never had a common heading reset."""
     from app import quaternion as quat
     from app.config import SEGMENTS
     from app.sources.simulator import SimulationSettings, simulate, write_simulation
 
-    sim = simulate(SimulationSettings(seconds=30, seed=12, standing_s=6.0, mounting_error_deg=20.0))
+    sim = simulate(
+        SimulationSettings(
+            seconds=30, seed=12, standing_s=6.0, mounting_error_deg=20.0, heading_offset_deg=40.0
+        )
+    )
     path = write_simulation(tmp_path / "crooked", sim)
     with BackgroundReplay(path, loop=False, record=tmp_path / "rec") as bg:
         d = bg.served.dashboard
@@ -441,13 +446,22 @@ def test_the_guided_calibration_counts_down_records_passes_and_applies(tmp_path)
         while "knees' flexion axis" not in d.calibration.status and time.monotonic() < deadline:
             time.sleep(0.1)
         assert "Passed" in d.calibration.status, d.calibration.status
+        assert "headings differed" in d.calibration.status
         assert "recording's calibrations" in d.apply_calibration()
         time.sleep(0.5)
         applied = np.array([bg.pipeline.config.sensors[s].mounting for s in SEGMENTS])
-        assert np.degrees(quat.angle_between(applied, sim.mounting)).max() < 2.0
+        legs = slice(1, 5)  # the pelvis's heading comes from its x-axis: its strap's yaw stays
+        assert np.degrees(quat.angle_between(applied[legs], sim.mounting[legs])).max() < 2.0
+        turns = np.array([bg.pipeline.config.sensors[s].heading_rad for s in SEGMENTS])
+        want = sim.heading_offset[1] - sim.heading_offset  # relative to the left thigh's
+        got = turns - turns[1]
+        assert np.degrees(np.abs(np.angle(np.exp(1j * (got - want)))))[legs].max() < 2.0
         bg.stop()
     back = read_session(tmp_path / "rec")
     assert len(back.calibrations) == 1 and back.calibrations[0]["functional_s"] is not None
+    np.testing.assert_allclose(
+        [back.config.sensors[s].heading_rad for s in SEGMENTS], turns, atol=1e-5
+    )
 
 
 def test_a_calibration_while_the_subject_moves_fails_with_the_reason():

@@ -137,8 +137,9 @@ def test_the_compiled_live_frame_agrees_with_the_vectorised_kinematics():
     q[1, 3] = np.nan  # a missing left shank
     q[2, 0] = np.nan  # a missing pelvis
     mounting = quat.normalize(rng.normal(size=(5, 4)))
-    q_seg, positions, angles = frame_kinematics(q, mounting, BODY)
-    reference = segment_orientations(q, mounting)
+    heading = quat.from_axis_angle(Z, rng.uniform(-np.pi, np.pi, 5))
+    q_seg, positions, angles = frame_kinematics(q, mounting, BODY, heading)
+    reference = segment_orientations(q, mounting, heading)
     np.testing.assert_allclose(q_seg, reference, atol=1e-15)
     np.testing.assert_allclose(positions, joint_positions(reference, BODY), atol=1e-14)
     expected = joint_angles(reference)

@@ -18,7 +18,8 @@ from conftest import require, shared_file
 pytestmark = pytest.mark.opensim
 
 
-def test_knee_and_hip_flexion_agree_with_opensense_within_two_degrees(tmp_path):
+@pytest.mark.parametrize("heading_offset_deg", [0.0, 90.0])  # 90: DOTs without a heading reset
+def test_knee_and_hip_flexion_agree_with_opensense_within_two_degrees(tmp_path, heading_offset_deg):
     require(
         importlib.util.find_spec("opensim") is not None,
         "opensim not installed (pip install -e '.[opensim]')",
@@ -27,7 +28,14 @@ def test_knee_and_hip_flexion_agree_with_opensense_within_two_degrees(tmp_path):
 
     model = shared_file("data/opensense/Rajagopal2015_opensense.osim")
     sim = simulate(
-        SimulationSettings(seconds=16, seed=12, standing_s=4.0, mounting_error_deg=20.0, loss=0.02)
+        SimulationSettings(
+            seconds=16,
+            seed=12,
+            standing_s=4.0,
+            mounting_error_deg=20.0,
+            heading_offset_deg=heading_offset_deg,
+            loss=0.02,
+        )
     )
     path = write_simulation(tmp_path / "s", sim)
     session = read_session(path)

@@ -462,6 +462,8 @@ class Dashboard:
             "off their segments. Press Apply."
             + ("" if run.pedalling else " (Optional: the pedalling step refines the heading.)")
         )
+        if run.result.heading_note:
+            run.status += f" Note: {run.result.heading_note}."
         if run.result.warning:
             run.status += f" ⚠ {run.result.warning}."
 

@@ -13,6 +13,7 @@ failure never leaves a half-written session, and an existing folder is never ove
 
 from __future__ import annotations
 
+import math
 import os
 import shutil
 from dataclasses import dataclass, field, replace
@@ -151,7 +152,21 @@ def _apply_calibration(cfg: Config, entry: Any, where: str) -> Config:
         n = float(np.linalg.norm(q))
         if abs(n - 1.0) > 1e-3:
             raise UserError(f"{where}: mounting.{seg}: expected a unit quaternion, norm {n:.4f}")
-        sensors[seg] = replace(cfg.sensors[seg], mounting=tuple(float(v) / n for v in q))
+        sensors[seg] = replace(
+            cfg.sensors[seg], mounting=tuple(float(v) / n for v in q), heading_rad=0.0
+        )
+    # Mountings and heading turns are found together: an entry without turns (older ones) had
+    # the sensors share a heading.
+    heading = entry.get("heading_rad")
+    if heading is not None:
+        if not isinstance(heading, dict) or not set(heading) <= set(SEGMENTS):
+            raise UserError(f"{where}: heading_rad: expected a mapping of segment to radians")
+        for seg, v in heading.items():
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise UserError(
+                    f"{where}: heading_rad.{seg}: expected an angle in radians, got {v!r}"
+                )
+            sensors[seg] = replace(sensors[seg], heading_rad=float(v))
     return replace(cfg, sensors=sensors)
 
 

@@ -71,7 +71,8 @@ class Simulation:
     body-frame rate (rad/s); q_meas, gyr_meas: what the sensors send; received `(N, 5)`;
     positions `(N, 6, 3)` true joint positions in frame C (m); knee_flexion `(N, 2)` rad (left,
     right); cadence_rpm `(N,)` (0 while standing); mounting `(5, 4)` the true strap rotations
-    (q_segment = q_sensor ⊗ mounting; identity without mounting errors).
+    (q_segment = q_sensor ⊗ mounting; identity without mounting errors); heading_offset `(5,)`
+    each sensor's navigation frame turned about the vertical (rad; zeros without offsets).
     """
 
     settings: SimulationSettings
@@ -85,6 +86,7 @@ class Simulation:
     knee_flexion: Array
     cadence_rpm: Array
     mounting: Array
+    heading_offset: Array
 
 
 def _crank_angle(t: Array, s: SimulationSettings, wander: tuple[float, float]) -> Array:
@@ -191,6 +193,7 @@ def simulate(s: SimulationSettings) -> Simulation:
     for i in range(1, N):  # AR(1); N × 15 values, cheap
         corr[i] = a * corr[i - 1] + shocks[i]
     white = rng.normal(0.0, np.radians(s.orientation_noise_deg), (N, 5, 3))
+    offsets = np.zeros(5)
     if s.heading_offset_deg > 0:  # each DOT's navigation frame turned about the vertical
         offsets = np.radians(rng.uniform(-s.heading_offset_deg, s.heading_offset_deg, 5))
         q_drift = quat.multiply(quat.from_axis_angle(np.array([0.0, 0.0, 1.0]), offsets), q_drift)
@@ -219,6 +222,7 @@ def simulate(s: SimulationSettings) -> Simulation:
         / (2 * np.pi)
         * (_envelope(t, s) >= 1.0),
         mounting=mounting,
+        heading_offset=offsets,
     )
 
 
@@ -249,4 +253,6 @@ def write_simulation(path: Path, sim: Simulation, config: Config | None = None) 
     }
     if s.mounting_error_deg > 0:  # the truth, for checking a calibration (config keeps identity)
         recording["true_mounting"] = [[float(v) for v in m] for m in sim.mounting]
+    if s.heading_offset_deg > 0:
+        recording["true_heading_offset_deg"] = [float(np.degrees(v)) for v in sim.heading_offset]
     return write_session(path, config, sensors, reference=reference, recording=recording)

@@ -1,5 +1,6 @@
 """Configuration files: typed values, layering, and one clear message per mistake."""
 
+import math
 from pathlib import Path
 
 import pytest
@@ -56,6 +57,9 @@ def test_a_written_config_reads_back_identically(tmp_path):
           "pelvis:      {device_tag: pelvis,      mounting: [1, 0, 0, 1]}"),
          r"sensors\.pelvis\.mounting: expected a unit quaternion \[w, x, y, z\] of norm 1"),
         (("G: 1.0e-6", "G: [1.0e-6, 2.0e-6]"), r"filter\.G: expected a positive variance or a list of four"),
+        (("pelvis:      {device_tag: pelvis,      mounting: [1, 0, 0, 0]}",
+          "pelvis:      {device_tag: pelvis,      mounting: [1, 0, 0, 0], heading_rad: 90deg}"),
+         r"sensors\.pelvis\.heading_rad: expected an angle in radians, got '90deg'"),
     ],
 )  # fmt: skip
 def test_a_mistake_names_the_file_the_key_and_what_was_expected(tmp_path, edit, message):
@@ -98,3 +102,15 @@ def test_noise_options_take_a_number_or_four():
     for bad in ("x", "0", "-1", "1,2"):
         with pytest.raises(UserError, match="--G"):
             parse_noise_option(bad, "--G")
+
+
+def test_a_heading_turn_reads_back_and_is_wrapped_to_one_turn(tmp_path):
+    text = default_text().replace(
+        "pelvis:      {device_tag: pelvis,      mounting: [1, 0, 0, 0]}",
+        "pelvis:      {device_tag: pelvis,      mounting: [1, 0, 0, 0], heading_rad: 7.0}",
+    )
+    cfg = load_config(write(tmp_path, text))
+    assert cfg.sensors["pelvis"].heading_rad == pytest.approx(7.0 - 2 * math.pi)
+    assert cfg.headings()[0] == pytest.approx(
+        [math.cos(3.5 - math.pi), 0.0, 0.0, math.sin(3.5 - math.pi)]
+    )

@@ -109,6 +109,11 @@ def test_a_plain_file_name_per_sensor_is_accepted_and_absent_keys_take_defaults(
         (("thigh_length_m: {left: 0.45", "thigh_length_m: {left: 0"), r"body\.thigh_length_m\.left: expected a positive length"),
         (("events: []", "events: {}"), r"events: expected a list"),
         (("calibrations: []", "calibratoins: []"), r"calibratoins: expected one of the keys"),
+        (("calibrations: []",
+          "calibrations: [{mounting: {pelvis: [1, 0, 0, 0], thigh_left: [1, 0, 0, 0], "
+          "thigh_right: [1, 0, 0, 0], shank_left: [1, 0, 0, 0], shank_right: [1, 0, 0, 0]}, "
+          "heading_rad: {pelvis: north}}]"),
+         r"calibrations\[0\]: heading_rad\.pelvis: expected an angle in radians, got 'north'"),
     ],
 )  # fmt: skip
 def test_a_bad_session_file_names_the_key(tmp_path, edit, message):

@@ -47,6 +47,8 @@ MAX_STILL_SPREAD_DEG = 8.0
 KNEE_SIDEWAYS_WARN_DEG = 4.0
 #: Heading differences the knees show below this are noise or anatomy, not the DOTs (°).
 HEADINGS_SHARED_DEG = 3.0
+#: A functional bout is refused when less of a knee's relative rotation is about one axis.
+MIN_HINGE_SHARE = 0.9
 
 
 @dataclass(frozen=True)
@@ -290,6 +292,13 @@ def functional_headings(
                 f"calibration: too few {side}-leg samples with a gyroscope while pedalling"
             )
         hinge = knee_hinge(q[ok, t], w[ok, t], q[ok, s], w[ok, s], means[t], means[s])
+        if hinge.share < MIN_HINGE_SHARE:
+            raise UserError(
+                f"calibration: the {side} knee did not turn like a hinge in the pedalling window "
+                f"({100 * hinge.share:.0f} % of its rotation about one axis; pedalling gives over "
+                f"{100 * MIN_HINGE_SHARE:.0f} %): choose a window of steady pedalling, or "
+                "calibrate from the standing pose alone"
+            )
         turn[s] = hinge.turn
         lateral.append(_yaw(quat.rotate(means[t], hinge.axis)))
         shares.append(hinge.share)

@@ -209,3 +209,17 @@ def test_a_knee_seen_bending_sideways_is_flagged_with_what_to_check():
     assert knee_sideways_rms_deg(q) == pytest.approx(10.0 / np.sqrt(2), rel=1e-6)  # 1 of 2 knees
     c = Calibration(np.tile([1.0, 0, 0, 0], (5, 1)), np.zeros(3), "test", {}, 7.1)
     assert c.warning is not None and "strap" in c.warning and "heading reset" in c.warning
+
+
+def test_a_functional_window_where_the_knees_do_not_move_like_hinges_is_refused():
+    """The real qmt recording's 'various movements' are not pedalling: no heading turns are
+    guessed from them."""
+    session = read_session(ROOT / "recordings" / "qmt_legs")
+    a = align(read_recordings(session), session.config)
+    with pytest.raises(UserError, match="did not turn like a hinge in the pedalling window"):
+        calibrate(
+            a.Z[10:190],
+            a.omega[10:190],
+            q_pedalling=a.Z[500:2000],
+            omega_pedalling=a.omega[500:2000],
+        )

@@ -1,13 +1,57 @@
-"""Tune G and R from a session: maximise the likelihood of the filter's innovations (pure numerics).
+"""Tune G and R from a session, without truth (pure numerics).
 
-For isotropic noise the filter's innovation ν = Z − Q⁻ at an update is modelled as Gaussian with
-covariance S = (p⁻ + r)·I (4 components), so the log-likelihood of a session is
+Units: g and r are the isotropic per-tick variances of the quaternion components (`G = g·I`,
+`R = r·I`, conventions.md). Only g/r changes the estimate; r sets the innovations' scale.
+
+**The filter's own model and its likelihood.** The filter assumes a random-walk orientation
+(variance g per tick) seen through white measurement noise (variance r). Its innovation
+ν = Z − Q⁻ is then Gaussian and white with covariance S = (p⁻ + r)·I (4 components), and
 
     ℓ(g, r) = −½ Σ_updates [4 ln(2π s) + |ν|² / s].
 
-Unlike the estimate (which depends on g/r only), ℓ depends on both: r sets the scale of the
-innovations, g/r their time structure. `tune` maximises ℓ over (log10 g, log10 r) with
-scipy's Nelder–Mead from the current values; each evaluation is one batch run of the filter.
+Maximising ℓ (Nelder–Mead over log10 g, log10 r) is consistent and efficient when that model holds.
+
+**When it does not.** Real and realistically simulated orientation noise is correlated in time
+(the DOT's own fusion filter; the simulator's τ ≈ 0.3 s Gauss–Markov part) and the gyroscope has
+a bias. Correlated noise is predictable from the last measurement, so the likelihood reads it as
+motion and trusts the measurements far too much (g/r ≈ 0.04 where ≈ 5e−4 is best in simulation).
+Updating only every k-th tick and rescaling (r = k·r_k) does not cure it either: the
+maximum-likelihood filter's innovations are already nearly white at lags 1 and 2 (ρ ≈ 0.01), so
+whiteness cannot choose k, and for k ≥ 16 the rescaled g/r stayed near 3e−4 whatever the session,
+while the best g/r varies between sessions from 1e−4 to 1.5e−3. So `tune` works in two steps.
+
+1. *Is the measurement noise white?* The gyroscope alone gives each sensor a track Γ (integrated
+   with the mean of consecutive rates, more accurately than the filter's prediction). Measured
+   against it, u_t = Z_t ⊗ Γ_t⁻¹ would be constant without errors, and its variogram
+   V(L) = E|u_{t+L} ⊖ u_t|² (squared chordal angle, rad²) over L up to 3 s has the form
+
+       V(L) = a + b·(1 − e^(−L/τ)) + c·L + d·L²
+
+   (white noise a, correlated noise b with time constant τ, gyroscope and heading random walks c,
+   gyroscope bias d), fitted by weighted non-negative least squares over a grid of τ. The noise is
+   taken as white, and the likelihood above is maximised unchanged, unless b is at least 5 % of
+   a + b with τ of one tick or more. Otherwise its autocorrelation has fallen to 0.1 % after the
+   horizon H = τ·ln(b / (0.001·(a + b))) (1.5–2 s in the simulator).
+
+2. *Correlated noise: minimise the predicted error of what the kinematics uses.* Joint positions
+   depend only on each segment's long axis (its x axis: the first column of C_k^C) in the pelvis
+   frame (eqs. 12–13). The filtered axis at t is compared with the axis that the measurements L
+   ticks later, carried back to t by the gyroscope track, give: C(L) = mean |x̂_t − x_ref|². For
+   L ≥ H the reference's noise is independent of the filter's error, so C(L) is the filter's
+   mean squared axis error plus terms of the reference alone, except one: a gyroscope bias b_ω
+   shifts the filter's estimate (by ≈ b_ω·T/k) and the carried-back reference (by b_ω·L·T) in the
+   same direction, a cross term linear in L. Extrapolating to L = 0 from L = H and 2H removes it:
+   J = 2·C(H) − C(2H) (what remains of the bias is quadratic in L and does not depend on g/r).
+   g/r minimises J (a coarse grid, then a bounded Brent search on log10 g/r); r is then the
+   maximum of ℓ at that ratio (closed form: the innovations scale with r, ν does not), g = r·(g/r).
+   Without a pelvis sensor each sensor's axis in the navigation frame is used instead.
+
+The segment axes come from `mountings` (q_segment = q_sensor ⊗ m, conventions.md); by default the
+paper's assumption, identity: the sensor's own x axis. In the realistic simulator (28 sessions:
+seeds, 60 s and 120 s) the tuned filter's joint-position RMSE was at most 5 % above the best g/r
+of a fine grid (the likelihood alone: 23–69 % above); in the white-noise mode the likelihood path
+is kept. Limits: correlated noise below 5 % of the variance is treated as white even when, being
+slow, it dominates the low frequencies; correlation times beyond 0.5 s are taken as 0.5 s.
 
 True values for the check: a unit quaternion perturbed by a small rotation of white per-axis
 variance σ² (rad²) moves each of its 4 components by (3/16)σ² on average (the perturbation
@@ -22,19 +66,48 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import minimize
+from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import minimize, minimize_scalar, nnls
 
+from app import quaternion as quat
 from app.alignment import AlignedStreams
-from app.qkf import FilterSettings, run_batch
+from app.compiled import njit
+from app.qkf import FilterSettings, accepted_samples, run_batch
+
+Array = NDArray[np.float64]
 
 #: The search range (per-tick variances), the same as the dashboard's sliders.
 LOG10_G_RANGE = (-10.0, -2.0)
 LOG10_R_RANGE = (-8.0, -1.0)
 
+#: Search range of log10 g/r for the prediction criterion (steady gain ≈ 3e−4 … 0.99).
+LOG10_RATIO_RANGE = (-7.0, 2.0)
+
+#: The variogram window (s) and the longest correlation time it resolves (s): a longer one cannot
+#: be told from the linear (random-walk) term within the window.
+VARIOGRAM_WINDOW_S = 3.0
+MAX_CORRELATION_TIME_S = 0.5
+
+#: Correlated noise below this fraction of the measurement noise is treated as white.
+MIN_CORRELATED_FRACTION = 0.05
+
+#: The horizon is where the correlated noise's autocorrelation has fallen to this.
+RESIDUAL_CORRELATION = 1e-3
+
+#: The reference sensor of the kinematics (frame C).
+REFERENCE_SEGMENT = "pelvis"
+
 
 @dataclass(frozen=True)
 class TuneResult:
-    """The maximum-likelihood g and r, ℓ there and at the start, and the cost of the search."""
+    """The tuned g and r, ℓ there and at the start, the cost of the search, and how it was chosen.
+
+    criterion: "likelihood" (white measurement noise: maximum of ℓ) or "prediction" (correlated
+    noise: g/r minimising the extrapolated prediction error J of the segment axes, module doc).
+    correlated_fraction, correlation_time_s: the correlated share b/(a + b) of the measurement
+    noise and its time constant τ from the variogram fit (τ is 0 when no correlated part was found).
+    horizon_s: the prediction horizon H (0 for the likelihood).
+    """
 
     g: float
     r: float
@@ -42,6 +115,37 @@ class TuneResult:
     start_log_likelihood: float
     evaluations: int
     updates: int
+    criterion: str = "likelihood"
+    correlated_fraction: float = 0.0
+    correlation_time_s: float = 0.0
+    horizon_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class NoiseCorrelation:
+    """The variogram fit of step 1: V(L) = a + b(1 − e^(−L/τ)) + c·L + d·L² (rad², L in ticks)."""
+
+    white: float  # a
+    correlated: float  # b
+    tau_ticks: float
+    random_walk: float  # c, per tick
+    drift: float  # d, per tick²
+
+    @property
+    def correlated_fraction(self) -> float:
+        total = self.white + self.correlated
+        return self.correlated / total if total > 0 else 0.0
+
+    @property
+    def is_white(self) -> bool:
+        return self.correlated_fraction < MIN_CORRELATED_FRACTION
+
+    def horizon_ticks(self) -> int:
+        """Lag after which the correlated part's autocorrelation is below RESIDUAL_CORRELATION."""
+        if self.is_white:
+            return 1
+        lag = self.tau_ticks * math.log(self.correlated_fraction / RESIDUAL_CORRELATION)
+        return max(1, math.ceil(lag))
 
 
 def innovation_log_likelihood(
@@ -62,26 +166,32 @@ def innovation_log_likelihood(
 
 
 def tune(
-    aligned: AlignedStreams, g0: float = 1e-6, r0: float = 4e-4, max_gap_s: float = 0.5
+    aligned: AlignedStreams,
+    g0: float = 1e-6,
+    r0: float = 4e-4,
+    max_gap_s: float = 0.5,
+    *,
+    mountings: ArrayLike | None = None,
 ) -> TuneResult:
-    """Maximum-likelihood isotropic g and r for one session (all sensors share them)."""
-    lo = np.array([LOG10_G_RANGE[0], LOG10_R_RANGE[0]])
-    hi = np.array([LOG10_G_RANGE[1], LOG10_R_RANGE[1]])
+    """Isotropic g and r for one session (all sensors share them); see the module docstring.
 
-    def cost(x: np.ndarray) -> float:
-        x = np.clip(x, lo, hi)
-        return -innovation_log_likelihood(aligned, 10.0 ** x[0], 10.0 ** x[1], max_gap_s)[0]
-
-    x0 = np.clip([math.log10(g0), math.log10(r0)], lo, hi)
-    start = -cost(x0)
-    simplex = x0 + np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])  # a decade in each direction
-    found = minimize(
-        cost, x0, method="Nelder-Mead",
-        options={"xatol": 0.01, "fatol": 0.1, "initial_simplex": simplex},
+    g0, r0: the start of the likelihood search (and of `start_log_likelihood`); max_gap_s: the
+    filter's restart limit; mountings: `(n, 4)` sensor → segment quaternions in `aligned.segments`
+    order (default identity: the segment axis is the sensor's x axis).
+    """
+    start, _ = innovation_log_likelihood(aligned, *_clip_noise(g0, r0), max_gap_s)
+    tracks = GyroTracks(aligned, max_gap_s)
+    noise = tracks.noise_correlation()
+    if noise.is_white:
+        return _maximum_likelihood(aligned, g0, r0, max_gap_s, start, noise)
+    horizon = max(1, min(noise.horizon_ticks(), aligned.n_ticks // 8))
+    criterion = AxisPrediction(tracks, horizon, _segment_axes(aligned, mountings))
+    ratio, evaluations = criterion.minimise()
+    g, r, ll, updates = _scale_at_ratio(aligned, ratio, max_gap_s)
+    return TuneResult(
+        g, r, ll, start, evaluations + 3, updates, "prediction",
+        noise.correlated_fraction, noise.tau_ticks * aligned.period_s, horizon * aligned.period_s,
     )  # fmt: skip
-    x = np.clip(found.x, lo, hi)
-    best, updates = innovation_log_likelihood(aligned, 10.0 ** x[0], 10.0 ** x[1], max_gap_s)
-    return TuneResult(10.0 ** x[0], 10.0 ** x[1], best, start, int(found.nfev) + 2, updates)
 
 
 def white_noise_truth(
@@ -91,3 +201,261 @@ def white_noise_truth(
     (rad/s, per axis) amount to for this filter at `rate_hz` (module docstring)."""
     T = 1.0 / rate_hz
     return 3.0 * (gyro_noise_rad_s * T) ** 2 / 16.0, 3.0 * orientation_noise_rad**2 / 16.0
+
+
+# ------------------------------------------------------------------------------------------------
+# The likelihood path (white measurement noise)
+# ------------------------------------------------------------------------------------------------
+
+
+def _clip_noise(g: float, r: float) -> tuple[float, float]:
+    lg = float(np.clip(math.log10(g), *LOG10_G_RANGE))
+    lr = float(np.clip(math.log10(r), *LOG10_R_RANGE))
+    return 10.0**lg, 10.0**lr
+
+
+def _clip_keeping_ratio(ratio: float, r: float) -> tuple[float, float]:
+    """(g, r) = (ratio·r, r) moved into the search range, keeping g/r (which sets the estimate)
+    unless the two ranges cannot both hold."""
+    lq = math.log10(ratio)
+    lr = float(np.clip(math.log10(r), *LOG10_R_RANGE))
+    lr = float(np.clip(lr, LOG10_G_RANGE[0] - lq, LOG10_G_RANGE[1] - lq))  # g in its range
+    lr = float(np.clip(lr, *LOG10_R_RANGE))
+    return 10.0 ** float(np.clip(lq + lr, *LOG10_G_RANGE)), 10.0**lr
+
+
+def _maximum_likelihood(
+    aligned: AlignedStreams,
+    g0: float,
+    r0: float,
+    max_gap_s: float,
+    start: float,
+    noise: NoiseCorrelation,
+) -> TuneResult:
+    lo = np.array([LOG10_G_RANGE[0], LOG10_R_RANGE[0]])
+    hi = np.array([LOG10_G_RANGE[1], LOG10_R_RANGE[1]])
+
+    def cost(x: np.ndarray) -> float:
+        x = np.clip(x, lo, hi)
+        return -innovation_log_likelihood(aligned, 10.0 ** x[0], 10.0 ** x[1], max_gap_s)[0]
+
+    x0 = np.clip([math.log10(g0), math.log10(r0)], lo, hi)
+    simplex = x0 + np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])  # a decade in each direction
+    found = minimize(
+        cost, x0, method="Nelder-Mead",
+        options={"xatol": 0.01, "fatol": 0.1, "initial_simplex": simplex},
+    )  # fmt: skip
+    x = np.clip(found.x, lo, hi)
+    best, updates = innovation_log_likelihood(aligned, 10.0 ** x[0], 10.0 ** x[1], max_gap_s)
+    return TuneResult(
+        10.0 ** x[0], 10.0 ** x[1], best, start, int(found.nfev) + 2, updates, "likelihood",
+        noise.correlated_fraction, noise.tau_ticks * aligned.period_s,
+    )  # fmt: skip
+
+
+def _scale_at_ratio(
+    aligned: AlignedStreams, ratio: float, max_gap_s: float
+) -> tuple[float, float, float, int]:
+    """(g, r, ℓ, updates) with r maximising ℓ at a fixed g/r, within the search range.
+
+    At a fixed ratio the filter's Q and ν do not depend on r and S = r·s̃, so
+    ℓ = −½ Σ [4 ln(2π r s̃) + |ν|²/(r s̃)] peaks at r = Σ(|ν|²/s̃) / (4·updates).
+    """
+    res = run_batch(
+        aligned.Z, aligned.omega, aligned.valid, aligned.T,
+        FilterSettings(G=ratio, R=1.0, max_gap_s=max_gap_s),
+    )  # fmt: skip
+    ok = res.updated & np.isfinite(res.S)
+    r = float(np.sum(np.sum(res.innovation[ok] ** 2, axis=-1) / res.S[ok]) / (4.0 * ok.sum()))
+    g, r = _clip_keeping_ratio(ratio, r)
+    ll, updates = innovation_log_likelihood(aligned, g, r, max_gap_s)
+    return g, r, ll, updates
+
+
+# ------------------------------------------------------------------------------------------------
+# Step 1: the gyroscope tracks and the measurement noise's correlation
+# ------------------------------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def _integrate_gyro(W, ok, T, max_gap, out_track, out_piece):  # type: ignore[no-untyped-def]
+    """Each sensor's orientation from its gyroscope alone, restarted (at identity) where the filter
+    restarts. A step uses the mean of the rates at its two ends when both samples are accepted
+    (the filter's own prediction uses the older one: half a tick of lag, which would otherwise
+    appear as an error of the reference), else the last accepted rate, as the filter does.
+    out_piece numbers the stretches between restarts (−1 before the first sample)."""
+    N, n = ok.shape
+    g = np.empty(4)
+    for j in range(n):
+        w0 = w1 = w2 = 0.0
+        g[0], g[1], g[2], g[3] = 1.0, 0.0, 0.0, 0.0
+        since = np.inf
+        piece = -1
+        for t in range(N):
+            w = W[t, j]
+            finite = math.isfinite(w[0]) and math.isfinite(w[1]) and math.isfinite(w[2])
+            elapsed = since + T[t, j]
+            if ok[t, j] and not elapsed <= max_gap:
+                piece += 1
+                g[0], g[1], g[2], g[3] = 1.0, 0.0, 0.0, 0.0
+                if finite:
+                    w0, w1, w2 = w[0], w[1], w[2]
+                else:
+                    w0 = w1 = w2 = 0.0
+                since = 0.0
+            else:
+                v0, v1, v2 = w0, w1, w2
+                if ok[t, j] and finite:
+                    v0, v1, v2 = 0.5 * (w0 + w[0]), 0.5 * (w1 + w[1]), 0.5 * (w2 + w[2])
+                hx, hy, hz = 0.5 * T[t, j] * v0, 0.5 * T[t, j] * v1, 0.5 * T[t, j] * v2
+                a, b, c, d = g[0], g[1], g[2], g[3]
+                g[0] = a - b * hx - c * hy - d * hz
+                g[1] = b + a * hx + c * hz - d * hy
+                g[2] = c - b * hz + a * hy + d * hx
+                g[3] = d + b * hy - c * hx + a * hz
+                norm = math.sqrt(g[0] * g[0] + g[1] * g[1] + g[2] * g[2] + g[3] * g[3])
+                for i in range(4):
+                    g[i] /= norm
+                if ok[t, j]:
+                    if finite:
+                        w0, w1, w2 = w[0], w[1], w[2]
+                    since = 0.0
+                else:
+                    since = elapsed
+            for i in range(4):
+                out_track[t, j, i] = g[i]
+            out_piece[t, j] = piece
+
+
+class GyroTracks:
+    """The gyroscope tracks Γ of a session and the measurements relative to them, u = Z ⊗ Γ⁻¹."""
+
+    def __init__(self, aligned: AlignedStreams, max_gap_s: float) -> None:
+        self.aligned = aligned
+        self.max_gap_s = max_gap_s
+        ok = accepted_samples(aligned.Z, aligned.valid, FilterSettings().max_norm_error)
+        N, n = ok.shape
+        T = np.ascontiguousarray(np.broadcast_to(np.asarray(aligned.T, dtype=float), (N, n)))
+        track, self.piece = np.empty((N, n, 4)), np.empty((N, n), np.int64)
+        gap = max_gap_s + 1e-9  # the filter's slack (app.qkf)
+        _integrate_gyro(
+            np.ascontiguousarray(aligned.omega, dtype=float), ok, T, gap, track, self.piece
+        )
+        self.track = track
+        self.track_inverse = quat.conjugate(track)
+        z = np.where(ok[..., None], quat.normalize(np.where(ok[..., None], aligned.Z, 1.0)), np.nan)
+        self.u = quat.multiply(z, self.track_inverse)
+
+    def variogram(self, lags: NDArray[np.int64]) -> Array:
+        """V(L): mean squared chordal angle 4(1 − (u_t·u_{t+L})²) ≈ θ² (rad²) within pieces."""
+        u, piece = self.u, self.piece
+        out = np.empty(lags.size)
+        for i, L in enumerate(lags):
+            d = np.abs(np.sum(u[:-L] * u[L:], axis=-1))
+            ok = np.isfinite(d) & (piece[:-L] == piece[L:])
+            out[i] = np.mean(4.0 * (1.0 - np.minimum(d[ok], 1.0) ** 2)) if ok.any() else np.nan
+        return out
+
+    def noise_correlation(self) -> NoiseCorrelation:
+        """Fit V(L) = a + b(1 − e^(−L/τ)) + c·L + d·L² over L = 1 tick … VARIOGRAM_WINDOW_S.
+
+        Non-negative least squares for a, b, c, d at each τ of a grid; residuals weighted by
+        1/(V·√L), about the inverse of the estimate's spread (long lags average fewer
+        independent stretches). τ below a tick is indistinguishable from white noise.
+        """
+        rate = 1.0 / self.aligned.period_s
+        longest = max(2, min(round(VARIOGRAM_WINDOW_S * rate), self.aligned.n_ticks // 4))
+        lags = np.unique(np.round(np.geomspace(1, longest, 40)).astype(np.int64))
+        V = self.variogram(lags)
+        keep = np.isfinite(V)
+        if not np.any(V[keep] > 0):  # no pairs, or noise-free data: nothing correlated to find
+            return NoiseCorrelation(0.0, 0.0, 0.0, 0.0, 0.0)
+        V, L = V[keep], lags[keep].astype(float)
+        weight = 1.0 / (np.maximum(V, 1e-300) * np.sqrt(L))
+        best: tuple[float, float, Array] | None = None
+        for tau in np.geomspace(0.3, max(MAX_CORRELATION_TIME_S * rate, 1.0), 50):
+            X = np.column_stack([np.ones_like(L), 1.0 - np.exp(-L / tau), L, L * L])
+            scale = X.max(axis=0)
+            coef, residual = nnls((X / scale) * weight[:, None], V * weight)
+            if best is None or residual < best[0]:
+                best = (residual, float(tau), coef / scale)
+        assert best is not None
+        _, tau, (a, b, c, d) = best
+        if b <= 0 or tau < 1.0:  # nothing correlated, or decorrelated within a tick: white
+            return NoiseCorrelation(float(a + b), 0.0, 0.0, float(c), float(d))
+        return NoiseCorrelation(float(a), float(b), tau, float(c), float(d))
+
+
+# ------------------------------------------------------------------------------------------------
+# Step 2: the extrapolated prediction error of the segment axes
+# ------------------------------------------------------------------------------------------------
+
+
+def _segment_axes(aligned: AlignedStreams, mountings: ArrayLike | None) -> Array:
+    """`(n, 3)` each segment's x axis in its sensor's frame: R(m)·e_x."""
+    n = aligned.Z.shape[1]
+    m = np.tile(quat.IDENTITY, (n, 1)) if mountings is None else np.asarray(mountings, float)
+    return quat.rotate(quat.normalize(m), np.tile([1.0, 0.0, 0.0], (n, 1)))
+
+
+class AxisPrediction:
+    """J(g/r) = 2·C(H) − C(2H) for the segment axes (module docstring, step 2)."""
+
+    def __init__(self, tracks: GyroTracks, horizon: int, axes: Array) -> None:
+        self.tracks, self.lags = tracks, (horizon, 2 * horizon)
+        segments = tracks.aligned.segments
+        # In frame C the common factors cancel: with û = Q ⊗ Γ⁻¹ the filtered segment axis is
+        # R(Γ_p)ᵀ R(û_p⁻¹ û_s) R(Γ_s) a_s and the reference's is
+        # R(Γ_p)ᵀ R(u_p⁻¹ u_s)(t + L) R(Γ_s) a_s, so their distance is
+        # |R(û_p⁻¹ û_s) c − R(u_p⁻¹ u_s)(t + L) c| with c = R(Γ_s) a_s (Γ, c taken at t).
+        n = len(segments)
+        has_ref = REFERENCE_SEGMENT in segments and n > 1
+        self.ref = segments.index(REFERENCE_SEGMENT) if has_ref else None
+        self.others = [j for j in range(n) if j != self.ref]
+        self.c = quat.rotate(tracks.track[:, self.others], axes[self.others])
+        u = self._relative(tracks.u)
+        piece = tracks.piece
+        N = piece.shape[0]
+        self.n_pairs = N - self.lags[1]
+        self.reference: list[Array] = []
+        usable = np.ones((self.n_pairs, len(self.others)), bool)
+        for L in self.lags:
+            xr = quat.rotate(u[L:][: self.n_pairs], self.c[: self.n_pairs])
+            same = piece[L:][: self.n_pairs] == piece[: self.n_pairs]
+            if self.ref is not None:
+                same = same & same[:, [self.ref]]  # both sensors of the pair within one piece
+            usable &= same[:, self.others] & np.all(np.isfinite(xr), axis=-1)
+            self.reference.append(xr)
+        self.usable = usable
+        self.evaluations = 0
+
+    def _relative(self, q: Array) -> Array:
+        if self.ref is None:
+            return q[:, self.others]
+        return quat.multiply(quat.conjugate(q[:, [self.ref]]), q[:, self.others])
+
+    def __call__(self, log10_ratio: float) -> float:
+        al, tracks = self.tracks.aligned, self.tracks
+        self.evaluations += 1
+        res = run_batch(
+            al.Z, al.omega, al.valid, al.T,
+            FilterSettings(G=10.0**log10_ratio, R=1.0, max_gap_s=tracks.max_gap_s),
+        )  # fmt: skip
+        u_hat = self._relative(quat.multiply(res.Q, tracks.track_inverse))
+        x_hat = quat.rotate(u_hat[: self.n_pairs], self.c[: self.n_pairs])
+        ok = self.usable & np.all(np.isfinite(x_hat), axis=-1)
+        if not ok.any():
+            return math.inf
+        c1, c2 = (np.mean(np.sum((x_hat - xr) ** 2, axis=-1)[ok]) for xr in self.reference)
+        return float(2.0 * c1 - c2)  # L = H and 2H extrapolated to 0: J = (2H·C(H) − H·C(2H))/H
+
+    def minimise(self) -> tuple[float, int]:
+        """(g/r, evaluations): the best point of a half-decade grid, refined by Brent's method."""
+        lo, hi = LOG10_RATIO_RANGE
+        grid = np.arange(lo, hi + 1e-9, 0.5)
+        values = [self(x) for x in grid]
+        i = int(np.argmin(values))
+        a, b = grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)]
+        found = minimize_scalar(self, bounds=(a, b), method="bounded", options={"xatol": 0.02})
+        x = float(found.x) if found.fun <= values[i] else float(grid[i])
+        return 10.0**x, self.evaluations

@@ -1,4 +1,8 @@
-"""Auto-tuning G and R by the innovation likelihood, against known truth and a grid search."""
+"""Auto-tuning G and R (app.tuning), against known truth and a grid search.
+
+White measurement noise: the filter's own innovation likelihood. Correlated measurement noise
+(the realistic simulator): the extrapolated prediction error of the segment axes.
+"""
 
 from dataclasses import replace
 
@@ -44,14 +48,36 @@ def test_tuned_g_and_r_are_within_a_factor_of_two_of_the_truth_in_the_white_nois
     assert result.log_likelihood > result.start_log_likelihood
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known gap (issue 6): the realistic simulator's correlated orientation noise and gyro "
-    "bias are outside the filter's model; the innovation likelihood then prefers g/r ≈ 0.04, "
-    "whose RMSE is ~1.5× the grid's best (g/r ≈ 3e-4)",
-)
-def test_the_tuned_filter_is_within_five_percent_of_the_best_grid_value(tmp_path):
-    session, recordings = _session(tmp_path, SimulationSettings(seconds=60, seed=8, loss=0.02))
+def test_white_measurement_noise_is_recognised_and_tuned_by_the_likelihood(tmp_path):
+    # The filter's model holds here, so its innovation likelihood is consistent: no horizon
+    settings = SimulationSettings.white_noise(2.0, 0.2, seconds=60, seed=3, loss=0.02)
+    session, recordings = _session(tmp_path, settings)
+    result = tune(align(recordings, session.config))
+    assert result.criterion == "likelihood" and result.horizon_s == 0.0
+    assert result.correlated_fraction < 0.05
+
+
+@pytest.fixture(scope="module")
+def realistic(tmp_path_factory):
+    """The realistic simulator: white plus τ = 0.3 s correlated orientation noise, gyro bias."""
+    return _session(
+        tmp_path_factory.mktemp("realistic"), SimulationSettings(seconds=60, seed=8, loss=0.02)
+    )
+
+
+def test_correlated_measurement_noise_is_found_with_its_time_constant(realistic):
+    session, recordings = realistic
+    result = tune(align(recordings, session.config))
+    assert result.criterion == "prediction"
+    # the simulator's Gauss–Markov part: (1°)² of (1.5°)² + (1°)² (31 % of the variance), τ = 0.3 s
+    assert 0.2 < result.correlated_fraction < 0.45
+    assert result.correlation_time_s == pytest.approx(0.3, rel=0.25)
+    # the horizon is where that correlation has died out (< 0.1 %): several time constants
+    assert 4 * result.correlation_time_s < result.horizon_s < 8 * result.correlation_time_s
+
+
+def test_the_tuned_filter_is_within_five_percent_of_the_best_grid_value(realistic):
+    session, recordings = realistic
     cfg = session.config
     result = tune(align(recordings, cfg))
 

@@ -387,11 +387,12 @@ class Dashboard:
         self._rescore()
 
     def tune_noise(self) -> str:
-        """Maximum-likelihood G and R from the replayed session (app.tuning), applied."""
+        """G and R tuned from the replayed session (app.tuning), applied."""
         if self.ctx.recordings is None:
             raise UserError("tune: only a replayed session can be tuned from")
         cfg = self.current_config()
-        result = tune(align(self.ctx.recordings, cfg), self.g, self.r, cfg.filter.max_gap_s)
+        aligned = align(self.ctx.recordings, cfg)
+        result = tune(aligned, self.g, self.r, cfg.filter.max_gap_s, mountings=cfg.mountings())
         self.g, self.r = result.g, result.r
         self.pipeline.set_noise(G=result.g, R=result.r)
         self._sync_controls()

@@ -213,18 +213,28 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         f"{session.path}: calibration {index} appended (earlier ones kept; replays use the latest)"
     )
     print(f"forward direction from {result.forward_from}")
+    if result.heading_note:
+        print(result.heading_note)
     if result.warning:
         _warn(result.warning)
     truth = session.recording.get("true_mounting")
+    true_heading = session.recording.get("true_heading_offset_deg")
     for j, seg in enumerate(SEGMENTS):
         m = result.mounting[j]
         line = f"{seg:<12} mounting [{m[0]:+.4f}, {m[1]:+.4f}, {m[2]:+.4f}, {m[3]:+.4f}]"
         line += (
             f"  (strap {np.degrees(quat.angle_between(m, [1.0, 0, 0, 0])):.1f}° from the segment)"
         )
+        if result.heading[j]:
+            line += f", heading turned {np.degrees(result.heading[j]):+.1f}°"
         if truth is not None:
             err = np.degrees(quat.angle_between(m, np.asarray(truth[j], float)))
             line += f"; {err:.2f}° from the simulator's truth"
+        if true_heading is not None and j != 1:  # only differences count: against thigh_left's
+            want = np.radians(true_heading[1] - true_heading[j])
+            got = result.heading[j] - result.heading[1]
+            err = np.degrees(abs(np.angle(np.exp(1j * (got - want)))))
+            line += f", heading {err:.2f}° off (relative to thigh_left)"
         print(line)
     return 0
 
@@ -289,19 +299,32 @@ def cmd_tune(args: argparse.Namespace) -> int:
     cfg = session.config
     say = _progress(args.quiet or args.json)
     aligned = align(read_recordings(session, say, _warn), cfg)
-    say(f"maximising the innovation likelihood over log10 g, log10 r ({aligned.n_ticks} ticks)")
+    say(f"tuning G and R on {aligned.n_ticks} ticks")
     from app.dashboard.controls import isotropic
 
-    result = tune(aligned, isotropic(cfg.filter.G), isotropic(cfg.filter.R), cfg.filter.max_gap_s)
+    result = tune(
+        aligned, isotropic(cfg.filter.G), isotropic(cfg.filter.R), cfg.filter.max_gap_s,
+        mountings=cfg.mountings(),
+    )  # fmt: skip
     tuned = replace(cfg, filter=replace(cfg.filter, G=result.g, R=result.r))
     if args.json:
         print(json.dumps({
             "G": result.g, "R": result.r, "log_likelihood": result.log_likelihood,
             "start_log_likelihood": result.start_log_likelihood,
             "evaluations": result.evaluations, "updates": result.updates,
+            "criterion": result.criterion, "correlated_fraction": result.correlated_fraction,
+            "correlation_time_s": result.correlation_time_s, "horizon_s": result.horizon_s,
         }))  # fmt: skip
         return 0
     print(f"{session.path}: {result.updates} updates, {result.evaluations} filter runs")
+    if result.criterion == "likelihood":
+        print("the measurement noise looks white: G and R maximise the innovation likelihood")
+    else:
+        print(
+            f"the measurement noise is correlated ({100 * result.correlated_fraction:.0f} % of it, "
+            f"time constant {result.correlation_time_s:.2f} s): G/R minimises the segment axes' "
+            f"error predicted {result.horizon_s:.1f} s ahead, R maximises the likelihood there"
+        )
     print(f"tuned: {_describe_noise(tuned)}")
     print(
         f"innovation log-likelihood {result.start_log_likelihood:.1f} → {result.log_likelihood:.1f}"
@@ -629,7 +652,10 @@ def cmd_live(args: argparse.Namespace) -> int:
             }
             cfg = replace(cfg, sensors=sensors)
             say(f"five emulated DOTs behind an emulated BlueZ on a private D-Bus ({bus})")
-        source = DotSource(cfg, scanner=scanner, client_factory=client, sync=args.sync)
+        source = DotSource(
+            cfg, scanner=scanner, client_factory=client, sync=args.sync,
+            start_notify=args.start_notify,
+        )  # fmt: skip
         recorder = None
         if args.record:
             time_base = SYNC_TIME_BASE if args.sync else HOST_TIME_BASE
@@ -652,7 +678,8 @@ def cmd_live(args: argparse.Namespace) -> int:
         battery = "?" if h.battery_percent is None else h.battery_percent
         print(
             f"{h.segment:<12} {h.address or 'not found':<18} connects {h.connects}, "
-            f"rejected notifications {h.rejected}, battery {battery} %, clock {h.clock}"
+            f"rejected notifications {h.rejected}, battery {battery} %, clock {h.clock}, "
+            f"notify {h.notify or '-'}"
         )
     return 0
 
@@ -761,7 +788,7 @@ def build_parser() -> argparse.ArgumentParser:
     ex.set_defaults(func=cmd_export)
 
     tu = sub.add_parser(
-        "tune", parents=[common], help="G and R by maximising the innovation likelihood"
+        "tune", parents=[common], help="G and R tuned from the session itself (no truth needed)"
     )
     tu.add_argument("session", metavar="SESSION", help="session folder")
     tu.add_argument("--json", action="store_true", help="print one JSON object")
@@ -790,6 +817,12 @@ def build_parser() -> argparse.ArgumentParser:
         "BlueZ on a private D-Bus, through real bleak",
     )  # fmt: skip
     lv.add_argument("--sync", action="store_true", help="run the DOT sync procedure first (~15 s)")
+    lv.add_argument(
+        "--start-notify", action="store_true",
+        help="measurement notifications through BlueZ's StartNotify (one D-Bus signal each) "
+        "instead of AcquireNotify (a socket, less CPU): for DOTs or BlueZ versions that "
+        "misbehave with AcquireNotify (legcap falls back by itself when it is refused or silent)",
+    )  # fmt: skip
     lv.add_argument("--record", metavar="DIR", help="record into a new session folder")
     lv.set_defaults(func=cmd_live)
 

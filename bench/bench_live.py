@@ -9,10 +9,14 @@ longest event-loop stall seen by a 5 ms probe task (target under 5 ms).
 With `--emulate inprocess` the emulated DOTs run inside this process (their CPU is counted too);
 with `--emulate bluez` they run in the emulated BlueZ, another process, reached through real bleak
 and a private D-Bus (the CPU is then this process's alone: acquisition with bleak, filter,
-kinematics, recorder).
+kinematics, recorder). There `--notify` chooses how the measurements arrive: `acquire` (the
+default, as `legcap live`: BlueZ's AcquireNotify, one socket read per notification) or `start`
+(StartNotify, one D-Bus PropertiesChanged signal per notification, parsed by dbus-fast and bleak;
+`legcap live --start-notify`).
 
     python bench/bench_live.py                  # in-process emulated DOTs, 10 minutes
-    python bench/bench_live.py --emulate bluez  # emulated BlueZ + real bleak
+    python bench/bench_live.py --emulate bluez  # emulated BlueZ + real bleak, AcquireNotify
+    python bench/bench_live.py --emulate bluez --notify start
     python bench/bench_live.py --minutes 1
 """
 
@@ -142,9 +146,14 @@ async def _release_bleak_manager() -> None:
 
 
 async def run(
-    minutes: float, out: Path, bus: str | None = None, addresses: list[str] | None = None
+    minutes: float,
+    out: Path,
+    bus: str | None = None,
+    addresses: list[str] | None = None,
+    start_notify: bool = False,
 ) -> dict:
-    """One run; with `bus` the DOTs are the emulated BlueZ's and bleak is real."""
+    """One run; with `bus` the DOTs are the emulated BlueZ's and bleak is real (`start_notify`:
+    StartNotify instead of AcquireNotify for the measurements)."""
     if bus is None:
         dots = emulated_set(seconds=60, seed=3)
         addresses = [dots[s].address for s in SEGMENTS]
@@ -159,7 +168,7 @@ async def run(
             cfg, scanner=EmulatedScanner, client_factory=EmulatedClient, scan_timeout_s=0.1
         )
     else:
-        source = DotSource(cfg, scan_timeout_s=1.0)
+        source = DotSource(cfg, scan_timeout_s=1.0, start_notify=start_notify)
     recorder = SessionRecorder(out, cfg, source="bench_live").open()
     pipeline = Pipeline(source, cfg, recorder=recorder)
     streaming, stop, stalls = asyncio.Event(), asyncio.Event(), []
@@ -210,6 +219,7 @@ async def run(
         "received": {s: counters[s].received for s in SEGMENTS},
         "recorded": {s: back.read_sensor(s).rows for s in SEGMENTS},
         "duplicates": sum(c.duplicates for c in counters.values()),
+        "notify": {h.segment: h.notify for h in source.health},
         "frames": pipeline.frames,
         "rss_start_mb": rss0,
         "rss_growth_after_first_minute_mb": rss1 - (rss_settled or rss0),
@@ -230,6 +240,12 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--minutes", type=float, default=10.0)
     p.add_argument("--emulate", choices=["inprocess", "bluez"], default="inprocess")
+    p.add_argument(
+        "--notify",
+        choices=["acquire", "start"],
+        default="acquire",
+        help="with --emulate bluez: BlueZ AcquireNotify (default) or StartNotify",
+    )
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
@@ -239,7 +255,15 @@ def main() -> int:
 
             with private_bus() as bus, EmulatorProcess(bus, 5) as emulator:
                 os.environ["DBUS_SYSTEM_BUS_ADDRESS"] = bus
-                r = asyncio.run(run(args.minutes, Path(tmp) / "rec", bus, emulator.addresses))
+                r = asyncio.run(
+                    run(
+                        args.minutes,
+                        Path(tmp) / "rec",
+                        bus,
+                        emulator.addresses,
+                        start_notify=args.notify == "start",
+                    )
+                )
         else:
             r = asyncio.run(run(args.minutes, Path(tmp) / "rec"))
     if args.json:
@@ -254,6 +278,9 @@ def main() -> int:
     print(
         f"  sent = received = recorded: {'yes' if same else 'NO'}; duplicates {r['duplicates']} (target 0)"
     )
+    if r["emulation"] != "in-process":  # in process there is no BlueZ transport to choose
+        methods = ", ".join(sorted({str(m) for m in r["notify"].values()}))
+        print(f"  measurement notifications through: {methods} (per sensor: {r['notify']})")
     print(
         f"  memory: {r['rss_start_mb']:.0f} MB at start, {r['rss_growth_after_first_minute_mb']:+.1f} MB after the first minute"
     )

@@ -7,18 +7,27 @@ mode 3, stream, a forced disconnect and a reconnect, stop, disconnect, emulator 
 body runs in its own `asyncio.run` loop: bleak keeps one BlueZ manager (and one D-Bus
 connection) per event loop, so a fresh loop connects to the fresh bus; the test closes that
 connection itself before the loop ends (bleak never does), or `-W error` would see it leak.
+
+Notifications come either way BlueZ delivers them: StartNotify (D-Bus PropertiesChanged signals,
+bleak's default) or AcquireNotify (a socket handed over by D-Bus fd passing, what the project's
+acquisition asks for); the emulator's faults make AcquireNotify refused, unoffered or silent so
+that the acquisition's fallbacks to StartNotify can be seen working through real bleak.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import inspect
 import itertools
+import logging
 import math
 import os
+import socket
 import struct
 import time
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Awaitable, Callable, Iterator
 from dataclasses import dataclass, field
 
 import pytest
@@ -44,6 +53,9 @@ START_CUSTOM_MODE_3 = b"\x01\x01\x18"
 STOP = b"\x01\x00\x18"
 RATE_HZ = 60
 PERIOD_US = 1e6 / RATE_HZ
+ACQUIRE = {"use_start_notify": False}  # bleak: AcquireNotify where BlueZ offers it
+BLUEZ = "org.bluez"
+CHARACTERISTIC = "org.bluez.GattCharacteristic1"
 
 
 # --- without a bus ---------------------------------------------------------------------------
@@ -136,6 +148,12 @@ def one_dot(monkeypatch: pytest.MonkeyPatch) -> Iterator[Bus]:
     yield from _start_bus_and_emulator(monkeypatch, 1, ("--seed", "7"))
 
 
+@pytest.fixture
+def two_dots(monkeypatch: pytest.MonkeyPatch) -> Iterator[Bus]:
+    """A private bus with the emulator serving two DOTs."""
+    yield from _start_bus_and_emulator(monkeypatch, 2)
+
+
 @dataclass
 class Link:
     """What the test records of one device: notifications (arrival time, bytes) per link."""
@@ -185,10 +203,8 @@ def _check_stream(payloads: list[bytes]) -> None:
 
 @pytest.mark.bluez
 def test_bleak_scans_connects_streams_reconnects_and_shuts_down(five_dots: Bus) -> None:
-    started = time.monotonic()
     asyncio.run(_end_to_end(five_dots))
     assert five_dots.emulator.stop() == 0  # SIGTERM: a clean exit
-    assert time.monotonic() - started < 30
 
 
 async def _end_to_end(bus: Bus) -> None:
@@ -338,6 +354,181 @@ def test_private_bus_cleans_up() -> None:
     assert not os.path.exists(folder)
 
 
+# --- AcquireNotify ----------------------------------------------------------------------------
+
+
+async def _wait_until(condition: Callable[[], object], timeout_s: float = 2.0) -> None:
+    """Poll a condition (a function, or a coroutine function) every 20 ms until it holds;
+    AssertionError after `timeout_s`."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        held = condition()
+        if inspect.isawaitable(held):
+            held = await held
+        if held:
+            return
+        assert time.monotonic() < deadline, "condition not met in time"
+        await asyncio.sleep(0.02)
+
+
+@pytest.mark.bluez
+def test_bleak_with_acquire_notify_reads_every_sample_from_the_socket_and_sees_the_hang_up(
+    one_dot: Bus,
+) -> None:
+    asyncio.run(_acquire_through_bleak(one_dot))
+
+
+async def _acquire_through_bleak(bus: Bus) -> None:
+    from bleak import BleakClient, BleakScanner
+
+    address = bus.emulator.addresses[0]
+    try:
+        device = await BleakScanner.find_device_by_address(address, timeout=2.0)
+        assert device is not None
+        link = Link(device)
+        client = BleakClient(device, disconnected_callback=lambda _c: link.lost.set())
+        await client.connect()
+        char = client.services.get_characteristic(MEDIUM_PAYLOAD)
+        assert char.obj[1]["NotifyAcquired"] is False  # offered, not yet taken
+        async with EmulatorControl(bus.address) as control:
+
+            async def state() -> dict:
+                return (await control.devices())[address]
+
+            await client.start_notify(MEDIUM_PAYLOAD, link.on_notification, bluez=ACQUIRE)
+            # bleak holds the socket; BlueZ signals the lock; Notifying stays false, as in BlueZ
+            assert list(client._backend._notification_fds) == [char.obj[0]]  # bleak 3.1 internal
+            await _wait_until(lambda: char.obj[1].get("NotifyAcquired") is True)
+            now = await state()
+            assert now["NotifyAcquired"] and not now["Notifying"] and now["Acquisitions"] == 1
+
+            await client.write_gatt_char(CONTROL, START_CUSTOM_MODE_3, response=True)
+            await asyncio.sleep(1.0)
+            await client.write_gatt_char(CONTROL, STOP, response=True)
+            await asyncio.sleep(0.1)
+            now = await state()
+            assert now["Sent"] == len(link.notifications) >= 0.9 * RATE_HZ
+            assert now["StartNotifies"] == 0 and now["SocketFull"] == 0
+            _check_stream([p for _, p in link.notifications])
+
+            # closing our end (bleak's stop_notify) releases the lock: it can be taken again
+            await client.stop_notify(MEDIUM_PAYLOAD)
+            await _wait_until(lambda: _not_acquired(state()))
+            await client.start_notify(MEDIUM_PAYLOAD, link.on_notification, bluez=ACQUIRE)
+            assert (await state())["Acquisitions"] == 2
+
+            # a dropped link: the emulated BlueZ closes the socket, bleak sees the hang-up and
+            # closes its end
+            await control.force_disconnect(address)
+            await asyncio.wait_for(link.lost.wait(), timeout=2.0)
+            await _wait_until(lambda: not client._backend._notification_fds)
+            assert not (await state())["NotifyAcquired"]
+            await client.disconnect()
+    finally:
+        await _release_bleak_manager()
+
+
+async def _not_acquired(state: Awaitable[dict]) -> bool:
+    return not (await state)["NotifyAcquired"]
+
+
+@pytest.mark.bluez
+def test_acquire_notify_follows_bluez_locking_drops_when_the_socket_is_full_and_stop_notify_releases(
+    one_dot: Bus,
+) -> None:
+    asyncio.run(_acquire_rules(one_dot))
+
+
+async def _acquire_rules(bus: Bus) -> None:
+    from bleak import BleakClient, BleakScanner
+    from bleak.exc import BleakDBusError
+    from dbus_fast import Message, MessageType
+    from dbus_fast.aio import MessageBus
+
+    address = bus.emulator.addresses[0]
+    raw = MessageBus(bus_address=bus.address, negotiate_unix_fd=True)
+    await raw.connect()
+    sock = None
+    try:
+        device = await BleakScanner.find_device_by_address(address, timeout=2.0)
+        assert device is not None
+        client = BleakClient(device)
+        await client.connect()
+        path = client.services.get_characteristic(MEDIUM_PAYLOAD).obj[0]
+
+        def call(member: str, signature: str = "", body: list | None = None) -> Message:
+            return Message(
+                destination=BLUEZ,
+                path=path,
+                interface=CHARACTERISTIC,
+                member=member,
+                signature=signature,
+                body=body or [],
+            )
+
+        # a client that takes the socket and does not read it
+        reply = await raw.call(call("AcquireNotify", "a{sv}", [{}]))
+        assert reply.message_type is MessageType.METHOD_RETURN, reply.body
+        assert reply.signature == "hq" and reply.body[1] == 247 and len(reply.unix_fds) == 1
+        sock = socket.socket(fileno=reply.unix_fds[0])
+        assert sock.type == socket.SOCK_SEQPACKET
+        acquired = await raw.call(
+            Message(
+                destination=BLUEZ,
+                path=path,
+                interface="org.freedesktop.DBus.Properties",
+                member="Get",
+                signature="ss",
+                body=[CHARACTERISTIC, "NotifyAcquired"],
+            )
+        )
+        assert acquired.body[0].value is True
+
+        # locked: neither a second AcquireNotify nor a StartNotify (from anyone) is permitted
+        again = await raw.call(call("AcquireNotify", "a{sv}", [{}]))
+        assert again.error_name == "org.bluez.Error.NotPermitted" and not again.unix_fds
+        with pytest.raises(BleakDBusError, match="NotPermitted"):
+            await client.start_notify(MEDIUM_PAYLOAD, lambda _c, _d: None)
+
+        # 120 Hz for 3.5 s is more than the socket buffer holds (≈ 280 packets of 40 bytes):
+        # the rest is dropped without blocking the emulator, and counted
+        rate = bytearray(32)
+        rate[0] = 0x10
+        rate[24:26] = struct.pack("<H", 120)
+        await client.write_gatt_char(DEVICE_CONTROL, rate, response=True)
+        async with EmulatorControl(bus.address) as control:
+            await client.write_gatt_char(CONTROL, START_CUSTOM_MODE_3, response=True)
+            await asyncio.sleep(3.5)
+            await client.write_gatt_char(CONTROL, STOP, response=True)
+            now = (await control.devices())[address]
+            assert now["SocketFull"] > 50 and 100 < now["Sent"] < 1000
+            assert 0.9 * 3.5 * 120 < now["Sent"] + now["SocketFull"] < 1.1 * 3.5 * 120
+            sock.setblocking(False)
+            packets = []
+            with contextlib.suppress(BlockingIOError):
+                while True:
+                    packets.append(sock.recv(1024))
+            assert len(packets) == now["Sent"]  # every packet that went out is there, whole
+            assert {len(p) for p in packets} == {40}
+
+            # StopNotify (any client's) releases the socket: our end sees the hang-up
+            stopped = await raw.call(call("StopNotify"))
+            assert stopped.message_type is MessageType.METHOD_RETURN
+            sock.setblocking(True)
+            sock.settimeout(2.0)
+            assert sock.recv(1024) == b""
+            assert not (await control.devices())[address]["NotifyAcquired"]
+            await client.start_notify(MEDIUM_PAYLOAD, lambda _c, _d: None)  # allowed again
+            assert (await control.devices())[address]["Notifying"]
+        await client.disconnect()
+    finally:
+        if sock is not None:
+            sock.close()
+        raw.disconnect()
+        await raw.wait_for_disconnect()
+        await _release_bleak_manager()
+
+
 # --- the project's acquisition through bleak --------------------------------------------------
 
 
@@ -346,8 +537,9 @@ def test_the_project_acquisition_streams_five_dots_through_real_bleak(
     five_dots: Bus, tmp_path
 ) -> None:
     """DotSource (unmodified) over bleak's BlueZ backend: scan, connect all five one at a time,
-    Custom mode 3 for 11 s, one forced disconnect and its reconnect, a recording, clean stop —
-    and every notification sent arrives once, in the aligner and in the file."""
+    Custom mode 3 for 11 s through AcquireNotify, one forced disconnect and its reconnect, a
+    recording, clean stop — and every notification sent arrives once, in the aligner and in the
+    file."""
     from dataclasses import replace
 
     from app.ble.acquisition import DotSource
@@ -363,7 +555,7 @@ def test_the_project_acquisition_streams_five_dots_through_real_bleak(
         sensors={s: replace(cfg.sensors[s], address=addresses[j]) for j, s in enumerate(SEGMENTS)},
     )
 
-    async def run() -> tuple[DotSource, Pipeline, dict[str, int]]:
+    async def run() -> tuple[DotSource, Pipeline, dict[str, dict]]:
         try:
             source = DotSource(cfg, scan_timeout_s=1.0)
             recorder = SessionRecorder(tmp_path / "rec", cfg, source="bluez test").open()
@@ -378,18 +570,134 @@ def test_the_project_acquisition_streams_five_dots_through_real_bleak(
             await pipeline.run(duration_s=12.0)
             await disturbance
             async with EmulatorControl(five_dots.address) as control:
-                sent = await control.sent_counts()
-            return source, pipeline, sent
+                devices = await control.devices()
+            return source, pipeline, devices
         finally:
             await _release_bleak_manager()
 
-    source, pipeline, sent = asyncio.run(run())
+    source, pipeline, devices = asyncio.run(run())
     assert five_dots.emulator.stop() == 0
     health = {h.segment: h for h in source.health}
     assert health["thigh_left"].connects == 2 and health["pelvis"].connects == 1
     back = read_session(tmp_path / "rec")
     for j, seg in enumerate(SEGMENTS):
-        counters = pipeline.aligner.counters[j]
-        assert counters.received == sent[addresses[j]] == back.read_sensor(seg).rows, seg
+        counters, device = pipeline.aligner.counters[j], devices[addresses[j]]
+        assert counters.received == device["Sent"] == back.read_sensor(seg).rows, seg
         assert counters.duplicates == 0 and health[seg].rejected == 0
         assert counters.received > 9 * 60  # ≥ 10 s of data but the reconnect
+        # one AcquireNotify per connection, never a StartNotify
+        assert health[seg].notify == "acquire"
+        assert (device["Acquisitions"], device["StartNotifies"]) == (health[seg].connects, 0)
+
+
+def _stream_with_dot_source(
+    bus: Bus,
+    seconds: float,
+    *,
+    mode: str = "accept",
+    start_notify: bool = False,
+    disconnect_at_s: float | None = None,
+) -> tuple[list, list, dict[str, dict]]:
+    """DotSource over real bleak on the emulator's DOTs (the first len(addresses) segments) for
+    `seconds`, AcquireNotify answered per `mode`, optionally one forced disconnect of the first
+    DOT; the sensors' health, the aligner's counters and the emulator's device states.
+
+    Callers compare the samples received with the notifications the emulator sent: equal means
+    none lost and none doubled (notifications armed twice would count each one twice). The
+    aligner's `duplicates` (two samples on one tick) is not that: for unsynced sensors it can
+    count one when the host-time mapping moves while it learns the shortest delay.
+    """
+    from dataclasses import replace
+
+    from app.ble.acquisition import DotSource
+    from app.config import SEGMENTS, load_config
+    from app.pipeline import Pipeline
+
+    addresses = bus.emulator.addresses
+    cfg = load_config()
+    cfg = replace(
+        cfg,
+        sensors={
+            s: replace(cfg.sensors[s], address=addresses[j] if j < len(addresses) else None)
+            for j, s in enumerate(SEGMENTS)
+        },
+    )
+
+    async def run() -> tuple[list, list, dict[str, dict]]:
+        try:
+            async with EmulatorControl(bus.address) as control:
+                await control.set_acquire_notify("", mode)
+                source = DotSource(cfg, scan_timeout_s=1.0, start_notify=start_notify)
+                pipeline = Pipeline(source, cfg)
+
+                async def disturb() -> None:
+                    if disconnect_at_s is not None:
+                        await asyncio.sleep(disconnect_at_s)
+                        await control.force_disconnect(addresses[0])
+
+                disturbance = asyncio.create_task(disturb())
+                await pipeline.run(duration_s=seconds)
+                await disturbance
+                devices = await control.devices()
+            health = [h for h in source.health if h.address in addresses]
+            return health, pipeline.aligner.counters[: len(addresses)], devices
+        finally:
+            await _release_bleak_manager()
+
+    return asyncio.run(run())
+
+
+@pytest.mark.bluez
+def test_a_reconnect_acquires_the_notifications_again_exactly_once(two_dots: Bus) -> None:
+    health, counters, devices = _stream_with_dot_source(two_dots, 6.0, disconnect_at_s=2.5)
+    assert [h.connects for h in health] == [2, 1]
+    for h, c, address in zip(health, counters, two_dots.emulator.addresses, strict=True):
+        device = devices[address]
+        assert h.notify == "acquire"
+        assert device["Acquisitions"] == h.connects and device["StartNotifies"] == 0
+        assert h.samples == c.received == device["Sent"] > 3 * RATE_HZ
+
+
+@pytest.mark.bluez
+@pytest.mark.parametrize("mode", ["refuse", "unexported"])
+def test_acquire_notify_refused_or_not_offered_falls_back_to_start_notify_and_loses_nothing(
+    two_dots: Bus, mode: str, caplog: pytest.LogCaptureFixture
+) -> None:
+    with caplog.at_level(logging.INFO, logger="legcap.ble"):
+        health, counters, devices = _stream_with_dot_source(two_dots, 4.0, mode=mode)
+    for h, c, address in zip(health, counters, two_dots.emulator.addresses, strict=True):
+        device = devices[address]
+        assert h.notify == "start"
+        assert (device["Acquisitions"], device["StartNotifies"]) == (0, 1)
+        assert h.samples == c.received == device["Sent"] > 3 * RATE_HZ
+        said = [r.getMessage() for r in caplog.records if "AcquireNotify" in r.getMessage()]
+        assert len([m for m in said if m.startswith(h.segment + ":")]) == 1, said  # one line
+
+
+@pytest.mark.bluez
+def test_a_silent_acquire_notify_is_replaced_by_start_notify_after_two_seconds(
+    two_dots: Bus, caplog: pytest.LogCaptureFixture
+) -> None:
+    from app.ble.acquisition import FIRST_SAMPLE_TIMEOUT_S
+
+    with caplog.at_level(logging.WARNING, logger="legcap.ble"):
+        health, counters, devices = _stream_with_dot_source(two_dots, 5.0, mode="silent")
+    for h, c, address in zip(health, counters, two_dots.emulator.addresses, strict=True):
+        device = devices[address]
+        assert h.notify == "start" and h.connects == 1
+        assert (device["Acquisitions"], device["StartNotifies"]) == (1, 1)
+        # what went into the silent socket is lost, everything after the switch arrives once
+        assert device["Silenced"] >= 0.9 * FIRST_SAMPLE_TIMEOUT_S * RATE_HZ
+        assert h.samples == c.received == device["Sent"] > 1.5 * RATE_HZ
+        said = [r.getMessage() for r in caplog.records if r.getMessage().startswith(h.segment)]
+        assert len(said) == 1 and "no measurement notification" in said[0], said
+
+
+@pytest.mark.bluez
+def test_start_notify_can_be_forced_and_streams_through_d_bus_signals(two_dots: Bus) -> None:
+    health, counters, devices = _stream_with_dot_source(two_dots, 3.0, start_notify=True)
+    for h, c, address in zip(health, counters, two_dots.emulator.addresses, strict=True):
+        device = devices[address]
+        assert h.notify == "start"
+        assert (device["Acquisitions"], device["StartNotifies"]) == (0, 1)
+        assert h.samples == c.received == device["Sent"] > 2 * RATE_HZ

@@ -1,4 +1,5 @@
-"""The live path on five in-process emulated DOTs: loss accounting, reconnects, bad sensors.
+"""The live path on five in-process emulated DOTs: loss accounting, reconnects, bad sensors,
+and how the measurement notifications are subscribed (AcquireNotify, its fallbacks to StartNotify).
 
 Everything runs on a virtual clock, so 15 s of streaming take well under a second.
 """
@@ -11,11 +12,13 @@ import logging
 import subprocess
 import sys
 from dataclasses import replace
+from typing import ClassVar
 
 import numpy as np
 import pytest
 
-from app.ble.acquisition import DotSource
+from app.ble import protocol as dot
+from app.ble.acquisition import FIRST_SAMPLE_TIMEOUT_S, DotSource
 from app.ble.emulated import EmulatedClient, EmulatedScanner, Faults, emulated_set
 from app.clock import VirtualClock
 from app.config import SEGMENTS, load_config
@@ -32,6 +35,8 @@ def run_live(
     unconfigured=(),
     absent=(),
     sync=False,
+    client_factory=EmulatedClient,
+    start_notify=False,
 ):
     clock = VirtualClock()
     dots = emulated_set(seconds=30, seed=1, faults=faults, clock=clock)
@@ -47,8 +52,8 @@ def run_live(
         stranger = next(iter(dots.values()))
         EmulatedClient.registry["D4:22:CD:00:00:99"] = stranger
     source = DotSource(
-        cfg, scanner=EmulatedScanner, client_factory=EmulatedClient, clock=clock,
-        scan_timeout_s=0.1, sync=sync,
+        cfg, scanner=EmulatedScanner, client_factory=client_factory, clock=clock,
+        scan_timeout_s=0.1, sync=sync, start_notify=start_notify,
     )  # fmt: skip
     recorder = (
         SessionRecorder(record, cfg, source="test", time_base="host receive times").open()
@@ -224,3 +229,118 @@ def test_the_dot_sync_puts_all_sensors_on_the_root_clock(tmp_path, sync):
         assert not any(d.synced for d in dots.values())
         assert len({d.clock_start_us for d in dots.values()}) == 5
     assert all(c.received > 250 for c in pipeline.aligner.counters)
+
+
+# --- how the measurements are subscribed ------------------------------------------------------
+
+
+class BlueZLikeClient(EmulatedClient):
+    """The in-process client with BlueZ's two notification methods told apart: it logs each
+    subscription (class-wide: every connection is a new client), refuses to arm a characteristic
+    twice on one connection, and answers AcquireNotify per `acquire` — "accept", "refuse" (an
+    error, as bleak raises BleakDBusError) or "silent" (armed, but nothing ever arrives)."""
+
+    acquire = "accept"
+    log: ClassVar[list[tuple[str, str, str]]] = []  # (address, characteristic, "acquire"|"start")
+    swallowed: ClassVar[dict[str, int]] = {}  # address → notifications lost to a silent socket
+
+    def __init__(self, device, disconnected_callback=None, **kwargs):
+        super().__init__(device, disconnected_callback, **kwargs)
+        self._silent: set[str] = set()
+
+    async def start_notify(self, uuid, callback, **kwargs):
+        method = "acquire" if kwargs.get("bluez", {}).get("use_start_notify") is False else "start"
+        if uuid in self._callbacks:
+            raise AssertionError(f"{uuid} armed twice on one connection")
+        self.log.append((self.address, uuid, method))
+        if method == "acquire" and self.acquire == "refuse":
+            raise RuntimeError("[org.bluez.Error.NotSupported] Operation is not supported")
+        if method == "acquire" and self.acquire == "silent":
+            self._silent.add(uuid)
+        await super().start_notify(uuid, callback)
+
+    async def stop_notify(self, uuid):
+        self._silent.discard(uuid)
+        await super().stop_notify(uuid)
+
+    def _deliver(self, uuid, data):
+        if uuid in self._silent:
+            self.swallowed[self.address] = self.swallowed.get(self.address, 0) + 1
+            return
+        super()._deliver(uuid, data)
+
+
+@pytest.fixture
+def bluez_like():
+    BlueZLikeClient.log.clear()
+    BlueZLikeClient.swallowed.clear()
+    yield BlueZLikeClient
+    BlueZLikeClient.acquire = "accept"
+
+
+def _methods(log, address, uuid=dot.MEDIUM_PAYLOAD):
+    return [m for a, u, m in log if a == address and u == uuid]
+
+
+def test_measurements_are_subscribed_with_acquire_notify_and_the_battery_with_start_notify(
+    bluez_like,
+):
+    faults = {"thigh_left": Faults(disconnects=[(2.0, 1.0)])}
+    dots, source, pipeline, frames = run_live(faults, seconds=5.0, client_factory=bluez_like)
+    for seg, h in zip(SEGMENTS, source.health, strict=True):
+        address = dots[seg].address
+        # once per connection, also after the reconnect
+        assert _methods(bluez_like.log, address) == ["acquire"] * h.connects
+        assert _methods(bluez_like.log, address, dot.BATTERY) == ["start"] * h.connects
+        assert h.notify == "acquire"
+    assert source.health[SEGMENTS.index("thigh_left")].connects == 2
+
+
+def test_a_refused_acquire_notify_is_said_once_and_start_notify_used_for_the_whole_session(
+    bluez_like, caplog
+):
+    bluez_like.acquire = "refuse"
+    faults = {"thigh_left": Faults(disconnects=[(2.0, 1.0)])}
+    with caplog.at_level(logging.WARNING, logger="legcap.ble"):
+        dots, source, pipeline, frames = run_live(faults, seconds=6.0, client_factory=bluez_like)
+    for j, (seg, h) in enumerate(zip(SEGMENTS, source.health, strict=True)):
+        # tried once; after the refusal StartNotify, on this connection and the next
+        assert _methods(bluez_like.log, dots[seg].address) == ["acquire"] + ["start"] * h.connects
+        assert h.notify == "start"
+        assert pipeline.aligner.counters[j].received == dots[seg].delivered == h.samples
+        said = [r.getMessage() for r in caplog.records if r.getMessage().startswith(seg + ":")]
+        assert len(said) == 1 and "AcquireNotify failed" in said[0], said
+
+
+def test_a_silent_acquire_notify_is_replaced_by_start_notify_once_after_the_timeout(
+    bluez_like, caplog
+):
+    bluez_like.acquire = "silent"
+    with caplog.at_level(logging.WARNING, logger="legcap.ble"):
+        dots, source, pipeline, frames = run_live(seconds=6.0, client_factory=bluez_like)
+    for j, (seg, h) in enumerate(zip(SEGMENTS, source.health, strict=True)):
+        d = dots[seg]
+        assert _methods(bluez_like.log, d.address) == ["acquire", "start"] and h.connects == 1
+        assert h.notify == "start"
+        # the first FIRST_SAMPLE_TIMEOUT_S went into the silent socket, the rest arrived once
+        swallowed = bluez_like.swallowed[d.address]
+        assert swallowed == pytest.approx(FIRST_SAMPLE_TIMEOUT_S * 60, abs=2)
+        assert pipeline.aligner.counters[j].received == d.delivered - swallowed == h.samples
+        said = [r.getMessage() for r in caplog.records if r.getMessage().startswith(seg + ":")]
+        assert len(said) == 1 and "no measurement notification" in said[0], said
+
+
+def test_start_notify_can_be_forced_for_the_measurements(bluez_like):
+    dots, source, pipeline, frames = run_live(
+        seconds=3.0, client_factory=bluez_like, start_notify=True
+    )
+    for seg, h in zip(SEGMENTS, source.health, strict=True):
+        assert _methods(bluez_like.log, dots[seg].address) == ["start"]
+        assert h.notify == "start" and h.samples > 2 * 60
+
+
+def test_legcap_live_start_notify_reports_the_method_per_sensor():
+    command = [sys.executable, "-m", "app", "live", "--emulate", "--start-notify", "--duration", "2", "--quiet"]  # fmt: skip
+    out = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.count("notify start") == 5

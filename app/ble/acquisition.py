@@ -13,6 +13,17 @@ What field tools get wrong (field_notes.md) and how this module avoids it:
 The notification order follows the spec: subscribe to the payload characteristic first, then
 write the start command (Custom mode 3: quaternion + gyroscope, the two inputs of the paper's
 filter).
+
+On Linux the measurement characteristic is subscribed with BlueZ's AcquireNotify (bleak's
+`bluez={"use_start_notify": False}`): BlueZ hands over a socket and each notification is one
+read, instead of a D-Bus PropertiesChanged signal that bleak and dbus-fast must parse (about a
+quarter of the live path's CPU at 5 × 60 Hz, bench/bench_live.py). bleak defaults to StartNotify
+because some devices misbehave with AcquireNotify, so a sensor falls back to StartNotify (one
+log line, and for the rest of the session) when BlueZ does not offer AcquireNotify, refuses it,
+or when no measurement arrives within FIRST_SAMPLE_TIMEOUT_S of the start command;
+`DotSource(start_notify=True)` (`legcap live --start-notify`) uses StartNotify throughout. The
+battery characteristic, read and notified rarely, always uses StartNotify. Each sensor's health
+says which one it uses (`notify`).
 """
 
 from __future__ import annotations
@@ -20,7 +31,7 @@ from __future__ import annotations
 import asyncio
 import logging
 from collections import deque
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Awaitable, Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -41,6 +52,18 @@ RECONNECT_BACKOFF_S = (0.5, 8.0)
 CONNECT_TIMEOUT_S = 10.0
 #: After StartSync the sensors need ≈ 12 s, disconnected, to agree on the root's clock (§3.5).
 SYNC_WAIT_S = 14.0
+#: A subscription through AcquireNotify that brings no measurement notification for this long
+#: after the start command is replaced by StartNotify (s; a DOT at 1 Hz still sends within it).
+FIRST_SAMPLE_TIMEOUT_S = 2.0
+#: AcquireNotify is a local D-Bus call (ms); BlueZ can leave it unanswered when enabling the
+#: notifications fails, so it is given up after this long (s) and StartNotify used instead.
+ACQUIRE_NOTIFY_TIMEOUT_S = 5.0
+#: Right after our end of an acquired socket is closed, BlueZ may not yet have seen the hang-up
+#: and answers StartNotify with NotPermitted ("Notify acquired"): retry this often, this far apart.
+START_NOTIFY_RETRIES, START_NOTIFY_RETRY_S = 20, 0.05
+#: bleak's BlueZ arguments for start_notify: AcquireNotify (a socket), StartNotify (D-Bus signals).
+ACQUIRE_NOTIFY = {"use_start_notify": False}
+START_NOTIFY = {"use_start_notify": True}
 
 
 @dataclass(frozen=True)
@@ -69,6 +92,23 @@ class SensorHealth:
     firmware: str | None = None
     last_sample_s: float | None = None  # host clock
     clock: str = "host"  # "host": its clock mapped by receive times; "synced": the shared DOT clock
+    # How measurement notifications arrive on the current (last) connection: "acquire" (BlueZ
+    # AcquireNotify, a socket) or "start" (StartNotify, D-Bus signals); None before the first.
+    notify: str | None = None
+
+
+def _offers_acquire_notify(client: Any, uuid: str) -> bool | None:
+    """Whether BlueZ offers AcquireNotify on a characteristic (it exports `NotifyAcquired`),
+    from the properties bleak's BlueZ backend keeps as the characteristic's `obj` (path,
+    properties); None where the client does not tell (another backend, the in-process
+    emulation): then AcquireNotify is asked for and the backend decides."""
+    try:
+        obj = client.services.get_characteristic(uuid).obj
+    except Exception:
+        return None
+    if isinstance(obj, tuple) and len(obj) == 2 and isinstance(obj[1], dict):
+        return "NotifyAcquired" in obj[1]
+    return None
 
 
 async def scan(timeout_s: float = 5.0, scanner: Any = None) -> list[Discovered]:
@@ -133,6 +173,7 @@ class DotLink:
         clock: Clock,
         client_factory: Any,
         synced_clock: HostClockMapping | None = None,
+        acquire_notify: bool = True,
     ) -> None:
         self.index, self.segment, self.device = index, segment, device
         self.rate_hz, self.emit, self.lock, self.clock = rate_hz, emit, connect_lock, clock
@@ -144,11 +185,15 @@ class DotLink:
         self._disconnected = asyncio.Event()
         self._client: Any = None  # the connected client while streaming
         self._closing = False
+        # AcquireNotify for the measurement characteristic until it fails once on this sensor:
+        # then StartNotify for the rest of the session (a misbehaving DOT or BlueZ stays so).
+        self._acquire_notify = acquire_notify
+        self._notifications_before = 0  # samples + rejected when this connection subscribed
 
     async def run(self, stop: asyncio.Event) -> None:
         backoff = RECONNECT_BACKOFF_S[0]
         while not stop.is_set():
-            client = None
+            client = watchdog = None
             try:
                 async with self.lock:  # one connect at a time, across all sensors
                     self._disconnected.clear()
@@ -160,12 +205,17 @@ class DotLink:
                 self.health.connects += 1
                 backoff = RECONNECT_BACKOFF_S[0]
                 log.info("%s: streaming from %s", self.segment, self.health.address)
+                if self.health.notify == "acquire":
+                    watchdog = asyncio.create_task(self._fall_back_if_silent(client))
                 await first_of(stop.wait(), self._disconnected.wait())
             except Exception as exc:  # a sensor that fails never takes the others down
                 log.warning(
                     "%s (%s): %s: %s", self.segment, self.health.address, type(exc).__name__, exc
                 )
             finally:
+                if watchdog is not None:
+                    watchdog.cancel()
+                    await asyncio.gather(watchdog, return_exceptions=True)
                 self.health.connected = False
                 self._client = None
                 if client is not None:
@@ -206,15 +256,20 @@ class DotLink:
 
     async def _connect(self, client: Any) -> None:
         """`client.connect()`, given up after CONNECT_TIMEOUT_S on the pipeline's clock."""
-        connecting = asyncio.ensure_future(client.connect())
-        timer = asyncio.ensure_future(self.clock.sleep(CONNECT_TIMEOUT_S))
-        await asyncio.wait({connecting, timer}, return_when=asyncio.FIRST_COMPLETED)
+        await self._within(client.connect(), CONNECT_TIMEOUT_S, "connect")
+
+    async def _within(self, aw: Awaitable[Any], seconds: float, what: str) -> Any:
+        """The result of `aw`, given up (cancelled, TimeoutError) after `seconds` (s) on the
+        pipeline's clock."""
+        task = asyncio.ensure_future(aw)
+        timer = asyncio.ensure_future(self.clock.sleep(seconds))
+        await asyncio.wait({task, timer}, return_when=asyncio.FIRST_COMPLETED)
         timer.cancel()
-        if not connecting.done():
-            connecting.cancel()
-            await asyncio.gather(connecting, return_exceptions=True)
-            raise TimeoutError(f"no answer to connect within {CONNECT_TIMEOUT_S:g} s")
-        connecting.result()
+        if not task.done():
+            task.cancel()
+            await asyncio.gather(task, return_exceptions=True)
+            raise TimeoutError(f"no answer to {what} within {seconds:g} s")
+        return task.result()
 
     async def _start(self, client: Any) -> None:
         info = dot.parse_device_info(bytes(await client.read_gatt_char(dot.DEVICE_INFO)))
@@ -225,11 +280,91 @@ class DotLink:
         write = dot.device_control_write(control, output_rate_hz=self.rate_hz)
         await client.write_gatt_char(dot.DEVICE_CONTROL, write, response=True)
         self._battery(None, await client.read_gatt_char(dot.BATTERY))
-        await client.start_notify(dot.BATTERY, self._battery)
+        # A few notifications an hour: the D-Bus signal costs nothing worth a socket.
+        await client.start_notify(dot.BATTERY, self._battery, bluez=START_NOTIFY)
         # Subscribe first, then start: the order the spec asks for.
-        await client.start_notify(dot.MEDIUM_PAYLOAD, self._on_measurement)
+        await self._subscribe_measurement(client)
         start = dot.start_measurement(dot.PayloadMode.CUSTOM_MODE_3)
         await client.write_gatt_char(dot.MEASUREMENT_CONTROL, start, response=True)
+
+    async def _subscribe_measurement(self, client: Any) -> None:
+        """Measurement notifications on, once on this connection: AcquireNotify while this sensor
+        takes it, else (or when it is not offered or fails) StartNotify."""
+        self._notifications_before = self.health.samples + self.health.rejected
+        if self._acquire_notify and _offers_acquire_notify(client, dot.MEDIUM_PAYLOAD) is False:
+            # bleak would quietly use StartNotify; say so, and record what is really used.
+            log.info(
+                "%s: BlueZ offers no AcquireNotify for the measurement characteristic; "
+                "using StartNotify",
+                self.segment,
+            )
+            self._acquire_notify = False
+        if self._acquire_notify:
+            try:
+                await self._within(
+                    client.start_notify(
+                        dot.MEDIUM_PAYLOAD, self._on_measurement, bluez=ACQUIRE_NOTIFY
+                    ),
+                    ACQUIRE_NOTIFY_TIMEOUT_S,
+                    "AcquireNotify",
+                )
+            except Exception as exc:
+                if not getattr(client, "is_connected", False):
+                    raise  # the link is gone, not AcquireNotify: reconnect as usual
+                log.warning(
+                    "%s: AcquireNotify failed (%s: %s); using StartNotify from now on",
+                    self.segment,
+                    type(exc).__name__,
+                    exc,
+                )
+                self._acquire_notify = False
+            else:
+                self.health.notify = "acquire"
+                return
+        await self._start_notify_measurement(client)
+
+    async def _start_notify_measurement(self, client: Any) -> None:
+        """StartNotify on the measurement characteristic; a NotPermitted answer (BlueZ has not
+        yet seen our acquired socket close) is retried for up to ≈ 1 s."""
+        for attempt in range(START_NOTIFY_RETRIES):
+            try:
+                await client.start_notify(
+                    dot.MEDIUM_PAYLOAD, self._on_measurement, bluez=START_NOTIFY
+                )
+                break
+            except Exception as exc:
+                not_permitted = "NotPermitted" in str(getattr(exc, "dbus_error", ""))
+                if not not_permitted or attempt == START_NOTIFY_RETRIES - 1:
+                    raise
+                await self.clock.sleep(START_NOTIFY_RETRY_S)
+        self.health.notify = "start"
+
+    async def _fall_back_if_silent(self, client: Any) -> None:
+        """Runs while connected with AcquireNotify: when no measurement notification (good or
+        malformed) arrives within FIRST_SAMPLE_TIMEOUT_S of the start command, the socket is
+        given back and StartNotify armed instead — still one subscription at a time."""
+        await self.clock.sleep(FIRST_SAMPLE_TIMEOUT_S)
+        if self.health.samples + self.health.rejected > self._notifications_before:
+            return
+        log.warning(
+            "%s: no measurement notification %g s after AcquireNotify; "
+            "using StartNotify from now on",
+            self.segment,
+            FIRST_SAMPLE_TIMEOUT_S,
+        )
+        self._acquire_notify = False
+        try:
+            await client.stop_notify(dot.MEDIUM_PAYLOAD)  # closes the socket
+            await self._start_notify_measurement(client)
+        except Exception as exc:
+            # Without notifications the link is useless: reconnect (with StartNotify).
+            log.warning(
+                "%s: could not switch to StartNotify (%s: %s); reconnecting",
+                self.segment,
+                type(exc).__name__,
+                exc,
+            )
+            self._disconnected.set()
 
     async def _check_sync(self, client: Any) -> None:
         """After a DOT sync: read its acknowledgement; on success this sensor's clock is the
@@ -313,6 +448,7 @@ class DotSource:
         clock: Clock | None = None,
         scan_timeout_s: float = 5.0,
         sync: bool = False,
+        start_notify: bool = False,
     ) -> None:
         if config.rate_hz not in (1, 4, 10, 12, 15, 20, 30, 60):
             raise UserError(
@@ -322,6 +458,9 @@ class DotSource:
         self.scanner, self.client_factory = scanner, client_factory
         self.clock = clock or MonotonicClock()
         self.scan_timeout_s, self.sync = scan_timeout_s, sync
+        # StartNotify for the measurements throughout, for DOTs or BlueZ versions that misbehave
+        # with AcquireNotify (the default, which costs less CPU; see the module docstring).
+        self.start_notify = start_notify
         self.links: list[DotLink] = []
         self.not_found: list[str] = []
 
@@ -380,6 +519,7 @@ class DotSource:
                 SEGMENTS.index(seg), seg, matched[seg].device, rate_hz=int(self.config.rate_hz),
                 emit=self._queue.put_nowait, connect_lock=lock, clock=self.clock,
                 client_factory=factory, synced_clock=synced_clock,
+                acquire_notify=not self.start_notify,
             )
             for seg in SEGMENTS if seg in matched
         ]  # fmt: skip

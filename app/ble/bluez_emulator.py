@@ -12,10 +12,26 @@ lasts. `Connect` sets `Connected`, exports the GATT tree (`.../serviceNNNN/charN
 bleak takes handles from the last four hex digits and the device path by cutting the
 characteristic path), then sets `ServicesResolved`. Writing `01 01 18` to the measurement
 control characteristic 0x2001 starts Custom mode 3 notifications on 0x2003 (40 bytes: uint32
-µs timestamp, quaternion w,x,y,z, gyroscope deg/s, 8 zero bytes) delivered as `Value`
-PropertiesChanged signals to clients that called `StartNotify` — exactly how BlueZ delivers
-notifications when bleak uses StartNotify (its default). `NotifyAcquired` is not exported, so
-bleak never tries AcquireNotify (which would need file-descriptor passing).
+µs timestamp, quaternion w,x,y,z, gyroscope deg/s, 8 zero bytes), delivered the two ways
+BlueZ delivers them: as `Value` PropertiesChanged signals to clients that called `StartNotify`
+(bleak's default), or, after `AcquireNotify`, as one SOCK_SEQPACKET packet per notification on a
+socket handed over by D-Bus unix-fd passing (bleak with `bluez={"use_start_notify": False}`;
+no D-Bus message per notification, which is what makes it cheaper for the client).
+
+AcquireNotify follows bluetoothd (src/gatt-client.c): characteristics with the notify flag
+export `NotifyAcquired` (False until acquired, PropertiesChanged when it changes); the reply is
+(h fd, q mtu) with one end of a non-blocking socketpair, the emulator keeping the other and
+writing each notification to it without blocking — a full socket buffer drops the notification
+(counted per device, `SocketFull`), a write that fails because the client closed its end, or
+the hang-up seen when it does, releases the acquisition. While acquired, StartNotify and a second
+AcquireNotify fail with NotPermitted ("Notify acquired"), the `Value` property is not updated and
+`Notifying` stays false (as in BlueZ); AcquireNotify while another client has a StartNotify
+session fails with InProgress; StopNotify releases an acquisition; a disconnect closes the socket,
+so the client sees the hang-up. Per device the emulator can also misbehave (`--acquire-notify`,
+SetAcquireNotify): "refuse" (NotSupported), "unexported" (no `NotifyAcquired` property from the
+next connection on, so bleak silently uses StartNotify; calls are refused) or "silent" (the
+socket is handed over but nothing is ever written to it; those notifications count as
+`Silenced`, not as sent).
 
 What real BlueZ does and this emulator copies because client code can trip over it: a
 disconnect (requested, forced, or by the device) sets `ServicesResolved` false, removes the GATT
@@ -28,8 +44,9 @@ serialised per adapter; discovery filters are accepted but not applied.
 
 A control interface for tests and fault injection lives beside it, `org.legcap.Emulator1` at
 `/org/legcap/emulator` (not listed by the ObjectManager): ForceDisconnect, SetLoss,
-SetAvailable, SetBattery, SentCounts, DroppedCounts, Devices, Shutdown; `EmulatorControl`
-calls it from Python and `EmulatorProcess` runs the emulator as a child process.
+SetAvailable, SetBattery, SetAcquireNotify, SentCounts, DroppedCounts, Devices, Shutdown;
+`EmulatorControl` calls it from Python and `EmulatorProcess` runs the emulator as a child
+process.
 
 The motion is a smooth synthetic rotation per device (`SyntheticMotion`); any callable
 `t -> (quaternion, gyroscope deg/s)` can replace it (`Motion`). Payloads are built with
@@ -47,6 +64,7 @@ import math
 import os
 import random
 import signal
+import socket
 import struct
 import subprocess
 import sys
@@ -138,6 +156,12 @@ UNREACHABLE_CONNECT_S = 2.0
 
 CUSTOM_MODE_3_PAYLOAD = struct.Struct("<I4f3f8x")  # 40 bytes, the medium payload 0x2003
 TIMESTAMP_MODULUS = 1 << 32
+
+#: How the emulated BlueZ answers AcquireNotify, per device: "accept" as bluetoothd does;
+#: "refuse" with NotSupported; "unexported": no NotifyAcquired property (from the next connection
+#: on; bleak then silently uses StartNotify) and refused; "silent": the socket is handed over but
+#: nothing is ever written to it (a device or BlueZ that misbehaves without an error).
+ACQUIRE_NOTIFY_MODES = ("accept", "refuse", "unexported", "silent")
 
 
 def device_address(index: int) -> str:
@@ -232,7 +256,20 @@ def att_error(code: int) -> DBusFailure:
 
 
 Reply = tuple[str, list[Any]]  # out signature and body
-Handler = Callable[[Message], Reply | Awaitable[Reply]]
+
+
+@dataclass(frozen=True)
+class FdReply:
+    """A method return that carries file descriptors (D-Bus type `h`: the body holds each one's
+    index into `fds`). The emulator sends it, then closes its copies of `fds`: the receiver
+    owns the ones it got."""
+
+    signature: str
+    body: list[Any]
+    fds: list[socket.socket]
+
+
+Handler = Callable[[Message], Reply | FdReply | Awaitable[Reply]]
 Setter = Callable[[Variant], None]
 NO_REPLY: Reply = ("", [])
 
@@ -332,9 +369,9 @@ class ObjectTree:
 
     # - dispatch --------------------------------------------------------------------------------
 
-    def handle_call(self, msg: Message) -> Message | bool | Awaitable[Reply] | None:
+    def handle_call(self, msg: Message) -> Message | bool | FdReply | Awaitable[Reply] | None:
         """Answer a method call on one of our objects (None: not ours, let dbus-fast answer;
-        an awaitable: the method's reply comes later)."""
+        an awaitable: the method's reply comes later; an FdReply: the emulator sends it)."""
         path = msg.path or ""
         if path == "/" and msg.interface == OBJECT_MANAGER and msg.member == "GetManagedObjects":
             managed = {p: o.managed_interfaces() for p, o in self.objects.items() if o.managed}
@@ -370,7 +407,7 @@ class ObjectTree:
             result = handler(msg)
         except DBusFailure as failure:
             return Message.new_error(msg, failure.name, failure.text)
-        if inspect.isawaitable(result):
+        if inspect.isawaitable(result) or isinstance(result, FdReply):
             return result  # the emulator finishes it in a task
         return self._reply(msg, result)
 
@@ -469,7 +506,10 @@ class EmulatedDot:
         clock_start_us: int | None = None,
         loss: float = 0.0,
         seed: int = 0,
+        acquire_notify: str = "accept",
     ) -> None:
+        if acquire_notify not in ACQUIRE_NOTIFY_MODES:
+            raise ValueError(f"acquire_notify must be one of {ACQUIRE_NOTIFY_MODES}")
         self.index = index
         self.address = device_address(index)
         self.path = device_path(self.address)
@@ -504,6 +544,13 @@ class EmulatedDot:
         self.char_paths: dict[int, str] = {}  # short UUID → object path (while connected)
         self.gatt_paths: list[str] = []  # every exported GATT object, parents first
         self.notify_clients: dict[str, set[str]] = {}  # characteristic path → D-Bus senders
+        # characteristic path → our end of the socket pair handed over by AcquireNotify
+        self.acquired: dict[str, socket.socket] = {}
+        self.acquire_notify = acquire_notify  # one of ACQUIRE_NOTIFY_MODES
+        self.acquisitions = 0  # AcquireNotify calls granted (a socket handed over)
+        self.start_notifies = 0  # StartNotify sessions opened on the measurement characteristic
+        self.socket_full = 0  # measurement notifications dropped: the client's socket was full
+        self.silenced = 0  # measurement notifications swallowed by a "silent" acquisition
         self.stream_task: asyncio.Task[None] | None = None
 
     def clock_us(self, t: float) -> int:
@@ -621,10 +668,31 @@ class BlueZEmulator:
         if msg.message_type is not MessageType.METHOD_CALL:
             return None
         result = self.tree.handle_call(msg)
+        if isinstance(result, FdReply):
+            self._spawn(self._send_fds(msg, result))
+            return True
         if inspect.isawaitable(result):
             self._spawn(self._finish_call(msg, result))
             return True
         return result
+
+    async def _send_fds(self, msg: Message, reply: FdReply) -> None:
+        """Send a reply that passes file descriptors, then close our copies.
+
+        The kernel duplicates a descriptor into the message when dbus-fast writes it
+        (SCM_RIGHTS), which may be after `send` returns: close only once the write is done.
+        """
+        try:
+            if self.bus.connected and not msg.flags & MessageFlag.NO_REPLY_EXPECTED:
+                fds = [s.fileno() for s in reply.fds]
+                await self.bus.send(
+                    Message.new_method_return(msg, reply.signature, reply.body, unix_fds=fds)
+                )
+        except Exception as error:  # the bus went away: the client never gets the socket
+            log.info("%s.%s: reply not sent: %s", msg.interface, msg.member, error)
+        finally:
+            for s in reply.fds:
+                s.close()
 
     async def _finish_call(self, msg: Message, result: Awaitable[Reply]) -> None:
         """Send the reply (or error) of an asynchronous method once it is done."""
@@ -903,6 +971,10 @@ class BlueZEmulator:
             dot.stream_task.cancel()
             dot.stream_task = None
         dot.notify_clients.clear()
+        # bluetoothd closes acquired sockets with the characteristics (the client sees the
+        # hang-up); the objects go away next, so no NotifyAcquired change is signalled.
+        for path in list(dot.acquired):
+            self._release_acquired(dot, path, announce=False)
         self.tree.set(dot.path, DEVICE_INTERFACE, {"ServicesResolved": Variant("b", False)})
         for path in reversed(dot.gatt_paths):
             self.tree.remove(path)
@@ -957,6 +1029,10 @@ class BlueZEmulator:
         }
         if "notify" in spec.flags:
             props["Notifying"] = Variant("b", False)
+            # bluetoothd exports it for every characteristic with the notify flag; bleak tries
+            # AcquireNotify only where it is present.
+            if dot.acquire_notify != "unexported":
+                props["NotifyAcquired"] = Variant("b", False)
         obj = DBusObject(path, {CHARACTERISTIC_INTERFACE: props})
         obj.method(
             CHARACTERISTIC_INTERFACE,
@@ -982,6 +1058,12 @@ class BlueZEmulator:
             "",
             lambda msg: self._stop_notify(dot, path, msg),
         )
+        obj.method(
+            CHARACTERISTIC_INTERFACE,
+            "AcquireNotify",
+            "a{sv}",
+            lambda msg: self._acquire_notify(dot, spec, path, msg),
+        )
         return obj
 
     def _cccd_object(self, dot: EmulatedDot, path: str, char_path: str) -> DBusObject:
@@ -998,7 +1080,8 @@ class BlueZEmulator:
         )
 
         def read(_msg: Message) -> Reply:
-            value = struct.pack("<H", 1 if dot.notify_clients.get(char_path) else 0)
+            enabled = bool(dot.notify_clients.get(char_path)) or char_path in dot.acquired
+            value = struct.pack("<H", int(enabled))
             self.tree.set(path, DESCRIPTOR_INTERFACE, {"Value": Variant("ay", value)})
             return ("ay", [value])
 
@@ -1103,16 +1186,24 @@ class BlueZEmulator:
             dot.heading_result = 0
 
     def _start_notify(self, dot: EmulatedDot, spec: CharSpec, path: str, msg: Message) -> Reply:
+        if path in dot.acquired:
+            raise DBusFailure(ERROR_NOT_PERMITTED, "Notify acquired")
         if "notify" not in spec.flags and "indicate" not in spec.flags:
             raise DBusFailure(ERROR_NOT_SUPPORTED, "Operation is not supported")
         clients = dot.notify_clients.setdefault(path, set())
         first = not clients
+        if (msg.sender or "") not in clients and spec.short == 0x2003:
+            dot.start_notifies += 1
         clients.add(msg.sender or "")  # a second StartNotify of the same client is a no-op
         if first:
             self._set_notifying(path, True)
         return NO_REPLY
 
     def _stop_notify(self, dot: EmulatedDot, path: str, msg: Message) -> Reply:
+        if path in dot.acquired:
+            # bluetoothd closes an acquired socket on StopNotify, whoever calls it.
+            self._release_acquired(dot, path)
+            return NO_REPLY
         clients = dot.notify_clients.get(path, set())
         if (msg.sender or "") not in clients:
             raise DBusFailure(ERROR_FAILED, "No notify session started")
@@ -1124,12 +1215,92 @@ class BlueZEmulator:
     def _set_notifying(self, path: str, notifying: bool) -> None:
         self.tree.set(path, CHARACTERISTIC_INTERFACE, {"Notifying": Variant("b", notifying)})
 
+    def _acquire_notify(self, dot: EmulatedDot, spec: CharSpec, path: str, msg: Message) -> FdReply:
+        """AcquireNotify: one end of a socket pair for the client, notifications on the other.
+
+        The checks and their order are bluetoothd's. The reply is sent (and our copy of the
+        client's end closed) by `_send_fds`; `NotifyAcquired` turns true right away.
+        """
+        if not dot.connected:
+            raise DBusFailure(ERROR_FAILED, "Not connected")
+        if path in dot.acquired:
+            raise DBusFailure(ERROR_NOT_PERMITTED, "Notify acquired")
+        if dot.notify_clients.get(path):  # one notify session per characteristic
+            raise DBusFailure(ERROR_IN_PROGRESS, "In Progress")
+        if "notify" not in spec.flags or dot.acquire_notify in ("refuse", "unexported"):
+            raise DBusFailure(ERROR_NOT_SUPPORTED, "Operation is not supported")
+        ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        # Both ends non-blocking, as bluetoothd creates them: a slow client never stalls us.
+        ours.setblocking(False)
+        theirs.setblocking(False)
+        dot.acquired[path] = ours
+        if spec.short == 0x2003:
+            dot.acquisitions += 1
+        # The client closing its end shows as end-of-file on ours (bluetoothd's HUP watch).
+        self.loop.add_reader(ours.fileno(), self._acquired_readable, dot, path, ours)
+        self.tree.set(path, CHARACTERISTIC_INTERFACE, {"NotifyAcquired": Variant("b", True)})
+        log.info("%s: notifications on %s acquired by %s", dot.address, path, msg.sender)
+        return FdReply("hq", [0, ATT_MTU], [theirs])
+
+    def _acquired_readable(self, dot: EmulatedDot, path: str, sock: socket.socket) -> None:
+        """Our end of an acquired socket is readable: the client hung up (or wrote to it)."""
+        try:
+            data = sock.recv(512)
+        except BlockingIOError:
+            return
+        except OSError:
+            data = b""
+        if data:
+            # bluetoothd would write it to the characteristic without response; the DOT's
+            # notify characteristics take no writes: drop it.
+            return
+        if dot.acquired.get(path) is sock:
+            log.info("%s: the client closed its notify socket on %s", dot.address, path)
+            self._release_acquired(dot, path)
+
+    def _release_acquired(self, dot: EmulatedDot, path: str, *, announce: bool = True) -> None:
+        """Close our end of an acquired socket (the client sees the hang-up) and unlock."""
+        sock = dot.acquired.pop(path, None)
+        if sock is None:
+            return
+        self.loop.remove_reader(sock.fileno())
+        sock.close()
+        if announce:
+            self.tree.set(path, CHARACTERISTIC_INTERFACE, {"NotifyAcquired": Variant("b", False)})
+
     def _notify(self, dot: EmulatedDot, short: int, value: bytes) -> bool:
-        """Deliver a notification if a client enabled it (bluetoothd wrote the CCCD)."""
+        """Deliver a notification if a client enabled it (bluetoothd wrote the CCCD): to the
+        acquired socket if there is one, else as a `Value` change to StartNotify clients."""
         path = dot.char_paths.get(short)
-        if path is None or not dot.notify_clients.get(path):
+        if path is None:
+            return False
+        sock = dot.acquired.get(path)
+        if sock is not None:
+            return self._write_acquired(dot, path, sock, short, value)
+        if not dot.notify_clients.get(path):
             return False
         self.tree.set(path, CHARACTERISTIC_INTERFACE, {"Value": Variant("ay", value)}, always=True)
+        return True
+
+    def _write_acquired(
+        self, dot: EmulatedDot, path: str, sock: socket.socket, short: int, value: bytes
+    ) -> bool:
+        """One notification, one packet, never blocking; False when it did not go out."""
+        if dot.acquire_notify == "silent":
+            if short == 0x2003:
+                dot.silenced += 1
+            return False
+        try:
+            sock.send(value, socket.MSG_NOSIGNAL)
+        except BlockingIOError:
+            # The client is not reading: bluetoothd drops the notification (and logs it).
+            if short == 0x2003:
+                dot.socket_full += 1
+            return False
+        except OSError as error:  # EPIPE, ECONNRESET: the client closed its end
+            log.info("%s: notify socket on %s: %s", dot.address, path, error)
+            self._release_acquired(dot, path)
+            return False
         return True
 
     async def _stream(self, dot: EmulatedDot) -> None:
@@ -1165,6 +1336,7 @@ class BlueZEmulator:
         obj.method(iface, "SetLoss", "sd", self._control_set_loss)
         obj.method(iface, "SetAvailable", "sb", self._control_set_available)
         obj.method(iface, "SetBattery", "syb", self._control_set_battery)
+        obj.method(iface, "SetAcquireNotify", "ss", self._control_set_acquire_notify)
         obj.method(
             iface,
             "SentCounts",
@@ -1225,6 +1397,14 @@ class BlueZEmulator:
                 self._notify(dot, 0x3001, dot.battery())
         return NO_REPLY
 
+    def _control_set_acquire_notify(self, msg: Message) -> Reply:
+        address, mode = msg.body
+        if mode not in ACQUIRE_NOTIFY_MODES:
+            raise DBusFailure(ERROR_CONTROL, f"mode must be one of {ACQUIRE_NOTIFY_MODES}")
+        for dot in self._dots_for(address):
+            dot.acquire_notify = mode
+        return NO_REPLY
+
     def _control_devices(self, _msg: Message) -> Reply:
         return (
             "a{sa{sv}}",
@@ -1236,6 +1416,14 @@ class BlueZEmulator:
                         "Notifying": Variant(
                             "b", bool(dot.notify_clients.get(dot.char_paths.get(0x2003, "")))
                         ),
+                        "NotifyAcquired": Variant(
+                            "b", dot.char_paths.get(0x2003, "") in dot.acquired
+                        ),
+                        "AcquireNotify": Variant("s", dot.acquire_notify),
+                        "Acquisitions": Variant("i", dot.acquisitions),
+                        "StartNotifies": Variant("i", dot.start_notifies),
+                        "SocketFull": Variant("i", dot.socket_full),
+                        "Silenced": Variant("i", dot.silenced),
                         "Available": Variant("b", dot.available),
                         "Sent": Variant("i", dot.sent),
                         "Dropped": Variant("i", dot.dropped),
@@ -1280,10 +1468,12 @@ async def serve(args: argparse.Namespace) -> int:
             clock_start_us=args.clock_start,
             loss=args.loss,
             seed=args.seed,
+            acquire_notify=args.acquire_notify,
         )
         for index in range(1, args.devices + 1)
     ]
-    bus = MessageBus(bus_address=args.bus)
+    # Unix fds negotiated: AcquireNotify replies carry a socket.
+    bus = MessageBus(bus_address=args.bus, negotiate_unix_fd=True)
     await bus.connect()
     try:
         emulator = BlueZEmulator(
@@ -1332,6 +1522,12 @@ def _parser() -> argparse.ArgumentParser:
         "--clock-start",
         type=int,
         help="sensor clock at emulator start, µs (default: random per device)",
+    )
+    parser.add_argument(
+        "--acquire-notify",
+        default="accept",
+        choices=ACQUIRE_NOTIFY_MODES,
+        help="how AcquireNotify is answered (default accept, as BlueZ does)",
     )
     parser.add_argument("--connect-delay", type=float, default=0.1, help="seconds per connection")
     parser.add_argument("--advertising-interval", type=float, default=0.1, help="seconds")
@@ -1490,6 +1686,11 @@ class EmulatorControl:
         """Set the battery state (notified on 0x3001 when it changes)."""
         await self.call("SetBattery", "syb", [address, level, charging])
 
+    async def set_acquire_notify(self, address: str, mode: str) -> None:
+        """How AcquireNotify is answered for a device ("" for all): one of
+        ACQUIRE_NOTIFY_MODES ("unexported" hides NotifyAcquired from the next connection on)."""
+        await self.call("SetAcquireNotify", "ss", [address, mode])
+
     async def sent_counts(self) -> dict[str, int]:
         """Measurement notifications sent per device address."""
         return dict((await self.call("SentCounts"))[0])
@@ -1499,7 +1700,9 @@ class EmulatorControl:
         return dict((await self.call("DroppedCounts"))[0])
 
     async def devices(self) -> dict[str, dict[str, Any]]:
-        """Per device: Connected, Measuring, Notifying, Available, Sent, Dropped, RateHz, Loss, Tag."""
+        """Per device: Connected, Measuring, Notifying, NotifyAcquired (the measurement
+        characteristic's), AcquireNotify (mode), Acquisitions, StartNotifies (measurement
+        sessions opened), SocketFull, Silenced, Available, Sent, Dropped, RateHz, Loss, Tag."""
         raw = (await self.call("Devices"))[0]
         return {a: {k: v.value for k, v in props.items()} for a, props in raw.items()}
 

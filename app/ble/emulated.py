@@ -184,7 +184,9 @@ class EmulatedClient:
             self.dot.rate_hz = control.output_rate_hz or self.dot.rate_hz
             self.dot.identified += control.identify
 
-    async def start_notify(self, uuid: str, callback: Callable) -> None:
+    async def start_notify(self, uuid: str, callback: Callable, **_: Any) -> None:
+        # bleak's backend arguments (bluez={"use_start_notify": …}) change nothing here: the
+        # in-process DOTs call back directly, there is no BlueZ to choose a transport.
         self._callbacks.setdefault(uuid, []).append(callback)
 
     async def stop_notify(self, uuid: str) -> None:

@@ -20,8 +20,9 @@ with the right shank-to-thigh turn, and both knees' axes point left. Each sensor
 `heading` (rad), the turn applied first: q_segment = R_z(heading) ⊗ q_sensor ⊗ m. It is applied
 only when the sensors' headings differ by more than HEADINGS_SHARED_DEG; below that they are
 taken as shared, so the anatomical difference between two knees' axes is not "corrected" away.
-The pelvis sensor's heading against the thighs' stays unseen (the pelvis hardly turns on a
-bicycle); after a DOT heading reset all of this is zero.
+The pelvis sensor's heading against the thighs' cannot be seen that way (the pelvis hardly turns
+on a bicycle): it comes from the pelvis sensor's x-axis, taken as pointing forward (its strap's
+yaw error stays in the pelvis mounting). After a DOT heading reset all turns are zero.
 """
 
 from __future__ import annotations
@@ -279,7 +280,8 @@ def functional_headings(
     The knees' axes fix the shank-to-thigh turns exactly (a hinge, `knee_hinge`) and, standing
     straight, both point to the left: the thighs are turned so that they agree, half each way.
     The pelvis sensor's own heading against the thighs' cannot be seen (the pelvis hardly turns
-    while pedalling); it is taken as theirs on average."""
+    while pedalling): turn[0] stays 0 here, and `calibrate` takes it from the pelvis sensor's
+    x-axis when the headings differ."""
     w = omega if bias is None else omega - bias
     turn = np.zeros(5)
     lateral, shares = [], []

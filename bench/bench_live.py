@@ -3,8 +3,12 @@
 emulated DOTs → acquisition (app.ble.acquisition, unmodified) → aligner → filter bank →
 kinematics → statistics → a sink, with the recorder writing every sample — on the real clock for
 `--minutes` (default 10). Prints samples sent vs received vs recorded (target: identical),
-duplicates (target 0), memory growth, the CPU share of one core (target under 10 %) and the
-longest event-loop stall seen by a 5 ms probe task (target under 5 ms).
+duplicates (target 0), memory growth (minute by minute), the CPU share of one core (target
+under 10 %) and the longest event-loop stall seen by a 5 ms probe task (target under 5 ms).
+
+The peer, run at the same time in its own process, is an idle event loop with the same probe and
+callback timer: its CPU is what the measuring costs (subtracted for "the live path's own" share),
+its stalls are what this virtual machine's scheduling does to any event loop.
 
 With `--emulate inprocess` the emulated DOTs run inside this process (their CPU is counted too);
 with `--emulate bluez` they run in the emulated BlueZ, another process, reached through real bleak
@@ -33,12 +37,17 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
+
 from app.ble.acquisition import DotSource
 from app.ble.emulated import EmulatedClient, EmulatedScanner, emulated_set
 from app.config import SEGMENTS, load_config
 from app.formats.session import read_session
 from app.pipeline import Pipeline
 from app.recorder import SessionRecorder
+
+#: The issue's target for the longest event-loop stall (s).
+STALL_TARGET_S = 0.005
 
 
 def steal_s() -> float:
@@ -53,32 +62,53 @@ def rss_mb() -> float:
         return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
-async def probe(start: asyncio.Event, stop: asyncio.Event, stalls: list[float]) -> None:
+class Stalls:
+    """The probe's overshoots (s), in memory taken before the run: a growing list of floats
+    (~32 bytes per probe, 200 probes/s) would itself show as ~4 MB of "growth" in 10 minutes."""
+
+    def __init__(self, seconds: float) -> None:
+        self._values = np.full(int(seconds / 0.005) + 1000, np.nan)  # written now: resident
+        self.n = 0
+
+    def add(self, overshoot_s: float) -> None:
+        if self.n < self._values.size:
+            self._values[self.n] = overshoot_s
+            self.n += 1
+
+    def summary(self) -> tuple[float, float, int, int]:
+        """(max, p99, how many over STALL_TARGET_S, probes)."""
+        v = self._values[: self.n]
+        return float(v.max()), float(np.percentile(v, 99)), int((v > STALL_TARGET_S).sum()), v.size
+
+
+async def probe(start: asyncio.Event, stop: asyncio.Event, stalls: Stalls) -> None:
     """Sleep 5 ms at a time; the overshoot is how long the loop was busy elsewhere. Starts with
     the first frame: connecting (bleak's service discovery) is not the streaming path."""
     await start.wait()
     while not stop.is_set():
         t = time.perf_counter()
         await asyncio.sleep(0.005)
-        stalls.append(time.perf_counter() - t - 0.005)
+        stalls.add(time.perf_counter() - t - 0.005)
 
 
 def _idle_peer(seconds: float, result: multiprocessing.Queue) -> None:
-    """The peer: the same probe on an idle event loop in its own process, run at the same time.
-    What it sees is the machine's scheduling (other processes, a virtual CPU's steal time), not
-    legcap's work."""
+    """The peer: the same probe and callback timer on an idle event loop in its own process, run
+    at the same time. Its stalls are the machine's scheduling (other processes, a virtual CPU's
+    steal time), not legcap's work; its CPU is what the measuring itself costs."""
 
-    async def main() -> list[float]:
-        start, stop, stalls = asyncio.Event(), asyncio.Event(), []
+    async def main() -> tuple[Stalls, float]:
+        start, stop, stalls = asyncio.Event(), asyncio.Event(), Stalls(seconds)
         start.set()
-        task = asyncio.create_task(probe(start, stop, stalls))
-        await asyncio.sleep(seconds)
-        stop.set()
-        await task
-        return stalls
+        cpu0, wall0 = time.process_time(), time.monotonic()
+        with CallbackTimer(start):
+            task = asyncio.create_task(probe(start, stop, stalls))
+            await asyncio.sleep(seconds)
+            stop.set()
+            await task
+        return stalls, (time.process_time() - cpu0) / (time.monotonic() - wall0)
 
-    stalls = sorted(asyncio.run(main()))
-    result.put((stalls[-1], stalls[int(0.99 * (len(stalls) - 1))]))
+    stalls, cpu_share = asyncio.run(main())
+    result.put((*stalls.summary(), cpu_share))
 
 
 class GcPauses:
@@ -171,16 +201,22 @@ async def run(
         source = DotSource(cfg, scan_timeout_s=1.0, start_notify=start_notify)
     recorder = SessionRecorder(out, cfg, source="bench_live").open()
     pipeline = Pipeline(source, cfg, recorder=recorder)
-    streaming, stop, stalls = asyncio.Event(), asyncio.Event(), []
+    streaming, stop, stalls = asyncio.Event(), asyncio.Event(), Stalls(minutes * 60 + 30)
     pipeline.add_sink(lambda _frame: streaming.set(), maxsize=8)
     probe_task = asyncio.create_task(probe(streaming, stop, stalls))
-    rss0, cpu0, wall0, steal0 = rss_mb(), time.process_time(), time.monotonic(), steal_s()
+    rss0, wall0, steal0 = rss_mb(), time.monotonic(), steal_s()
+    times0 = os.times()
     rss_settled = None
+
+    rss_series: list[float] = []  # each minute: does the growth level off?
 
     async def watch_memory() -> None:
         nonlocal rss_settled
         await asyncio.sleep(min(60.0, minutes * 30))
         rss_settled = rss_mb()
+        while True:
+            rss_series.append(rss_mb() - rss_settled)
+            await asyncio.sleep(60.0)
 
     mem_task = asyncio.create_task(watch_memory())
     spawn = multiprocessing.get_context("spawn")
@@ -192,7 +228,8 @@ async def run(
     with CallbackTimer(streaming) as callbacks:
         await pipeline.run(duration_s=minutes * 60)
     gc.callbacks.remove(gc_pauses)
-    cpu, wall = time.process_time() - cpu0, time.monotonic() - wall0
+    times1, wall = os.times(), time.monotonic() - wall0
+    user, system = times1.user - times0.user, times1.system - times0.system
     stolen = steal_s() - steal0
     stop.set()
     await probe_task
@@ -209,8 +246,10 @@ async def run(
         await _release_bleak_manager()
     back = read_session(out)
     counters = dict(zip(SEGMENTS, pipeline.aligner.counters, strict=True))
-    stalls.sort()
-    peer_max, peer_p99 = await asyncio.to_thread(peer_result.get, True, 60.0)
+    stall_max, stall_p99, over, probes = stalls.summary()
+    peer_max, peer_p99, peer_over, peer_n, peer_cpu = await asyncio.to_thread(
+        peer_result.get, True, 60.0
+    )
     peer.join(5.0)
     return {
         "minutes": minutes,
@@ -223,13 +262,21 @@ async def run(
         "frames": pipeline.frames,
         "rss_start_mb": rss0,
         "rss_growth_after_first_minute_mb": rss1 - (rss_settled or rss0),
-        "cpu_percent_of_one_core": 100 * cpu / wall,
-        "loop_stall_max_ms": 1e3 * stalls[-1],
-        "loop_stall_p99_ms": 1e3 * stalls[int(0.99 * (len(stalls) - 1))],
+        "rss_growth_per_minute_mb": rss_series,
+        "cpu_percent_of_one_core": 100 * (user + system) / wall,
+        "cpu_user_percent": 100 * user / wall,
+        "cpu_system_percent": 100 * system / wall,
+        "loop_stall_max_ms": 1e3 * stall_max,
+        "loop_stall_p99_ms": 1e3 * stall_p99,
         "longest_callback_ms": 1e3 * callbacks.longest,
         "longest_callback": callbacks.name,
         "longest_callbacks": [(1e3 * t, n) for t, n in callbacks.top],
         "idle_peer_stall_max_ms": 1e3 * peer_max,
+        "idle_peer_cpu_percent": 100 * peer_cpu,
+        "stalls_over_target": over,
+        "probes": probes,
+        "idle_peer_stalls_over_target": peer_over,
+        "idle_peer_probes": peer_n,
         "idle_peer_stall_p99_ms": 1e3 * peer_p99,
         "gc_pause_max_ms": [1e3 * t for t in gc_pauses.longest],
         "steal_s": stolen,
@@ -283,14 +330,24 @@ def main() -> int:
         print(f"  measurement notifications through: {methods} (per sensor: {r['notify']})")
     print(
         f"  memory: {r['rss_start_mb']:.0f} MB at start, {r['rss_growth_after_first_minute_mb']:+.1f} MB after the first minute"
+        f" (minute by minute: {', '.join(f'{v:+.1f}' for v in r['rss_growth_per_minute_mb'])})"
     )
-    print(f"  CPU: {r['cpu_percent_of_one_core']:.1f} % of one core (target < 10 %)")
+    own = r["cpu_percent_of_one_core"] - r["idle_peer_cpu_percent"]
+    print(
+        f"  CPU: {r['cpu_percent_of_one_core']:.1f} % of one core (user {r['cpu_user_percent']:.1f}, "
+        f"system {r['cpu_system_percent']:.1f}); the idle peer's probe and timers alone "
+        f"{r['idle_peer_cpu_percent']:.1f} %; the live path's own: {own:.1f} % (target < 10 %)"
+    )
     print(
         f"  event-loop stall: max {r['loop_stall_max_ms']:.2f} ms, p99 {r['loop_stall_p99_ms']:.2f} ms (target max < 5 ms)"
     )
     print(
         f"  peer, an idle event loop in its own process at the same time: max {r['idle_peer_stall_max_ms']:.2f} ms, "
         f"p99 {r['idle_peer_stall_p99_ms']:.2f} ms; ratio of maxima {r['loop_stall_max_ms'] / r['idle_peer_stall_max_ms']:.2f}"
+    )
+    print(
+        f"  probes over 5 ms: {r['stalls_over_target']} of {r['probes']} here, "
+        f"{r['idle_peer_stalls_over_target']} of {r['idle_peer_probes']} in the idle peer"
     )
     print(
         f"  longest single event-loop callback: {r['longest_callback_ms']:.2f} ms of CPU (target < 5 ms): {r['longest_callback']}"

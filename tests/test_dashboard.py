@@ -340,6 +340,7 @@ def test_live_sensors_can_be_identified_swapped_and_saved_from_the_dashboard(tmp
 
     from app.ble.acquisition import DotSource
     from app.ble.emulated import EmulatedClient, EmulatedScanner, emulated_set
+    from app.dashboard.panels import health_text
     from app.dashboard.server import serve_dashboard
     from app.dashboard.view import DashboardContext
     from app.pipeline import Pipeline
@@ -365,6 +366,7 @@ def test_live_sensors_can_be_identified_swapped_and_saved_from_the_dashboard(tmp
         def operate() -> None:
             while len(frames) < 60:
                 time.sleep(0.05)
+            out["health"] = health_text(d)
             out["identify"] = d.identify("thigh_left")
             out["reset"] = d.heading_reset()
             out["scan"] = d.scan()
@@ -382,6 +384,7 @@ def test_live_sensors_can_be_identified_swapped_and_saved_from_the_dashboard(tmp
         await asyncio.to_thread(served.close)
 
     asyncio.run(run())
+    assert "| Battery % | Clock | Notify |" in out["health"] and "| acquire |" in out["health"]
     assert dots["thigh_left"].identified == 1 and "blinks" in out["identify"]
     assert all(dot.heading_resets == 1 for dot in dots.values()) and "heading reset" in out["reset"]
     assert dots["pelvis"].address in out["scan"] and "dBm" in out["scan"]

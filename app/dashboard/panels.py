@@ -495,7 +495,8 @@ def source_text(d: Dashboard) -> str:
 
 def health_text(d: Dashboard) -> str:
     """Per-sensor health: counters from the pipeline; for live sensors also the link, the rate
-    over the last refresh, the last sample's age, the battery and the clock; alerts on top."""
+    over the last refresh, the last sample's age, the battery, the clock and how notifications
+    arrive (BlueZ's AcquireNotify socket or StartNotify's D-Bus signals); alerts on top."""
     f = d.frame
     if f is None:
         return ""
@@ -503,7 +504,7 @@ def health_text(d: Dashboard) -> str:
     rates = d.rates
     head = "| Sensor | Received | Samples/s | Missing | Loss % | Late |"
     if live:
-        head += " Connected | Last sample (s ago) | Battery % | Clock |"
+        head += " Connected | Last sample (s ago) | Battery % | Clock | Notify |"
     rows = [head, "|" + "---|" * (head.count("|") - 1)]
     alerts = []
     now = time.monotonic()
@@ -521,6 +522,7 @@ def health_text(d: Dashboard) -> str:
             battery = "?" if h.battery_percent is None else str(h.battery_percent)
             row += (
                 f" {'yes' if h.connected else '**no**'} | {_fmt(age, 1)} | {battery} | {h.clock} |"
+                f" {h.notify or '–'} |"
             )
             if not h.connected:
                 alerts.append(f"{seg} disconnected")

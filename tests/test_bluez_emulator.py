@@ -590,6 +590,55 @@ def test_the_project_acquisition_streams_five_dots_through_real_bleak(
         assert (device["Acquisitions"], device["StartNotifies"]) == (health[seg].connects, 0)
 
 
+@pytest.mark.bluez
+def test_the_dot_sync_runs_through_real_bleak_and_puts_all_sensors_on_the_root_clock(
+    five_dots: Bus, tmp_path
+) -> None:
+    """`legcap live --sync` over bleak: StartSync with the root's address to each DOT (message
+    service 0x7001), the sensors left alone to agree, then every acknowledgement read (0x7002):
+    one shared clock, and the recording says so."""
+    from dataclasses import replace
+
+    from app.ble.acquisition import DotSource
+    from app.cli import SYNC_TIME_BASE
+    from app.config import SEGMENTS, load_config
+    from app.formats.session import read_session
+    from app.pipeline import Pipeline
+    from app.recorder import SessionRecorder
+
+    cfg = load_config()
+    addresses = five_dots.emulator.addresses
+    cfg = replace(
+        cfg,
+        sensors={s: replace(cfg.sensors[s], address=addresses[j]) for j, s in enumerate(SEGMENTS)},
+    )
+
+    async def run() -> tuple[DotSource, Pipeline, dict[str, dict]]:
+        try:
+            source = DotSource(cfg, scan_timeout_s=1.0, sync=True)
+            recorder = SessionRecorder(
+                tmp_path / "rec", cfg, source="bluez test", time_base=SYNC_TIME_BASE
+            ).open()
+            pipeline = Pipeline(source, cfg, recorder=recorder)
+            await pipeline.run(duration_s=4.0)  # from the first sample: after the sync
+            async with EmulatorControl(five_dots.address) as control:
+                devices = await control.devices()
+            return source, pipeline, devices
+        finally:
+            await _release_bleak_manager()
+
+    source, pipeline, devices = asyncio.run(run())
+    assert five_dots.emulator.stop() == 0
+    for h in source.health:
+        assert h.clock == "synced", (h.segment, h.clock)
+    assert all(devices[a]["Synced"] for a in addresses)
+    back = read_session(tmp_path / "rec")
+    assert back.recording["time_base"] == SYNC_TIME_BASE
+    for j, seg in enumerate(SEGMENTS):
+        assert pipeline.aligner.counters[j].received == back.read_sensor(seg).rows > 3 * 60
+        assert pipeline.aligner.counters[j].duplicates == 0
+
+
 def _stream_with_dot_source(
     bus: Bus,
     seconds: float,

@@ -466,8 +466,8 @@ class CharSpec:
     flags: tuple[str, ...]
 
 
-# The services and characteristics exported on connect (reference §1). The message service
-# 0x7000 (recording, sync) is not emulated.
+# The services and characteristics exported on connect (reference §1). Of the message service
+# 0x7000 only sync is emulated (recording messages are acknowledged with nothing).
 GATT_TABLE: tuple[tuple[int, tuple[CharSpec, ...]], ...] = (
     (
         0x1000,
@@ -489,7 +489,17 @@ GATT_TABLE: tuple[tuple[int, tuple[CharSpec, ...]], ...] = (
         ),
     ),
     (0x3000, (CharSpec(0x3001, ("read", "notify")),)),  # battery: level %, charging
+    (
+        0x7000,
+        (
+            CharSpec(0x7001, ("write",)),  # message control (sync, recording)
+            CharSpec(0x7002, ("read", "notify")),  # message acknowledge
+            CharSpec(0x7003, ("notify",)),  # message notification
+        ),
+    ),
 )
+#: After StartSync the sensors agree on the root's clock, disconnected, in about this long (s).
+SYNC_SETTLE_S = 12.0
 
 
 class EmulatedDot:
@@ -552,6 +562,12 @@ class EmulatedDot:
         self.socket_full = 0  # measurement notifications dropped: the client's socket was full
         self.silenced = 0  # measurement notifications swallowed by a "silent" acquisition
         self.stream_task: asyncio.Task[None] | None = None
+        # The message service's sync (reference §3.5): the last acknowledgement (0x7002), and a
+        # StartSync in progress (the root's address, and when it came).
+        self.synced = False
+        self.ack = b""
+        self.sync_root: str | None = None
+        self.sync_started_at: float | None = None
 
     def clock_us(self, t: float) -> int:
         """The sensor clock at emulator time `t` (µs, not yet wrapped at 2³²)."""
@@ -924,6 +940,7 @@ class BlueZEmulator:
                 if dot.cancel_connect or not dot.available or dot.path not in self.tree.objects:
                     raise DBusFailure(ERROR_FAILED, "Operation was cancelled")
                 dot.connected = True
+                self._finish_sync(dot)
                 self.tree.set(dot.path, DEVICE_INTERFACE, {"Connected": Variant("b", True)})
                 self._export_gatt(dot)
                 # service discovery (from bluetoothd's cache after the first time: quick)
@@ -1104,6 +1121,7 @@ class BlueZEmulator:
             0x2006: lambda: struct.pack("<H", dot.heading_status),
             0x2007: lambda: bytes((dot.heading_result,)),
             0x3001: dot.battery,
+            0x7002: lambda: dot.ack,
         }[spec.short]()
         if offset > len(value):
             raise DBusFailure(ERROR_INVALID_ARGUMENTS, "Invalid offset")
@@ -1123,7 +1141,38 @@ class BlueZEmulator:
             self._write_device_control(dot, data)
         elif spec.short == 0x2006:
             self._write_heading_reset(dot, data)
+        elif spec.short == 0x7001:
+            self._write_message(dot, data)
         return NO_REPLY
+
+    def _write_message(self, dot: EmulatedDot, data: bytes) -> None:
+        """The message service's sync commands (reference §3.5)."""
+        try:
+            m = protocol.parse_message(data)
+        except protocol.PayloadError:
+            raise att_error(0x0D) from None  # a bad frame or checksum: invalid value
+        if m.mid != protocol.MID_SYNC:
+            return  # recording messages: not emulated
+        if m.rid == protocol.SyncId.GET_SYNC_STATUS:
+            dot.ack = protocol.encode_sync_status(dot.synced)
+        elif m.rid == protocol.SyncId.STOP_SYNC:
+            dot.synced, dot.sync_root = False, None
+            dot.ack = protocol.encode_stop_sync_result(True)
+        elif m.rid == protocol.SyncId.START_SYNC:
+            dot.sync_root, dot.sync_started_at = protocol.parse_start_sync(data), self.now()
+
+    def _finish_sync(self, dot: EmulatedDot) -> None:
+        """On the connect after a StartSync: the sensors agreed on the root's clock if they were
+        left alone (disconnected) for SYNC_SETTLE_S; the acknowledgement says how it went."""
+        if dot.sync_root is None or dot.sync_started_at is None:
+            return
+        root = self.dots.get(dot.sync_root)
+        if root is not None and self.now() - dot.sync_started_at >= SYNC_SETTLE_S:
+            dot.clock_start_us, dot.synced = root.clock_start_us, True
+            dot.ack = protocol.encode_sync_ack(protocol.SyncResult.SUCCESS)
+        else:
+            dot.ack = protocol.encode_sync_ack(protocol.SyncResult.START_TIMING_ERROR)
+        dot.sync_root = dot.sync_started_at = None
 
     def _write_measurement_control(self, dot: EmulatedDot, data: bytes) -> None:
         if len(data) != 3:
@@ -1424,6 +1473,7 @@ class BlueZEmulator:
                         "StartNotifies": Variant("i", dot.start_notifies),
                         "SocketFull": Variant("i", dot.socket_full),
                         "Silenced": Variant("i", dot.silenced),
+                        "Synced": Variant("b", dot.synced),
                         "Available": Variant("b", dot.available),
                         "Sent": Variant("i", dot.sent),
                         "Dropped": Variant("i", dot.dropped),

@@ -532,6 +532,23 @@ async def _acquire_rules(bus: Bus) -> None:
 # --- the project's acquisition through bleak --------------------------------------------------
 
 
+def _config_for(addresses: list[str]):  # type: ignore[no-untyped-def]
+    """The default configuration with the emulator's DOTs on the first len(addresses) segments
+    (the others unassigned)."""
+    from dataclasses import replace
+
+    from app.config import SEGMENTS, load_config
+
+    cfg = load_config()
+    return replace(
+        cfg,
+        sensors={
+            s: replace(cfg.sensors[s], address=addresses[j] if j < len(addresses) else None)
+            for j, s in enumerate(SEGMENTS)
+        },
+    )
+
+
 @pytest.mark.bluez
 def test_the_project_acquisition_streams_five_dots_through_real_bleak(
     five_dots: Bus, tmp_path
@@ -540,20 +557,15 @@ def test_the_project_acquisition_streams_five_dots_through_real_bleak(
     Custom mode 3 for 11 s through AcquireNotify, one forced disconnect and its reconnect, a
     recording, clean stop — and every notification sent arrives once, in the aligner and in the
     file."""
-    from dataclasses import replace
 
     from app.ble.acquisition import DotSource
-    from app.config import SEGMENTS, load_config
+    from app.config import SEGMENTS
     from app.formats.session import read_session
     from app.pipeline import Pipeline
     from app.recorder import SessionRecorder
 
-    cfg = load_config()
     addresses = five_dots.emulator.addresses
-    cfg = replace(
-        cfg,
-        sensors={s: replace(cfg.sensors[s], address=addresses[j]) for j, s in enumerate(SEGMENTS)},
-    )
+    cfg = _config_for(addresses)
 
     async def run() -> tuple[DotSource, Pipeline, dict[str, dict]]:
         try:
@@ -597,21 +609,16 @@ def test_the_dot_sync_runs_through_real_bleak_and_puts_all_sensors_on_the_root_c
     """`legcap live --sync` over bleak: StartSync with the root's address to each DOT (message
     service 0x7001), the sensors left alone to agree, then every acknowledgement read (0x7002):
     one shared clock, and the recording says so."""
-    from dataclasses import replace
 
     from app.ble.acquisition import DotSource
     from app.cli import SYNC_TIME_BASE
-    from app.config import SEGMENTS, load_config
+    from app.config import SEGMENTS
     from app.formats.session import read_session
     from app.pipeline import Pipeline
     from app.recorder import SessionRecorder
 
-    cfg = load_config()
     addresses = five_dots.emulator.addresses
-    cfg = replace(
-        cfg,
-        sensors={s: replace(cfg.sensors[s], address=addresses[j]) for j, s in enumerate(SEGMENTS)},
-    )
+    cfg = _config_for(addresses)
 
     async def run() -> tuple[DotSource, Pipeline, dict[str, dict]]:
         try:
@@ -656,21 +663,12 @@ def _stream_with_dot_source(
     aligner's `duplicates` (two samples on one tick) is not that: for unsynced sensors it can
     count one when the host-time mapping moves while it learns the shortest delay.
     """
-    from dataclasses import replace
 
     from app.ble.acquisition import DotSource
-    from app.config import SEGMENTS, load_config
     from app.pipeline import Pipeline
 
     addresses = bus.emulator.addresses
-    cfg = load_config()
-    cfg = replace(
-        cfg,
-        sensors={
-            s: replace(cfg.sensors[s], address=addresses[j] if j < len(addresses) else None)
-            for j, s in enumerate(SEGMENTS)
-        },
-    )
+    cfg = _config_for(addresses)
 
     async def run() -> tuple[list, list, dict[str, dict]]:
         try:

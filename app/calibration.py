@@ -189,6 +189,11 @@ def _turn_about_up(v: Array, angle: Array | float) -> Array:
     return np.stack([x, y, z], -1)
 
 
+def wrap_angle(angle: Array | float) -> Array:
+    """Angles (rad) wrapped into [−π, π)."""
+    return np.remainder(np.asarray(angle) + np.pi, 2 * np.pi) - np.pi
+
+
 def _yaw(v: Array) -> float:
     """The heading (rad) of a direction's horizontal part; refuses a nearly vertical one."""
     h = _horizontal(v)
@@ -245,7 +250,7 @@ def knee_hinge(
         method="bounded",
         options={"xatol": 1e-5},
     )
-    turn = float(np.angle(np.exp(1j * found.x)))
+    turn = float(wrap_angle(found.x))
     w = relative(np.array([turn]))[0]
     vals, vecs = np.linalg.eigh(w.T @ w)
     axis = vecs[:, -1]
@@ -307,8 +312,8 @@ def functional_headings(
     left = float(np.angle(np.exp(1j * lateral[0]) + np.exp(1j * lateral[1])))
     for side, heading in zip(("left", "right"), lateral, strict=True):
         t, s = SEGMENTS.index(f"thigh_{side}"), SEGMENTS.index(f"shank_{side}")
-        turn[t] = np.angle(np.exp(1j * (left - heading)))
-        turn[s] = np.angle(np.exp(1j * (turn[t] + turn[s])))
+        turn[t] = wrap_angle(left - heading)
+        turn[s] = wrap_angle(turn[t] + turn[s])
     return turn, left, float(min(shares))
 
 
@@ -341,7 +346,7 @@ def calibrate(
             # The pelvis hardly turns on a bicycle, so only its x-axis (forward when strapped
             # as by default) can say how its DOT's heading sits against the legs'.
             px = pelvis_forward(means[0])
-            heading[0] = np.angle(np.exp(1j * (_yaw(forward) - _yaw(px))))
+            heading[0] = wrap_angle(_yaw(forward) - _yaw(px))
             note = (
                 f"the DOTs' headings differed by up to {spread:.0f}°: turned into one frame "
                 "(the legs' from their knees, the pelvis sensor's from its x-axis, taken as "
@@ -349,12 +354,12 @@ def calibrate(
             )
     else:
         forward, source = pelvis_forward(means[0]), "the pelvis sensor's x-axis"
-    aligned = quat.multiply(quat.from_axis_angle(UP, heading), means)
+    aligned = _turn_quaternion(heading, means)
     mounting = quat.multiply(quat.conjugate(aligned), standing_targets(forward))
     mounting = np.where(mounting[:, :1] < 0, -mounting, mounting)
     sideways = None
     if q_pedalling is not None:
-        q = quat.multiply(quat.from_axis_angle(UP, heading)[None], q_pedalling)
+        q = _turn_quaternion(heading, q_pedalling)
         sideways = knee_sideways_rms_deg(quat.multiply(q, mounting))
     return Calibration(mounting, forward, source, motion, sideways, heading, found, note)
 
@@ -367,7 +372,7 @@ def _heading_spread_deg(turn: Array) -> float:
         [SEGMENTS.index(f"shank_{x}") for x in SIDES],
     )
     diffs = np.concatenate([turn[s] - turn[t], [turn[t[0]] - turn[t[1]]]])
-    return float(np.degrees(np.abs(np.angle(np.exp(1j * diffs)))).max())
+    return float(np.degrees(np.abs(wrap_angle(diffs))).max())
 
 
 def knee_sideways_rms_deg(q_segment: Array) -> float:

@@ -182,7 +182,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
     from app import quaternion as quat
     from app.alignment import align
-    from app.calibration import calibrate
+    from app.calibration import calibrate, wrap_angle
     from app.evaluation import read_recordings
     from app.formats.session import append_calibration, read_session
 
@@ -233,7 +233,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         if true_heading is not None and j != 1:  # only differences count: against thigh_left's
             want = np.radians(true_heading[1] - true_heading[j])
             got = result.heading[j] - result.heading[1]
-            err = np.degrees(abs(np.angle(np.exp(1j * (got - want)))))
+            err = np.degrees(abs(wrap_angle(got - want)))
             line += f", heading {err:.2f}° off (relative to thigh_left)"
         print(line)
     return 0

@@ -16,6 +16,7 @@ import numpy as np
 import yaml
 
 from app.errors import UserError
+from app.quaternion import from_axis_angle
 
 SEGMENTS: tuple[str, ...] = ("pelvis", "thigh_left", "thigh_right", "shank_left", "shank_right")
 SIDES: tuple[str, ...] = ("left", "right")
@@ -88,8 +89,8 @@ class Config:
 
     def headings(self) -> np.ndarray:
         """`(5, 4)` quaternions of the sensors' heading turns (`SensorConfig.heading_rad`)."""
-        half = 0.5 * np.array([self.sensors[s].heading_rad for s in SEGMENTS], dtype=float)
-        return np.column_stack([np.cos(half), np.zeros((5, 2)), np.sin(half)])
+        turns = np.array([self.sensors[s].heading_rad for s in SEGMENTS], dtype=float)
+        return from_axis_angle(np.array([0.0, 0.0, 1.0]), turns)
 
 
 # ------------------------------------------------------------------------------------------------

@@ -296,17 +296,25 @@ def test_rate_loss_battery_and_shutdown_through_bleak(one_dot: Bus) -> None:
     assert one_dot.emulator.process.wait(timeout=10) == 0
 
 
-async def _settings_and_faults(bus: Bus) -> None:
+async def _connected(address: str):  # type: ignore[no-untyped-def]
+    """(Link, BleakClient): the emulator's DOT found by a scan and connected through bleak;
+    `link.lost` is set when the link drops."""
     from bleak import BleakClient, BleakScanner
+
+    device = await BleakScanner.find_device_by_address(address, timeout=2.0)
+    assert device is not None
+    link = Link(device)
+    client = BleakClient(device, disconnected_callback=lambda _c: link.lost.set())
+    await client.connect()
+    return link, client
+
+
+async def _settings_and_faults(bus: Bus) -> None:
 
     address = bus.emulator.addresses[0]
     try:
-        device = await BleakScanner.find_device_by_address(address, timeout=2.0)
-        assert device is not None
-        link = Link(device)
+        link, client = await _connected(address)
         battery: list[bytes] = []
-        client = BleakClient(device, disconnected_callback=lambda _c: link.lost.set())
-        await client.connect()
         async with EmulatorControl(bus.address) as control:
             # output rate 30 Hz through Device Control (visit bit 4, rate at 24..25)
             setting = bytearray(32)
@@ -379,15 +387,10 @@ def test_bleak_with_acquire_notify_reads_every_sample_from_the_socket_and_sees_t
 
 
 async def _acquire_through_bleak(bus: Bus) -> None:
-    from bleak import BleakClient, BleakScanner
 
     address = bus.emulator.addresses[0]
     try:
-        device = await BleakScanner.find_device_by_address(address, timeout=2.0)
-        assert device is not None
-        link = Link(device)
-        client = BleakClient(device, disconnected_callback=lambda _c: link.lost.set())
-        await client.connect()
+        link, client = await _connected(address)
         char = client.services.get_characteristic(MEDIUM_PAYLOAD)
         assert char.obj[1]["NotifyAcquired"] is False  # offered, not yet taken
         async with EmulatorControl(bus.address) as control:
@@ -440,7 +443,6 @@ def test_acquire_notify_follows_bluez_locking_drops_when_the_socket_is_full_and_
 
 
 async def _acquire_rules(bus: Bus) -> None:
-    from bleak import BleakClient, BleakScanner
     from bleak.exc import BleakDBusError
     from dbus_fast import Message, MessageType
     from dbus_fast.aio import MessageBus
@@ -450,10 +452,7 @@ async def _acquire_rules(bus: Bus) -> None:
     await raw.connect()
     sock = None
     try:
-        device = await BleakScanner.find_device_by_address(address, timeout=2.0)
-        assert device is not None
-        client = BleakClient(device)
-        await client.connect()
+        _, client = await _connected(address)
         path = client.services.get_characteristic(MEDIUM_PAYLOAD).obj[0]
 
         def call(member: str, signature: str = "", body: list | None = None) -> Message:

@@ -78,6 +78,7 @@ from dbus_fast.aio import MessageBus
 from dbus_fast.constants import NameFlag, RequestNameReply
 
 from app.ble import protocol
+from app.ble.emulated import DotSync
 from app.ble.private_bus import stop_process
 from app.ble.protocol import dot_uuid, encode_custom_mode_3
 
@@ -498,8 +499,6 @@ GATT_TABLE: tuple[tuple[int, tuple[CharSpec, ...]], ...] = (
         ),
     ),
 )
-#: After StartSync the sensors agree on the root's clock, disconnected, in about this long (s).
-SYNC_SETTLE_S = 12.0
 
 
 class EmulatedDot:
@@ -562,12 +561,7 @@ class EmulatedDot:
         self.socket_full = 0  # measurement notifications dropped: the client's socket was full
         self.silenced = 0  # measurement notifications swallowed by a "silent" acquisition
         self.stream_task: asyncio.Task[None] | None = None
-        # The message service's sync (reference §3.5): the last acknowledgement (0x7002), and a
-        # StartSync in progress (the root's address, and when it came).
-        self.synced = False
-        self.ack = b""
-        self.sync_root: str | None = None
-        self.sync_started_at: float | None = None
+        self.sync = DotSync()  # the message service's sync (reference §3.5)
 
     def clock_us(self, t: float) -> int:
         """The sensor clock at emulator time `t` (µs, not yet wrapped at 2³²)."""
@@ -1121,7 +1115,7 @@ class BlueZEmulator:
             0x2006: lambda: struct.pack("<H", dot.heading_status),
             0x2007: lambda: bytes((dot.heading_result,)),
             0x3001: dot.battery,
-            0x7002: lambda: dot.ack,
+            0x7002: lambda: dot.sync.ack,
         }[spec.short]()
         if offset > len(value):
             raise DBusFailure(ERROR_INVALID_ARGUMENTS, "Invalid offset")
@@ -1148,31 +1142,15 @@ class BlueZEmulator:
     def _write_message(self, dot: EmulatedDot, data: bytes) -> None:
         """The message service's sync commands (reference §3.5)."""
         try:
-            m = protocol.parse_message(data)
+            dot.sync.command(data, self.now())
         except protocol.PayloadError:
             raise att_error(0x0D) from None  # a bad frame or checksum: invalid value
-        if m.mid != protocol.MID_SYNC:
-            return  # recording messages: not emulated
-        if m.rid == protocol.SyncId.GET_SYNC_STATUS:
-            dot.ack = protocol.encode_sync_status(dot.synced)
-        elif m.rid == protocol.SyncId.STOP_SYNC:
-            dot.synced, dot.sync_root = False, None
-            dot.ack = protocol.encode_stop_sync_result(True)
-        elif m.rid == protocol.SyncId.START_SYNC:
-            dot.sync_root, dot.sync_started_at = protocol.parse_start_sync(data), self.now()
 
     def _finish_sync(self, dot: EmulatedDot) -> None:
-        """On the connect after a StartSync: the sensors agreed on the root's clock if they were
-        left alone (disconnected) for SYNC_SETTLE_S; the acknowledgement says how it went."""
-        if dot.sync_root is None or dot.sync_started_at is None:
-            return
-        root = self.dots.get(dot.sync_root)
-        if root is not None and self.now() - dot.sync_started_at >= SYNC_SETTLE_S:
-            dot.clock_start_us, dot.synced = root.clock_start_us, True
-            dot.ack = protocol.encode_sync_ack(protocol.SyncResult.SUCCESS)
-        else:
-            dot.ack = protocol.encode_sync_ack(protocol.SyncResult.START_TIMING_ERROR)
-        dot.sync_root = dot.sync_started_at = None
+        """On the connect after a StartSync: the root's clock, if the sensors agreed on it."""
+        root = self.dots.get(dot.sync.root or "")
+        if dot.sync.on_connect(self.now(), None if root is None else root.clock_start_us):
+            dot.clock_start_us = root.clock_start_us  # type: ignore[union-attr]
 
     def _write_measurement_control(self, dot: EmulatedDot, data: bytes) -> None:
         if len(data) != 3:
@@ -1473,7 +1451,7 @@ class BlueZEmulator:
                         "StartNotifies": Variant("i", dot.start_notifies),
                         "SocketFull": Variant("i", dot.socket_full),
                         "Silenced": Variant("i", dot.silenced),
-                        "Synced": Variant("b", dot.synced),
+                        "Synced": Variant("b", dot.sync.synced),
                         "Available": Variant("b", dot.available),
                         "Sent": Variant("i", dot.sent),
                         "Dropped": Variant("i", dot.dropped),

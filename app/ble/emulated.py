@@ -38,6 +38,49 @@ class Faults:
     unreachable: bool = False  # never answers a connect
 
 
+#: After StartSync the sensors agree on the root's clock, disconnected, in about this long (s).
+SYNC_SETTLE_S = 12.0
+
+
+@dataclass
+class DotSync:
+    """A DOT's side of the message service's sync (reference §3.5), for both emulations: the
+    last acknowledgement (0x7002), and a StartSync in progress (the root's address, and when it
+    came, in emulator seconds)."""
+
+    synced: bool = False
+    ack: bytes = b""
+    root: str | None = None
+    started_at: float | None = None
+
+    def command(self, data: bytes, now: float) -> None:
+        """A write to the message control characteristic 0x7001 (other messages are ignored)."""
+        m = dot.parse_message(data)
+        if m.mid != dot.MID_SYNC:
+            return
+        if m.rid == dot.SyncId.GET_SYNC_STATUS:
+            self.ack = dot.encode_sync_status(self.synced)
+        elif m.rid == dot.SyncId.STOP_SYNC:
+            self.synced, self.root = False, None
+            self.ack = dot.encode_stop_sync_result(True)
+        elif m.rid == dot.SyncId.START_SYNC:
+            self.root, self.started_at = dot.parse_start_sync(data), now
+
+    def on_connect(self, now: float, root_clock_start_us: int | None) -> bool:
+        """The connect after a StartSync: synced if the sensors were left alone for
+        SYNC_SETTLE_S and the root exists (its clock start, µs, is then adopted by the caller);
+        the acknowledgement says how it went. Returns whether the clock is now the root's."""
+        if self.root is None or self.started_at is None:
+            return False
+        ok = root_clock_start_us is not None and now - self.started_at >= SYNC_SETTLE_S
+        self.synced = self.synced or ok
+        self.ack = dot.encode_sync_ack(
+            dot.SyncResult.SUCCESS if ok else dot.SyncResult.START_TIMING_ERROR
+        )
+        self.root = self.started_at = None
+        return ok
+
+
 class EmulatedDot:
     """One DOT: its identity, its motion (quaternion + gyroscope per sample) and its faults."""
 
@@ -63,10 +106,7 @@ class EmulatedDot:
         self.battery = 87.0
         self.heading = dot.HeadingStatus.NONE
         self.heading_resets = 0
-        self.synced = False
-        self.sync_root: str | None = None  # StartSync received with this root MAC …
-        self.sync_started_at: float | None = None  # … at this emulator time
-        self.ack = b""  # the message service's last acknowledgement (0x7002)
+        self.sync = DotSync()
         self.rng = random.Random(seed)
         self.client: EmulatedClient | None = None
         self.identified = 0  # identify (LED blink) commands received
@@ -76,6 +116,10 @@ class EmulatedDot:
         # Emulator time 0 for this device; one epoch for a set, so that the sensors sample at the
         # same instants (as DOTs do, synced or not).
         self.epoch = self.clock.now()
+
+    @property
+    def synced(self) -> bool:
+        return self.sync.synced
 
     def down(self, t: float) -> bool:
         return any(a <= t < a + d for a, d in self.faults.disconnects)
@@ -123,15 +167,9 @@ class EmulatedClient:
             raise ConnectionError(f"{self.address}: device not reachable")
         self._connected = True
         d.client = self
-        if d.sync_root is not None and d.sync_started_at is not None:
-            # The sensors agree on the root's clock while disconnected, in about 12 s.
-            if self._now() - d.sync_started_at >= 12.0:
-                root = next(o for o in self.registry.values() if o.address == d.sync_root)
-                d.clock_start_us, d.synced = root.clock_start_us, True
-                d.ack = dot.encode_sync_ack(dot.SyncResult.SUCCESS)
-            else:
-                d.ack = dot.encode_sync_ack(dot.SyncResult.START_TIMING_ERROR)
-            d.sync_root = d.sync_started_at = None
+        root = next((o for o in self.registry.values() if o.address == d.sync.root), None)
+        if d.sync.on_connect(self._now(), None if root is None else root.clock_start_us):
+            d.clock_start_us = root.clock_start_us  # type: ignore[union-attr]
         return True
 
     async def disconnect(self) -> bool:
@@ -149,7 +187,7 @@ class EmulatedClient:
         if uuid == dot.ORIENTATION_RESET_CONTROL:
             return bytearray(dot.encode_orientation_reset_control(d.heading))
         if uuid == dot.MESSAGE_ACK:
-            return bytearray(d.ack)
+            return bytearray(d.sync.ack)
         raise KeyError(uuid)
 
     async def write_gatt_char(self, uuid: str, data: bytes, response: bool | None = None) -> None:
@@ -161,15 +199,7 @@ class EmulatedClient:
                 self._task.cancel()
                 self._task = None
         elif uuid == dot.MESSAGE_CONTROL:
-            m = dot.parse_message(bytes(data))
-            d = self.dot
-            if m.rid == dot.SyncId.GET_SYNC_STATUS:
-                d.ack = dot.encode_sync_status(d.synced)
-            elif m.rid == dot.SyncId.STOP_SYNC:
-                d.synced = False
-                d.ack = dot.encode_stop_sync_result(True)
-            elif m.rid == dot.SyncId.START_SYNC:
-                d.sync_root, d.sync_started_at = dot.parse_start_sync(bytes(data)), self._now()
+            self.dot.sync.command(bytes(data), self._now())
         elif uuid == dot.ORIENTATION_RESET_CONTROL:
             command = dot.parse_orientation_reset_control(bytes(data))
             if (

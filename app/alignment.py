@@ -1,4 +1,4 @@
-"""Batch alignment: each sensor's samples onto the session's common tick grid (conventions.md).
+"""Batch alignment: each sensor's samples onto the session's common tick grid (docs/conventions.md).
 
 Each sensor clock is mapped to the session clock (`t + offset_us + drift_ppm·1e−6·(t − t_first)`).
 The tick grid is the nominal period from the earliest sample of any sensor; a sample belongs to the
@@ -14,8 +14,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from app.config import SEGMENTS, Config
-from app.formats.dotcsv import WRAP_US, SensorRecording
+from legcap.config import SEGMENTS, Config
+from legcap.formats.dotcsv import SensorRecording
+from legcap.stream import Frame, Sample, SensorCounters, near_origin
 
 
 @dataclass(frozen=True)
@@ -54,16 +55,6 @@ class AlignedStreams:
 def common_clock_origin(recordings: Mapping[str, SensorRecording]) -> int:
     """The raw clock value all files are unwrapped against (the first file's first sample)."""
     return int(next(iter(recordings.values())).time_us[0])
-
-
-def near_origin(time_us: NDArray[np.int64], origin: int) -> NDArray[np.int64]:
-    """Shift an unwrapped uint32 µs clock by whole wraps so it starts nearest to `origin`.
-
-    Synced DOTs share one clock, but each file is unwrapped from its own first sample: a file that
-    starts just after a wrap would otherwise sit 71.6 minutes early.
-    """
-    shift = np.round((origin - int(time_us[0])) / WRAP_US) * WRAP_US
-    return time_us + np.int64(shift)
 
 
 def align(
@@ -123,52 +114,6 @@ def align(
 #: the five sensors' notifications up to a few tens of ms apart; 100 ms covers that with margin
 #: while a complete tick (all sensors in) is emitted at once, without waiting.
 DEFAULT_LATENESS_S = 0.1
-
-
-@dataclass(frozen=True)
-class Sample:
-    """One sensor sample as it enters the pipeline.
-
-    sensor: index in the pipeline's segment order; time_us: the sensor's sample clock, unwrapped
-    (µs); quat: `(4,)` w,x,y,z; gyr_rad_s: `(3,)` body-frame rate (NaN when the sensor sends none);
-    host_time_s: when it arrived (the receiving clock, s).
-    """
-
-    sensor: int
-    time_us: int
-    quat: NDArray[np.float64]
-    gyr_rad_s: NDArray[np.float64]
-    host_time_s: float = 0.0
-
-
-@dataclass(frozen=True)
-class Frame:
-    """One tick of the common clock: each sensor's sample or a missing mark.
-
-    tick: index from the stream's first tick; time_us: its session-clock time; Z `(n, 4)`,
-    omega `(n, 3)` (NaN where missing), valid `(n,)`, T `(n,)` interval between the sensor's samples
-    at this and the previous tick (nominal when one is missing), s.
-    """
-
-    tick: int
-    time_us: float
-    Z: NDArray[np.float64]
-    omega: NDArray[np.float64]
-    valid: NDArray[np.bool_]
-    T: NDArray[np.float64]
-
-
-@dataclass
-class SensorCounters:
-    """Per-sensor stream health: samples received, ticks missing, samples that arrived out of
-    order (earlier than that sensor's previous one), duplicates (a second sample on one tick),
-    late (after their tick was emitted: not filtered, still recorded)."""
-
-    received: int = 0
-    missing: int = 0
-    out_of_order: int = 0
-    duplicates: int = 0
-    late: int = 0
 
 
 class StreamAligner:
@@ -272,36 +217,3 @@ class StreamAligner:
         self._next_tick = k + 1
         assert self._t0 is not None
         return Frame(k, self._t0 + k * self.period_us, Z, omega, valid, T)
-
-
-class ClockUnwrapper:
-    """A sensor's uint32 µs sample clock → a monotonic µs clock.
-
-    A forward step modulo 2³² is a normal advance (a wrap every 71.6 minutes included). A backward
-    jump of more than `reboot_tolerance_us` means the sensor restarted its clock (a reboot): a new
-    clock segment begins, placed one period after the last sample, since the time the reboot took is
-    unknown. Smaller backward steps (a sample out of order) are returned as they are.
-    """
-
-    def __init__(self, period_us: float, wrap: int = WRAP_US, reboot_tolerance_us: float = 1e6):
-        self.period_us, self.wrap, self.tolerance = period_us, wrap, reboot_tolerance_us
-        self._last_raw: int | None = None
-        self._last_out = 0
-        self.segments = 0
-
-    def __call__(self, raw: int) -> int:
-        if self._last_raw is None:
-            self._last_raw, self._last_out = raw, raw
-            return raw
-        step = (raw - self._last_raw) % self.wrap
-        if step > self.wrap // 2:  # backwards
-            back = self.wrap - step
-            if back > self.tolerance:
-                self.segments += 1
-                self._last_raw = raw
-                self._last_out = self._last_out + round(self.period_us)
-                return self._last_out
-            return self._last_out - back
-        self._last_raw = raw
-        self._last_out += step
-        return self._last_out

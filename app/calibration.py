@@ -3,7 +3,7 @@ with the body's forward direction from the pelvis sensor or, better, from a shor
 which also finds and removes heading differences between the DOTs.
 
 Standing still with straight legs, every segment's orientation in the (shared) navigation frame is
-known up to the subject's heading (conventions.md): pelvis x anterior, y left, z up; thighs and
+known up to the subject's heading (docs/conventions.md): pelvis x anterior, y left, z up; thighs and
 shanks x down (distal), y left, z anterior. With the sensor's mean orientation q̄ over the pose
 and that target q*, the mounting is m = q̄⁻¹ ⊗ q* (so that q_segment = q_sensor ⊗ m).
 
@@ -34,9 +34,9 @@ from numpy.typing import NDArray
 from scipy.optimize import minimize_scalar
 from scipy.spatial.transform import Rotation
 
-from app import quaternion as quat
-from app.config import SEGMENTS, SIDES
-from app.errors import UserError
+from legcap import quaternion as quat
+from legcap.config import SEGMENTS, SIDES
+from legcap.errors import UserError
 
 Array = NDArray[np.float64]
 UP = np.array([0.0, 0.0, 1.0])

@@ -17,13 +17,11 @@ from dataclasses import replace
 from pathlib import Path
 from typing import NoReturn
 
-from app import __version__
-from app.config import SEGMENTS, Config, load_config, parse_mounting_option, parse_noise_option
-from app.errors import UserError
-from app.qkf import steady_gain
-
-REPO_ROOT = Path(__file__).resolve().parent.parent
-DEMO_SESSION = REPO_ROOT / "recordings" / "sim_pedalling_60s"
+from legcap import __version__
+from legcap.bundled import DEMO_SESSION
+from legcap.config import SEGMENTS, Config, load_config, parse_mounting_option, parse_noise_option
+from legcap.errors import UserError
+from legcap.qkf import steady_gain
 
 
 class _Parser(argparse.ArgumentParser):
@@ -77,7 +75,7 @@ def _describe_noise(cfg: Config) -> str:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from app.sources.simulator import SimulationSettings, simulate, write_simulation
+    from legcap.sources.simulator import SimulationSettings, simulate, write_simulation
 
     if not 0 < args.seconds <= 24 * 3600:
         raise UserError(f"--seconds: expected a duration in (0, 86400] s, got {args.seconds:g}")
@@ -109,8 +107,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
-    from app.evaluation import evaluate
-    from app.formats.session import read_session
+    from legcap.evaluation import evaluate
+    from legcap.formats.session import read_session
 
     session = read_session(Path(args.session), _base_config(args))
     cfg = _noise_overrides(session.config, args)
@@ -126,10 +124,10 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 def cmd_pedalling(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from app.evaluation import process_session, read_recordings
-    from app.formats.session import read_session
-    from app.kinematics import joint_angles
-    from app.pedalling import pedalling_metrics
+    from legcap.formats.session import read_session
+    from legcap.kinematics import joint_angles
+    from legcap.pedalling import pedalling_metrics
+    from legcap.processing import process_session, read_recordings
 
     session = read_session(Path(args.session), _base_config(args))
     cfg = _noise_overrides(session.config, args)
@@ -180,11 +178,11 @@ def _window(text: str | None, option: str) -> tuple[float, float] | None:
 def cmd_calibrate(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from app import quaternion as quat
-    from app.alignment import align
-    from app.calibration import calibrate, wrap_angle
-    from app.evaluation import read_recordings
-    from app.formats.session import append_calibration, read_session
+    from legcap import quaternion as quat
+    from legcap.alignment import align
+    from legcap.calibration import calibrate, wrap_angle
+    from legcap.formats.session import append_calibration, read_session
+    from legcap.processing import read_recordings
 
     standing = _window(args.standing, "--standing")
     pedalling = _window(args.pedalling, "--pedalling")
@@ -240,13 +238,14 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from app.dashboard.analysis import score_session
-    from app.evaluation import evaluate, process_session, read_recordings
-    from app.export import write_new
-    from app.formats.session import read_session
-    from app.kinematics import joint_angles
-    from app.pedalling import pedalling_metrics
-    from app.report import build_report
+    from legcap.dashboard.analysis import score_session
+    from legcap.evaluation import evaluate
+    from legcap.export import write_new
+    from legcap.formats.session import read_session
+    from legcap.kinematics import joint_angles
+    from legcap.pedalling import pedalling_metrics
+    from legcap.processing import process_session, read_recordings
+    from legcap.report import build_report
 
     session = read_session(Path(args.session), _base_config(args))
     cfg = session.config
@@ -266,9 +265,9 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    from app.evaluation import process_session, read_recordings
-    from app.export import export
-    from app.formats.session import read_session
+    from legcap.export import export
+    from legcap.formats.session import read_session
+    from legcap.processing import process_session, read_recordings
 
     session = read_session(Path(args.session), _base_config(args))
     say = _progress(args.quiet)
@@ -290,17 +289,17 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def cmd_tune(args: argparse.Namespace) -> int:
-    from app.alignment import align
-    from app.evaluation import read_recordings
-    from app.formats.session import read_session
-    from app.tuning import LOG10_G_RANGE, LOG10_R_RANGE, tune
+    from legcap.alignment import align
+    from legcap.formats.session import read_session
+    from legcap.processing import read_recordings
+    from legcap.tuning import LOG10_G_RANGE, LOG10_R_RANGE, tune
 
     session = read_session(Path(args.session), _base_config(args))
     cfg = session.config
     say = _progress(args.quiet or args.json)
     aligned = align(read_recordings(session, say, _warn), cfg)
     say(f"tuning G and R on {aligned.n_ticks} ticks")
-    from app.dashboard.controls import isotropic
+    from legcap.dashboard.controls import isotropic
 
     result = tune(
         aligned, isotropic(cfg.filter.G), isotropic(cfg.filter.R), cfg.filter.max_gap_s,
@@ -339,8 +338,8 @@ def cmd_tune(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from app.evaluation import evaluate
-    from app.formats.session import read_session
+    from legcap.evaluation import evaluate
+    from legcap.formats.session import read_session
 
     session = read_session(DEMO_SESSION, load_config())
     if args.no_dashboard:
@@ -362,7 +361,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from app.formats.session import read_session
+    from legcap.formats.session import read_session
 
     session = read_session(Path(args.session), _base_config(args))
     return _replay(args, session, loop=args.loop, title=f"replay of {session.path}")
@@ -371,11 +370,11 @@ def cmd_replay(args: argparse.Namespace) -> int:
 def _replay(args: argparse.Namespace, session, *, loop: bool, title: str) -> int:  # type: ignore[no-untyped-def]
     import asyncio
 
-    from app.evaluation import read_recordings
-    from app.pipeline import Pipeline
-    from app.recorder import SessionRecorder
-    from app.sources.replay import ReplaySource
-    from app.status import TerminalStatus
+    from legcap.pipeline import Pipeline
+    from legcap.processing import read_recordings
+    from legcap.recorder import SessionRecorder
+    from legcap.sources.replay import ReplaySource
+    from legcap.status import TerminalStatus
 
     if args.duration is not None and args.duration <= 0:
         raise UserError(f"--duration: expected seconds > 0, got {args.duration:g}")
@@ -398,7 +397,7 @@ def _replay(args: argparse.Namespace, session, *, loop: bool, title: str) -> int
             + (f", recording to {record}" if record else "")
             + " — Ctrl-C stops"
         )
-        from app.dashboard.view import DashboardContext
+        from legcap.dashboard.view import DashboardContext
 
         context = DashboardContext(
             title=title, replay=source, recordings=recordings,
@@ -411,7 +410,7 @@ def _replay(args: argparse.Namespace, session, *, loop: bool, title: str) -> int
     if args.no_dashboard:
         asyncio.run(_run_until_signal(pipeline, args.duration))
     else:
-        from app.formats.session import read_session
+        from legcap.formats.session import read_session
 
         def reopen(path: Path):  # type: ignore[no-untyped-def]
             other = read_session(path, _base_config(args))
@@ -434,7 +433,7 @@ async def _run_with_dashboard(
     import signal
     import time
 
-    from app.dashboard.server import serve_dashboard
+    from legcap.dashboard.server import serve_dashboard
 
     loop = asyncio.get_running_loop()
     served = serve_dashboard(
@@ -507,14 +506,14 @@ def cmd_import(args: argparse.Namespace) -> int:
         )
     say = _progress(args.quiet)
     if args.qmt:
-        from app.importers.qmt import import_qmt
+        from legcap.importers.qmt import import_qmt
 
         if args.files:
             raise UserError("import: give either DOT CSV files or --qmt FILE, not both")
         path, _fits = import_qmt(Path(args.qmt), out, progress=say)  # reports each fit
         print(path)
         return 0
-    from app.importers.dot_files import import_dot_files, resolve_mapping
+    from legcap.importers.dot_files import import_dot_files, resolve_mapping
 
     if len(args.files) != 5:
         raise UserError(
@@ -543,8 +542,8 @@ def cmd_import(args: argparse.Namespace) -> int:
 
 
 def cmd_inspect(args: argparse.Namespace) -> int:
-    from app.formats.dotcsv import read_dot_csv, summarize
-    from app.formats.session import read_session
+    from legcap.formats.dotcsv import read_dot_csv, summarize
+    from legcap.formats.session import read_session
 
     path = Path(args.path)
     if path.is_dir():
@@ -580,7 +579,7 @@ def cmd_inspect(args: argparse.Namespace) -> int:
 def cmd_scan(args: argparse.Namespace) -> int:
     import asyncio
 
-    from app.ble.acquisition import read_tag, scan
+    from legcap.ble.acquisition import read_tag, scan
 
     async def run() -> list[tuple]:
         found = await scan(args.timeout)
@@ -618,10 +617,10 @@ SYNC_TIME_BASE = (
 def cmd_live(args: argparse.Namespace) -> int:
     import asyncio
 
-    from app.ble.acquisition import DotSource
-    from app.pipeline import Pipeline
-    from app.recorder import SessionRecorder
-    from app.status import TerminalStatus
+    from legcap.ble.acquisition import DotSource
+    from legcap.pipeline import Pipeline
+    from legcap.recorder import SessionRecorder
+    from legcap.status import TerminalStatus
 
     if args.duration is not None and args.duration <= 0:
         raise UserError(f"--duration: expected seconds > 0, got {args.duration:g}")
@@ -629,7 +628,7 @@ def cmd_live(args: argparse.Namespace) -> int:
     say = _progress(args.quiet)
     scanner = client = None
     if args.emulate == "inprocess":
-        from app.ble.emulated import EmulatedClient, EmulatedScanner, emulated_set
+        from legcap.emulation.dots import EmulatedClient, EmulatedScanner, emulated_set
 
         dots = emulated_set(rate_hz=int(cfg.rate_hz))
         sensors = {seg: replace(cfg.sensors[seg], address=d.address) for seg, d in dots.items()}
@@ -640,8 +639,8 @@ def cmd_live(args: argparse.Namespace) -> int:
         if args.emulate == "bluez":
             import os
 
-            from app.ble.bluez_emulator import EmulatorProcess
-            from app.ble.private_bus import private_bus
+            from legcap.emulation.bluez import EmulatorProcess
+            from legcap.emulation.private_bus import private_bus
 
             bus = stack.enter_context(private_bus())
             emulator = stack.enter_context(EmulatorProcess(bus, 5))
@@ -668,7 +667,7 @@ def cmd_live(args: argparse.Namespace) -> int:
         if args.no_dashboard:
             asyncio.run(_run_until_signal(pipeline, args.duration))
         else:
-            from app.dashboard.view import DashboardContext
+            from legcap.dashboard.view import DashboardContext
 
             title = "live: five DOTs" + (f" (emulated, {args.emulate})" if args.emulate else "")
             context = DashboardContext(title=title, live=source)

@@ -15,8 +15,9 @@ from typing import Any
 import numpy as np
 import yaml
 
-from app.errors import UserError
-from app.quaternion import from_axis_angle
+from legcap.bundled import default_config_path
+from legcap.errors import UserError
+from legcap.quaternion import from_axis_angle
 
 SEGMENTS: tuple[str, ...] = ("pelvis", "thigh_left", "thigh_right", "shank_left", "shank_right")
 SIDES: tuple[str, ...] = ("left", "right")
@@ -27,7 +28,8 @@ JOINTS: tuple[str, ...] = (
 #: Output rates a DOT accepts (Hz); 120 Hz is recording-only.
 DOT_RATES_HZ: tuple[int, ...] = (1, 4, 10, 12, 15, 20, 30, 60, 120)
 
-DEFAULT_CONFIG_PATH = Path(__file__).resolve().parent.parent / "static_configs" / "default.yaml"
+#: The installed default configuration (package data; the repository's static_configs/default.yaml).
+DEFAULT_CONFIG_PATH = default_config_path()
 
 Noise = float | tuple[float, float, float, float]
 
@@ -256,7 +258,7 @@ def parse_config_mapping(
 ) -> Config:
     """Layer the configuration keys of `data` (from `source`) over `base`.
 
-    A session file may also hold SESSION_ONLY_KEYS (read by app.formats.session); anything else is
+    A session file may also hold SESSION_ONLY_KEYS (read by legcap.formats.session); anything else is
     an error.
     """
     at = _Where(source)
@@ -318,9 +320,9 @@ def parse_config_mapping(
 def load_config(path: Path | None = None) -> Config:
     """The built-in defaults overlaid with a config file (default: static_configs/default.yaml)."""
     if path is None:
-        if not DEFAULT_CONFIG_PATH.exists():
-            return Config()
         path = DEFAULT_CONFIG_PATH
+        if not path.is_file():  # a broken install, not a user's mistake: say so instead of guessing
+            raise UserError(f"{path}: the default configuration is missing; reinstall legcap")
     return parse_config_mapping(read_yaml(path), str(path), Config())
 
 

@@ -1,32 +1,26 @@
-"""Run a session through the filter bank and the kinematics, and score it the way the paper does.
+"""Score a processed session against its reference the way the paper does.
 
-`process_session` is the batch data path (read → align → filter → kinematics) that evaluation,
-replay and the dashboard share; `evaluate` adds the paper's Table 1 against the session's
-reference: per joint and axis RMSE (cm) before (raw quaternions) and after filtering, the 90th
-percentile of the 3-D error, and knee flexion RMSE (degrees).
+`evaluate` runs the batch data path (`legcap.processing`) and gives the paper's Table 1 against
+the session's reference: per joint and axis RMSE (cm) before (raw quaternions) and after
+filtering, the 90th percentile of the 3-D error, and knee flexion RMSE (degrees).
 """
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from app import quaternion as quat
-from app.alignment import AlignedStreams, align, common_clock_origin, near_origin
-from app.config import JOINTS, SEGMENTS, SIDES, Config, Noise
-from app.formats.dotcsv import SensorRecording
-from app.formats.session import REFERENCE_JOINTS, Reference, Session
-from app.kinematics import joint_positions, knee_flexion, segment_orientations
-from app.qkf import FilterResult, FilterSettings, accepted_samples, run_batch
-from app.statistics import percentile_error, rmse, rmse_per_axis
-
-Array = NDArray[np.float64]
-Progress = Callable[[str], None]
+from legcap.alignment import AlignedStreams, common_clock_origin
+from legcap.config import JOINTS, SEGMENTS, SIDES, Config, Noise
+from legcap.formats.dotcsv import SensorRecording
+from legcap.formats.session import REFERENCE_JOINTS, Reference, Session
+from legcap.kinematics import knee_flexion
+from legcap.processing import Progress, process_session, read_recordings
+from legcap.statistics import percentile_error, rmse, rmse_per_axis
+from legcap.stream import near_origin
 
 #: The seed paper's Table 1: joint position RMSE (cm) per axis X, Y, Z, before → after filtering.
 PAPER_TABLE1: dict[str, dict[str, tuple[float, float, float]]] = {
@@ -42,74 +36,6 @@ JOINT_SENSORS = {
     for kind in ("knee", "ankle")
     for side in SIDES
 }
-
-
-@dataclass(frozen=True)
-class ProcessedSession:
-    """A session through the data path. N ticks; arrays in SEGMENTS / JOINTS order.
-
-    accepted `(N, 5)`: a usable sample at the tick; q_raw / q_filtered `(N, 5, 4)` segment
-    orientations from the raw and the filtered quaternions; positions_raw / positions_filtered
-    `(N, 6, 3)` joint positions in frame C (m).
-    """
-
-    config: Config
-    aligned: AlignedStreams
-    filtered: FilterResult
-    accepted: NDArray[np.bool_]
-    q_raw: Array
-    q_filtered: Array
-    positions_raw: Array
-    positions_filtered: Array
-
-
-def filter_settings(config: Config) -> FilterSettings:
-    return FilterSettings(G=config.filter.G, R=config.filter.R, max_gap_s=config.filter.max_gap_s)
-
-
-def process_session(
-    recordings: dict[str, SensorRecording], config: Config, progress: Progress | None = None
-) -> ProcessedSession:
-    """Align, filter (batch) and run the kinematics on raw and filtered orientations."""
-    say = progress or (lambda _msg: None)
-    aligned = align(recordings, config)
-    say(f"aligned {aligned.n_ticks} ticks at {config.rate_hz:g} Hz")
-    settings = filter_settings(config)
-    t = time.perf_counter()
-    filtered = run_batch(aligned.Z, aligned.omega, aligned.valid, aligned.T, settings)
-    say(
-        f"filtered {aligned.n_ticks} ticks × {len(SEGMENTS)} sensors in {time.perf_counter() - t:.2f} s"
-    )
-    accepted = accepted_samples(aligned.Z, aligned.valid, settings.max_norm_error)
-    mounting, heading = config.mountings(), config.headings()
-    z_raw = np.where(accepted[..., None], quat.normalize(aligned.Z), np.nan)
-    q_raw = segment_orientations(z_raw, mounting, heading)
-    q_filtered = segment_orientations(filtered.Q, mounting, heading)
-    return ProcessedSession(
-        config=config,
-        aligned=aligned,
-        filtered=filtered,
-        accepted=accepted,
-        q_raw=q_raw,
-        q_filtered=q_filtered,
-        positions_raw=joint_positions(q_raw, config.body),
-        positions_filtered=joint_positions(q_filtered, config.body),
-    )
-
-
-def read_recordings(
-    session: Session, progress: Progress | None = None, warn: Progress | None = None
-) -> dict[str, SensorRecording]:
-    """Every sensor file of a session; skipped bad lines are reported through `warn`."""
-    say = progress or (lambda _msg: None)
-    out = {}
-    for i, seg in enumerate(SEGMENTS, start=1):
-        rec = out[seg] = session.read_sensor(seg)
-        if rec.bad_lines and warn is not None:
-            no, why = rec.bad_lines[0]
-            warn(f"{rec.path}: skipped {len(rec.bad_lines)} bad line(s), first: line {no}: {why}")
-        say(f"read {seg} ({rec.rows} samples) [{i}/{len(SEGMENTS)}]")
-    return out
 
 
 @dataclass(frozen=True)
@@ -202,7 +128,7 @@ def evaluate(
     warn: Progress | None = None,
 ) -> Evaluation:
     """Score a session that has a reference; `config` overrides the session's (e.g. G, R)."""
-    from app.errors import UserError
+    from legcap.errors import UserError
 
     config = config or session.config
     reference = session.read_reference()

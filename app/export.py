@@ -1,7 +1,7 @@
 """Exports of a processed session: joint angles and positions as CSV, and the sensors' filtered
 orientations as an OpenSense orientation file (.sto), so that users can go on in OpenSim.
 
-The .sto follows ../shared/reference/opensense_notes.md: `DataType=Quaternion`, one Z-up world for
+The .sto follows docs/opensense.md: `DataType=Quaternion`, one Z-up world for
 all sensors (the DOTs' navigation frame is Z-up), `<body>_imu` labels of the Rajagopal model, and
 a standing first row — OpenSense's IMU placer calibrates from the first row only, so when the
 session has a calibration, that row is the mean orientation over its standing window. Missing
@@ -17,12 +17,12 @@ from pathlib import Path
 
 import numpy as np
 
-from app import quaternion as quat
-from app.calibration import mean_orientation
-from app.config import JOINTS, SEGMENTS
-from app.errors import UserError
-from app.evaluation import ProcessedSession
-from app.kinematics import joint_angles
+from legcap import quaternion as quat
+from legcap.calibration import mean_orientation
+from legcap.config import JOINTS, SEGMENTS
+from legcap.errors import UserError
+from legcap.kinematics import joint_angles
+from legcap.processing import ProcessedSession
 
 #: SEGMENTS → the Rajagopal2015 OpenSense model's IMU labels.
 OPENSENSE_LABELS = {

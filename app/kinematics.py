@@ -1,6 +1,6 @@
 """Forward kinematics of both legs (the seed paper's eqs. 9–14) and joint angles.
 
-Frames (conventions.md): C is the pelvis sensor frame; segment frames have x along the segment
+Frames (docs/conventions.md): C is the pelvis sensor frame; segment frames have x along the segment
 (distal), y to the subject's left, z = x × y (anterior when standing); the pelvis frame has x
 anterior, y left, z up. With R_s = R(q_s) (segment → navigation):
 
@@ -17,9 +17,9 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from app import quaternion as quat
-from app.compiled import njit
-from app.config import JOINTS, SEGMENTS, BodyModel
+from legcap import quaternion as quat
+from legcap.compiled import njit
+from legcap.config import JOINTS, SEGMENTS, BodyModel
 
 Array = NDArray[np.float64]
 

@@ -1,6 +1,6 @@
 """Run OpenSim's OpenSense (IMU placer + IMU inverse kinematics) on our orientation export, as an
 independent reference for joint angles (optional: the `opensim` extra; facts and pitfalls from
-../shared/reference/opensense_notes.md).
+docs/opensense.md).
 
 The export's world is Z-up with the subject facing `forward`; OpenSim's ground is Y-up with X
 anterior. The rotation from ours to OpenSim's, folded into `sensor_to_opensim_rotations` as the

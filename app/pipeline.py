@@ -17,38 +17,28 @@ import gc
 import threading
 from collections.abc import AsyncIterator, Awaitable, Callable
 from dataclasses import dataclass, replace
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from app import quaternion as quat
-from app.alignment import DEFAULT_LATENESS_S, Frame, Sample, SensorCounters, StreamAligner
-from app.clock import Clock, MonotonicClock
-from app.config import JOINTS, SEGMENTS, BodyModel, Config, Noise
-from app.errors import UserError
-from app.evaluation import filter_settings
-from app.kinematics import FRAME_ANGLES, frame_kinematics
-from app.qkf import FilterBank, FilterResult, warm_up
-from app.recorder import SessionRecorder
-from app.sources.replay import Discontinuity
-from app.statistics import RunningStatistics
+from legcap import quaternion as quat
+from legcap.alignment import DEFAULT_LATENESS_S, StreamAligner
+from legcap.clock import Clock, MonotonicClock
+from legcap.config import JOINTS, SEGMENTS, BodyModel, Config, Noise
+from legcap.errors import UserError
+from legcap.kinematics import FRAME_ANGLES, frame_kinematics
+from legcap.processing import filter_settings
+from legcap.qkf import FilterBank, FilterResult, warm_up
+from legcap.recorder import SessionRecorder
+from legcap.statistics import RunningStatistics
+from legcap.stream import Discontinuity, Frame, Sample, SensorCounters, Source
 
 Array = NDArray[np.float64]
 
 
 #: Samples the pipeline takes in one go before it lets the event loop run other tasks.
 YIELD_EVERY = 16
-
-
-class Source(Protocol):
-    config: Config
-
-    def samples(self) -> AsyncIterator[Sample | Discontinuity]: ...
-
-    async def drain(self) -> list[Sample]:
-        """Stop, and return what had arrived but was not yet taken (it belongs in the file)."""
-        ...
 
 
 @dataclass(frozen=True)

@@ -3,7 +3,7 @@
 State: the sensor's orientation quaternion `Q` (scalar first, sensor → navigation frame). Prediction
 (eqs. 1, 4, 5): `Q⁻ = F Q = Q ⊗ [1, ωT/2]` with ω the body-frame gyroscope in rad/s, `P⁻ = F P Fᵀ + G`.
 Update (eqs. 6–8) with the measured quaternion `Z` (H = I): `K = P⁻ (P⁻ + R)⁻¹`, `Q = Q⁻ + K (Z − Q⁻)`,
-`P = (I − K) P⁻`. Stepping follows conventions.md exactly:
+`P = (I − K) P⁻`. Stepping follows docs/conventions.md exactly:
 
 - one step per tick of the session's nominal rate; `T` is the interval between the sensor's samples
   at consecutive ticks (nominal when one is missing);
@@ -15,7 +15,7 @@ Update (eqs. 6–8) with the measured quaternion `Z` (H = I): `K = P⁻ (P⁻ + 
   NaN from the moment the gap exceeds the limit: a stale extrapolation is worse than none).
 
 With isotropic noise (`G = g·I`, `R = r·I`) the covariance stays `p·I` and everything reduces to a
-scalar recursion (conventions.md); results then carry scalars `p`, `k`, `S` instead of 4×4 matrices.
+scalar recursion (docs/conventions.md); results then carry scalars `p`, `k`, `S` instead of 4×4 matrices.
 
 Two entry points return the same `FilterResult`: `FilterBank.step` for live use (one tick) and
 `run_batch` for a whole session. Both run the same per-tick recursion, compiled with numba: the
@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from app.compiled import njit
+from legcap.compiled import njit
 
 Array = NDArray[np.float64]
 

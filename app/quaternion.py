@@ -2,7 +2,7 @@
 
 Every function takes the quaternion axis as `axis` (default: last) so the filter's fast path can work
 on component-first `(4, N)` arrays without copies. NaN propagates (a missing sample stays missing).
-`q` rotates the sensor frame b into the navigation frame n: `v_n = q ⊗ v_b ⊗ q*` (conventions.md).
+`q` rotates the sensor frame b into the navigation frame n: `v_n = q ⊗ v_b ⊗ q*` (docs/conventions.md).
 """
 
 from __future__ import annotations

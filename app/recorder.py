@@ -21,11 +21,11 @@ from typing import Any
 import numpy as np
 import yaml
 
-from app.alignment import Sample
-from app.config import SEGMENTS, Config, config_to_mapping
-from app.errors import UserError
-from app.formats.dotcsv import WRAP_US, session_csv_header
-from app.formats.session import FORMAT
+from legcap.config import SEGMENTS, Config, config_to_mapping
+from legcap.errors import UserError
+from legcap.formats.dotcsv import session_csv_header
+from legcap.formats.session import FORMAT
+from legcap.stream import WRAP_US, Sample
 
 
 def _now_text() -> str:

@@ -12,11 +12,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.config import SEGMENTS
-from app.evaluation import Evaluation, ProcessedSession
-from app.formats.session import Session
-from app.kinematics import joint_angles
-from app.pedalling import CyclingCheck, Revolutions
+from legcap.config import SEGMENTS
+from legcap.evaluation import Evaluation
+from legcap.formats.session import Session
+from legcap.kinematics import joint_angles
+from legcap.pedalling import CyclingCheck, Revolutions
+from legcap.processing import ProcessedSession
 
 COLOURS = ("#1f77b4", "#d62728", "#17becf", "#ff7f0e", "#2ca02c", "#9467bd")
 

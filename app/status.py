@@ -8,7 +8,7 @@ from typing import TextIO
 
 import numpy as np
 
-from app.config import SEGMENTS
+from legcap.config import SEGMENTS
 
 
 class TerminalStatus:

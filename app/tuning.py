@@ -1,7 +1,7 @@
 """Tune G and R from a session, without truth (pure numerics).
 
 Units: g and r are the isotropic per-tick variances of the quaternion components (`G = g·I`,
-`R = r·I`, conventions.md). Only g/r changes the estimate; r sets the innovations' scale.
+`R = r·I`, docs/conventions.md). Only g/r changes the estimate; r sets the innovations' scale.
 
 **The filter's own model and its likelihood.** The filter assumes a random-walk orientation
 (variance g per tick) seen through white measurement noise (variance r). Its innovation
@@ -46,7 +46,7 @@ while the best g/r varies between sessions from 1e−4 to 1.5e−3. So `tune` wo
    maximum of ℓ at that ratio (closed form: the innovations scale with r, ν does not), g = r·(g/r).
    Without a pelvis sensor each sensor's axis in the navigation frame is used instead.
 
-The segment axes come from `mountings` (q_segment = q_sensor ⊗ m, conventions.md); by default the
+The segment axes come from `mountings` (q_segment = q_sensor ⊗ m, docs/conventions.md); by default the
 paper's assumption, identity: the sensor's own x axis. In the realistic simulator (28 sessions:
 seeds, 60 s and 120 s) the tuned filter's joint-position RMSE was at most 5 % above the best g/r
 of a fine grid (the likelihood alone: 23–69 % above); in the white-noise mode the likelihood path
@@ -69,10 +69,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import minimize, minimize_scalar, nnls
 
-from app import quaternion as quat
-from app.alignment import AlignedStreams
-from app.compiled import njit
-from app.qkf import FilterSettings, accepted_samples, run_batch
+from legcap import quaternion as quat
+from legcap.alignment import AlignedStreams
+from legcap.compiled import njit
+from legcap.qkf import FilterSettings, accepted_samples, run_batch
 
 Array = NDArray[np.float64]
 
@@ -337,7 +337,7 @@ class GyroTracks:
         N, n = ok.shape
         T = np.ascontiguousarray(np.broadcast_to(np.asarray(aligned.T, dtype=float), (N, n)))
         track, self.piece = np.empty((N, n, 4)), np.empty((N, n), np.int64)
-        gap = max_gap_s + 1e-9  # the filter's slack (app.qkf)
+        gap = max_gap_s + 1e-9  # the filter's slack (legcap.qkf)
         _integrate_gyro(
             np.ascontiguousarray(aligned.omega, dtype=float), ok, T, gap, track, self.piece
         )

@@ -1,7 +1,7 @@
 """The dashboard's cost and latency, and the whole-session recompute after a slider change.
 
 The bundled demo replays at 1× (five sensors at 60 Hz) through the pipeline with the dashboard,
-with 0, 1 and 5 websocket clients (viser's protocol, `app.dashboard.probe`, in another process
+with 0, 1 and 5 websocket clients (viser's protocol, `legcap.devtools.probe`, in another process
 so that their CPU is not counted). Printed per setting: this process's CPU share of one core
 (peer: the same replay without the dashboard; target under 15 % with one client), bytes/s per
 client, and, with one client, the latency from a sample entering the pipeline to the scene update
@@ -25,20 +25,21 @@ from pathlib import Path
 
 import numpy as np
 
-from app.cli import DEMO_SESSION
-from app.config import load_config
-from app.dashboard.analysis import score_session
-from app.dashboard.background import BackgroundReplay
-from app.evaluation import evaluate, read_recordings
-from app.formats.session import read_session
-from app.pipeline import Pipeline
-from app.sources.replay import ReplaySource
-from app.sources.simulator import SimulationSettings, simulate, write_simulation
+from legcap.bundled import DEMO_SESSION
+from legcap.config import load_config
+from legcap.dashboard.analysis import score_session
+from legcap.devtools.background import BackgroundReplay
+from legcap.evaluation import evaluate
+from legcap.formats.session import read_session
+from legcap.pipeline import Pipeline
+from legcap.processing import read_recordings
+from legcap.sources.replay import ReplaySource
+from legcap.sources.simulator import SimulationSettings, simulate, write_simulation
 
 
 def _clients(url: str, n: int, seconds: float, keep_messages: bool, out: str) -> None:
     """Child process: n probe clients for `seconds`; client 0 may keep (time, bytes) pairs."""
-    from app.dashboard.probe import ProbeClient
+    from legcap.devtools.probe import ProbeClient
 
     async def main() -> list:
         kept: list[tuple[float, bytes]] = []

@@ -3,7 +3,7 @@
 Everything runs on the same simulated pedalling session (5 sensors at 60 Hz; 10 minutes by
 default, i.e. 36000 ticks × 5 = 180000 sensor-samples):
 
-1. `app.qkf.run_batch` over the whole session → sensor-samples/s;
+1. `legcap.qkf.run_batch` over the whole session → sensor-samples/s;
 2. VQF's C++ `updateBatch` in 9D (gyroscope + accelerometer + magnetometer), one filter per
    sensor, on the same gyroscope data, with gravity and a magnetic field rotated into each sensor
    frame by the true orientation (plus noise) → samples/s, the time summed over the sensors;
@@ -44,10 +44,10 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from app.config import SEGMENTS, Config
-from app.kinematics import frame_kinematics
-from app.qkf import FilterBank, FilterSettings, run_batch
-from app.sources.simulator import Simulation, SimulationSettings, simulate
+from legcap.config import SEGMENTS, Config
+from legcap.kinematics import frame_kinematics
+from legcap.qkf import FilterBank, FilterSettings, run_batch
+from legcap.sources.simulator import Simulation, SimulationSettings, simulate
 
 Array = NDArray[np.float64]
 

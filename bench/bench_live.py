@@ -1,6 +1,6 @@
 """The full live path on five emulated DOTs at 60 Hz: counts, memory, CPU, event-loop stalls.
 
-emulated DOTs → acquisition (app.ble.acquisition, unmodified) → aligner → filter bank →
+emulated DOTs → acquisition (legcap.ble.acquisition, unmodified) → aligner → filter bank →
 kinematics → statistics → a sink, with the recorder writing every sample — on the real clock for
 `--minutes` (default 10). Prints samples sent vs received vs recorded (target: identical),
 duplicates (target 0), memory growth (minute by minute), the CPU share of one core (target
@@ -39,12 +39,12 @@ from pathlib import Path
 
 import numpy as np
 
-from app.ble.acquisition import DotSource
-from app.ble.emulated import EmulatedClient, EmulatedScanner, emulated_set
-from app.config import SEGMENTS, load_config
-from app.formats.session import read_session
-from app.pipeline import Pipeline
-from app.recorder import SessionRecorder
+from legcap.ble.acquisition import DotSource
+from legcap.config import SEGMENTS, load_config
+from legcap.emulation.dots import EmulatedClient, EmulatedScanner, emulated_set
+from legcap.formats.session import read_session
+from legcap.pipeline import Pipeline
+from legcap.recorder import SessionRecorder
 
 #: The issue's target for the longest event-loop stall (s).
 STALL_TARGET_S = 0.005
@@ -238,7 +238,7 @@ async def run(
     if bus is None:
         sent = {s: dots[s].delivered for s in SEGMENTS}
     else:
-        from app.ble.bluez_emulator import EmulatorControl
+        from legcap.emulation.bluez import EmulatorControl
 
         async with EmulatorControl(bus) as control:
             counts = await control.sent_counts()
@@ -297,8 +297,8 @@ def main() -> int:
     args = p.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         if args.emulate == "bluez":
-            from app.ble.bluez_emulator import EmulatorProcess
-            from app.ble.private_bus import private_bus
+            from legcap.emulation.bluez import EmulatorProcess
+            from legcap.emulation.private_bus import private_bus
 
             with private_bus() as bus, EmulatorProcess(bus, 5) as emulator:
                 os.environ["DBUS_SYSTEM_BUS_ADDRESS"] = bus

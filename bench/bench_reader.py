@@ -4,7 +4,7 @@ Writes a clean 1-hour 60 Hz sensor file in our session format (216000 rows, writ
 `session_csv_header` + `format_session_rows`, 12 header lines) to a temporary folder, checks that
 all three readers get the same numbers, then times each, best of `--repeats`:
 
-1. `app.formats.dotcsv.read_dot_csv` — the whole reader: header, producer, parse, bad-line
+1. `legcap.formats.dotcsv.read_dot_csv` — the whole reader: header, producer, parse, bad-line
    checks, clock unwrapping, quaternion and gyroscope arrays;
 2. `numpy.loadtxt(path, delimiter=",", skiprows=12)` — numpy's C parser on the bare table;
 3. the stdlib `csv` module: skip 12 lines, `float()` every cell of every row (lists of floats,
@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from app.formats.dotcsv import format_session_rows, read_dot_csv, session_csv_header
+from legcap.formats.dotcsv import format_session_rows, read_dot_csv, session_csv_header
 
 RATE_HZ = 60.0
 HEADER_LINES = 12  # sep, 8 key lines, the legcap line, the empty line, the column row

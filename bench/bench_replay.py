@@ -20,10 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
-from app.evaluation import read_recordings
-from app.formats.session import read_session
-from app.pipeline import Pipeline
-from app.sources.replay import ReplaySource
+from legcap.formats.session import read_session
+from legcap.pipeline import Pipeline
+from legcap.processing import read_recordings
+from legcap.sources.replay import ReplaySource
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -9,9 +9,9 @@ import argparse
 import time
 from pathlib import Path
 
-from app.cli import DEMO_SESSION
-from app.dashboard.background import BackgroundReplay
-from app.dashboard.browser import headless_browser
+from legcap.bundled import DEMO_SESSION
+from legcap.devtools.background import BackgroundReplay
+from legcap.devtools.browser import headless_browser
 
 
 def main() -> int:

@@ -5,9 +5,10 @@ from pathlib import Path
 
 import numpy as np
 
-from app.alignment import align
-from app.config import SEGMENTS, load_config
-from app.formats.dotcsv import WRAP_US, SensorRecording
+from legcap.alignment import align
+from legcap.config import SEGMENTS, load_config
+from legcap.formats.dotcsv import SensorRecording
+from legcap.stream import WRAP_US
 
 
 def recording(time_us) -> SensorRecording:

@@ -12,8 +12,8 @@ import struct
 import numpy as np
 import pytest
 
-from app.ble import protocol as dot
-from app.ble.protocol import PayloadError, PayloadMode
+from legcap.ble import protocol as dot
+from legcap.ble.protocol import PayloadError, PayloadMode
 
 # -- UUIDs and scanning ----------------------------------------------------------------------
 

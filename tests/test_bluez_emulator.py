@@ -1,4 +1,4 @@
-"""The emulated BlueZ (app.ble.bluez_emulator) driven by plain, unmodified bleak.
+"""The emulated BlueZ (legcap.emulation.bluez) driven by plain, unmodified bleak.
 
 The `bluez` tests start a private dbus-daemon and the emulator process with five DOTs, point
 bleak's BlueZ backend at that bus with DBUS_SYSTEM_BUS_ADDRESS and run the whole life of an
@@ -32,7 +32,8 @@ from dataclasses import dataclass, field
 
 import pytest
 
-from app.ble.bluez_emulator import (
+from conftest import require_executable
+from legcap.emulation.bluez import (
     CUSTOM_MODE_3_PAYLOAD,
     EmulatedDot,
     EmulatorControl,
@@ -41,8 +42,7 @@ from app.ble.bluez_emulator import (
     dot_uuid,
     encode_custom_mode_3,
 )
-from app.ble.private_bus import private_bus
-from conftest import require_executable
+from legcap.emulation.private_bus import private_bus
 
 DEVICE_INFO = dot_uuid(0x1001)
 DEVICE_CONTROL = dot_uuid(0x1002)
@@ -536,7 +536,7 @@ def _config_for(addresses: list[str]):  # type: ignore[no-untyped-def]
     (the others unassigned)."""
     from dataclasses import replace
 
-    from app.config import SEGMENTS, load_config
+    from legcap.config import SEGMENTS, load_config
 
     cfg = load_config()
     return replace(
@@ -557,11 +557,11 @@ def test_the_project_acquisition_streams_five_dots_through_real_bleak(
     recording, clean stop — and every notification sent arrives once, in the aligner and in the
     file."""
 
-    from app.ble.acquisition import DotSource
-    from app.config import SEGMENTS
-    from app.formats.session import read_session
-    from app.pipeline import Pipeline
-    from app.recorder import SessionRecorder
+    from legcap.ble.acquisition import DotSource
+    from legcap.config import SEGMENTS
+    from legcap.formats.session import read_session
+    from legcap.pipeline import Pipeline
+    from legcap.recorder import SessionRecorder
 
     addresses = five_dots.emulator.addresses
     cfg = _config_for(addresses)
@@ -609,12 +609,12 @@ def test_the_dot_sync_runs_through_real_bleak_and_puts_all_sensors_on_the_root_c
     service 0x7001), the sensors left alone to agree, then every acknowledgement read (0x7002):
     one shared clock, and the recording says so."""
 
-    from app.ble.acquisition import DotSource
-    from app.cli import SYNC_TIME_BASE
-    from app.config import SEGMENTS
-    from app.formats.session import read_session
-    from app.pipeline import Pipeline
-    from app.recorder import SessionRecorder
+    from legcap.ble.acquisition import DotSource
+    from legcap.cli import SYNC_TIME_BASE
+    from legcap.config import SEGMENTS
+    from legcap.formats.session import read_session
+    from legcap.pipeline import Pipeline
+    from legcap.recorder import SessionRecorder
 
     addresses = five_dots.emulator.addresses
     cfg = _config_for(addresses)
@@ -663,8 +663,8 @@ def _stream_with_dot_source(
     count one when the host-time mapping moves while it learns the shortest delay.
     """
 
-    from app.ble.acquisition import DotSource
-    from app.pipeline import Pipeline
+    from legcap.ble.acquisition import DotSource
+    from legcap.pipeline import Pipeline
 
     addresses = bus.emulator.addresses
     cfg = _config_for(addresses)
@@ -724,7 +724,7 @@ def test_acquire_notify_refused_or_not_offered_falls_back_to_start_notify_and_lo
 def test_a_silent_acquire_notify_is_replaced_by_start_notify_after_two_seconds(
     two_dots: Bus, caplog: pytest.LogCaptureFixture
 ) -> None:
-    from app.ble.acquisition import FIRST_SAMPLE_TIMEOUT_S
+    from legcap.ble.acquisition import FIRST_SAMPLE_TIMEOUT_S
 
     with caplog.at_level(logging.WARNING, logger="legcap.ble"):
         health, counters, devices = _stream_with_dot_source(two_dots, 5.0, mode="silent")

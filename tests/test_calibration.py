@@ -5,15 +5,16 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from app import quaternion as quat
-from app.alignment import align
-from app.calibration import Calibration, calibrate, knee_sideways_rms_deg, standing_targets
-from app.config import SEGMENTS
-from app.errors import UserError
-from app.evaluation import evaluate, read_recordings
-from app.formats.session import read_session
-from app.sources.simulator import SimulationSettings, simulate, write_simulation
 from conftest import ROOT
+from legcap import quaternion as quat
+from legcap.alignment import align
+from legcap.calibration import Calibration, calibrate, knee_sideways_rms_deg, standing_targets
+from legcap.config import SEGMENTS
+from legcap.errors import UserError
+from legcap.evaluation import evaluate
+from legcap.formats.session import read_session
+from legcap.processing import read_recordings
+from legcap.sources.simulator import SimulationSettings, simulate, write_simulation
 
 UP = np.array([0.0, 0.0, 1.0])
 STANDING, PEDALLING = slice(30, 290), slice(600, 1500)  # ticks at 60 Hz: 0.5–4.8 s, 10–25 s
@@ -94,7 +95,7 @@ def test_calibrations_are_appended_and_the_latest_one_is_applied(tmp_path):
 
     def run(*args):
         return subprocess.run(
-            [sys.executable, "-m", "app", *args], capture_output=True, text=True, cwd=ROOT
+            [sys.executable, "-m", "legcap", *args], capture_output=True, text=True, cwd=ROOT
         )
 
     out = run("calibrate", str(session.path), "--standing", "0.5,4.8", "--quiet")
@@ -188,7 +189,7 @@ def test_a_calibration_without_the_pedalling_step_leaves_the_headings_alone(tmp_
 
 
 def test_heading_turns_are_stored_with_the_calibration_and_applied_on_read(tmp_path):
-    from app.formats.session import append_calibration
+    from legcap.formats.session import append_calibration
 
     sim, session, _, c = _offset_headings(tmp_path, 90.0, 14)
     append_calibration(session.path, c.to_mapping((0.5, 4.8), (10.0, 25.0)))

@@ -1,4 +1,4 @@
-"""The `legcap` command line, run as a user runs it (a subprocess of `python -m app`)."""
+"""The `legcap` command line, run as a user runs it (a subprocess of `python -m legcap`)."""
 
 import json
 import subprocess
@@ -13,7 +13,11 @@ from conftest import ROOT
 
 def legcap(*args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "app", *args], capture_output=True, text=True, cwd=cwd, timeout=300
+        [sys.executable, "-m", "legcap", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        timeout=300,
     )
 
 
@@ -196,7 +200,7 @@ def test_without_bluetooth_scan_and_live_say_so_in_one_line(tmp_path, command):
 
     env = dict(os.environ, DBUS_SYSTEM_BUS_ADDRESS=f"unix:path={tmp_path}/no-such-bus")
     out = subprocess.run(
-        [sys.executable, "-m", "app", *command],
+        [sys.executable, "-m", "legcap", *command],
         capture_output=True,
         text=True,
         cwd=ROOT,

@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from app.config import (
+from legcap.config import (
     DEFAULT_CONFIG_PATH,
     SEGMENTS,
     Config,
@@ -15,7 +15,7 @@ from app.config import (
     parse_config_mapping,
     parse_noise_option,
 )
-from app.errors import UserError
+from legcap.errors import UserError
 
 
 def write(tmp_path: Path, text: str) -> Path:

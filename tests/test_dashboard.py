@@ -14,15 +14,16 @@ import pytest
 import viser
 import websockets
 
-from app.cli import DEMO_SESSION
-from app.config import load_config
-from app.dashboard import controls
-from app.dashboard.access import OPERATOR, VIEWER, Tokens, forwarded, is_loopback
-from app.dashboard.analysis import score_session
-from app.dashboard.background import BackgroundReplay
-from app.dashboard.probe import ProbeClient, encode, gui_update
-from app.evaluation import evaluate, read_recordings
-from app.formats.session import read_session
+from legcap.bundled import DEMO_SESSION
+from legcap.config import load_config
+from legcap.dashboard import controls
+from legcap.dashboard.access import OPERATOR, VIEWER, Tokens, forwarded, is_loopback
+from legcap.dashboard.analysis import score_session
+from legcap.devtools.background import BackgroundReplay
+from legcap.devtools.probe import ProbeClient, encode, gui_update
+from legcap.evaluation import evaluate
+from legcap.formats.session import read_session
+from legcap.processing import read_recordings
 
 # -- controls -------------------------------------------------------------------------------------
 
@@ -294,10 +295,10 @@ def test_opening_another_recording_from_the_dashboard_replaces_the_replay():
     import argparse
     import threading
 
-    from app.cli import _run_with_dashboard
-    from app.dashboard.view import Dashboard, DashboardContext
-    from app.pipeline import Pipeline
-    from app.sources.replay import ReplaySource
+    from legcap.cli import _run_with_dashboard
+    from legcap.dashboard.view import Dashboard, DashboardContext
+    from legcap.pipeline import Pipeline
+    from legcap.sources.replay import ReplaySource
 
     def build(path):
         session = read_session(path, load_config())
@@ -338,12 +339,12 @@ def test_live_sensors_can_be_identified_swapped_and_saved_from_the_dashboard(tmp
 
     import yaml
 
-    from app.ble.acquisition import DotSource
-    from app.ble.emulated import EmulatedClient, EmulatedScanner, emulated_set
-    from app.dashboard.panels import health_text
-    from app.dashboard.server import serve_dashboard
-    from app.dashboard.view import DashboardContext
-    from app.pipeline import Pipeline
+    from legcap.ble.acquisition import DotSource
+    from legcap.dashboard.panels import health_text
+    from legcap.dashboard.server import serve_dashboard
+    from legcap.dashboard.view import DashboardContext
+    from legcap.emulation.dots import EmulatedClient, EmulatedScanner, emulated_set
+    from legcap.pipeline import Pipeline
 
     dots = emulated_set(seconds=30, seed=2)
     cfg = load_config()
@@ -398,8 +399,8 @@ def test_live_sensors_can_be_identified_swapped_and_saved_from_the_dashboard(tmp
 def test_the_pedalling_line_reports_cadence_from_the_trace_window_and_says_when_not_cycling():
     from types import SimpleNamespace
 
-    from app.dashboard.panels import pedalling_text
-    from app.dashboard.view import TraceWindow
+    from legcap.dashboard.panels import pedalling_text
+    from legcap.dashboard.view import TraceWindow
 
     traces = TraceWindow(3600)
     d = SimpleNamespace(traces=traces, rate_hz=60.0)
@@ -424,9 +425,9 @@ def test_the_pedalling_line_reports_cadence_from_the_trace_window_and_says_when_
 
 def test_the_guided_calibration_counts_down_records_passes_and_applies(tmp_path):
     """Crooked straps on DOTs that never had a common heading reset."""
-    from app import quaternion as quat
-    from app.config import SEGMENTS
-    from app.sources.simulator import SimulationSettings, simulate, write_simulation
+    from legcap import quaternion as quat
+    from legcap.config import SEGMENTS
+    from legcap.sources.simulator import SimulationSettings, simulate, write_simulation
 
     sim = simulate(
         SimulationSettings(

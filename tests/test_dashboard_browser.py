@@ -9,11 +9,11 @@ import time
 import numpy as np
 import pytest
 
-from app.cli import DEMO_SESSION
-from app.dashboard.background import BackgroundReplay
-from app.dashboard.browser import chromium_path
-from app.formats.session import read_session
 from conftest import require
+from legcap.bundled import DEMO_SESSION
+from legcap.devtools.background import BackgroundReplay
+from legcap.devtools.browser import chromium_path
+from legcap.formats.session import read_session
 
 pytestmark = pytest.mark.browser
 
@@ -25,7 +25,7 @@ def browser():
         importlib.util.find_spec("playwright") is not None,
         "playwright not installed (pip install -e '.[test]')",
     )
-    from app.dashboard.browser import headless_browser
+    from legcap.devtools.browser import headless_browser
 
     with headless_browser(1400, 900) as ctx:
         yield ctx

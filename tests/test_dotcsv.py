@@ -17,17 +17,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app.errors import UserError
-from app.formats.dotcsv import (
+from conftest import shared_file
+from legcap.errors import UserError
+from legcap.formats.dotcsv import (
     REBOOT_BACKSTEP_US,
     SESSION_COLUMNS,
-    WRAP_US,
     format_session_rows,
     read_dot_csv,
     session_csv_header,
     summarize,
 )
-from conftest import shared_file
+from legcap.stream import WRAP_US
 
 DATA = Path(__file__).parent / "data"
 P60 = 16667  # the DOT's clock step at 60 Hz (µs)

@@ -6,13 +6,13 @@ import sys
 import numpy as np
 import pytest
 
-from app.calibration import mean_orientation
-from app.errors import UserError
-from app.evaluation import process_session, read_recordings
-from app.export import OPENSENSE_LABELS, export, joints_csv, opensense_sto
-from app.formats.session import read_session
-from app.sources.simulator import SimulationSettings, simulate, write_simulation
 from conftest import ROOT
+from legcap.calibration import mean_orientation
+from legcap.errors import UserError
+from legcap.export import OPENSENSE_LABELS, export, joints_csv, opensense_sto
+from legcap.formats.session import read_session
+from legcap.processing import process_session, read_recordings
+from legcap.sources.simulator import SimulationSettings, simulate, write_simulation
 
 
 @pytest.fixture(scope="module")
@@ -65,7 +65,7 @@ def test_an_existing_export_is_never_replaced_without_force(run, tmp_path):
 def test_legcap_export_writes_beside_the_session_and_says_where(run):
     session, _ = run
     out = subprocess.run(
-        [sys.executable, "-m", "app", "export", str(session.path), "--to", "sto", "--quiet"],
+        [sys.executable, "-m", "legcap", "export", str(session.path), "--to", "sto", "--quiet"],
         capture_output=True, text=True, cwd=ROOT,
     )  # fmt: skip
     assert out.returncode == 0, out.stderr

@@ -10,11 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app.config import SEGMENTS, load_config
-from app.errors import UserError
-from app.formats.session import read_session
-from app.importers.dot_files import guess_segment, import_dot_files, resolve_mapping
 from conftest import ROOT, shared_file
+from legcap.config import SEGMENTS, load_config
+from legcap.errors import UserError
+from legcap.formats.session import read_session
+from legcap.importers.dot_files import guess_segment, import_dot_files, resolve_mapping
 
 ALLWILLCOME = ("Pelvis_20210820_202113_836.csv", "LFemur_20210820_202113_831.csv",
                "RFemur_20210820_202113_840.csv", "LTibia_20210820_202113_811.csv",
@@ -23,7 +23,11 @@ ALLWILLCOME = ("Pelvis_20210820_202113_836.csv", "LFemur_20210820_202113_831.csv
 
 def legcap(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "app", *args], capture_output=True, text=True, cwd=ROOT, timeout=300
+        [sys.executable, "-m", "legcap", *args],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=300,
     )
 
 
@@ -68,7 +72,7 @@ def test_the_allwillcome_session_imports_with_its_loss_and_shared_clock(allwillc
     assert thigh.rows == 195 and thigh.gyr_rad_s is None
     assert session.config.sensors["thigh_left"].device_tag == "zdt"
     assert all(session.config.sensors[s].clock_offset_us == 0 for s in SEGMENTS)  # synced
-    from app.evaluation import process_session, read_recordings
+    from legcap.processing import process_session, read_recordings
 
     run = process_session(read_recordings(session), session.config)
     assert run.aligned.valid[:, SEGMENTS.index("pelvis")].mean() > 0.95

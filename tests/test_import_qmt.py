@@ -9,11 +9,12 @@ import pytest
 import scipy.io
 from scipy.spatial.transform import Rotation
 
-from app.config import SEGMENTS
-from app.errors import UserError
-from app.formats.dotcsv import read_dot_csv
-from app.formats.session import read_session
-from app.importers.qmt import (
+from conftest import shared_file
+from legcap.config import SEGMENTS
+from legcap.errors import UserError
+from legcap.formats.dotcsv import read_dot_csv
+from legcap.formats.session import read_session
+from legcap.importers.qmt import (
     MAX_INTEGRATION_MEDIAN_DEG,
     SEGMENT_MAP,
     estimate_gyro_rotation,
@@ -21,7 +22,6 @@ from app.importers.qmt import (
     integration_errors,
     load_qmt,
 )
-from conftest import shared_file
 
 RATE = 100.0
 QMT_FILE = "data/qmt_fullbody/full_body_example_data.mat"

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from app import quaternion as quat
-from app.config import JOINTS, SEGMENTS, BodyModel
-from app.kinematics import (
+from legcap import quaternion as quat
+from legcap.config import JOINTS, SEGMENTS, BodyModel
+from legcap.kinematics import (
     THIGH_STANDING_IN_PELVIS,
     hip_angles,
     joint_angles,
@@ -130,7 +130,7 @@ def test_the_standing_thigh_points_down_with_its_y_axis_to_the_left():
 
 
 def test_the_compiled_live_frame_agrees_with_the_vectorised_kinematics():
-    from app.kinematics import FRAME_ANGLES, frame_kinematics
+    from legcap.kinematics import FRAME_ANGLES, frame_kinematics
 
     rng = np.random.default_rng(5)
     q = quat.normalize(rng.normal(size=(3, 5, 4)))

@@ -17,14 +17,14 @@ from typing import ClassVar
 import numpy as np
 import pytest
 
-from app.ble import protocol as dot
-from app.ble.acquisition import FIRST_SAMPLE_TIMEOUT_S, DotSource
-from app.ble.emulated import EmulatedClient, EmulatedScanner, Faults, emulated_set
-from app.clock import VirtualClock
-from app.config import SEGMENTS, load_config
-from app.pipeline import Pipeline
-from app.recorder import SessionRecorder
 from conftest import ROOT
+from legcap.ble import protocol as dot
+from legcap.ble.acquisition import FIRST_SAMPLE_TIMEOUT_S, DotSource
+from legcap.clock import VirtualClock
+from legcap.config import SEGMENTS, load_config
+from legcap.emulation.dots import EmulatedClient, EmulatedScanner, Faults, emulated_set
+from legcap.pipeline import Pipeline
+from legcap.recorder import SessionRecorder
 
 
 def run_live(
@@ -79,11 +79,11 @@ def test_loss_and_a_five_second_disconnect_are_all_accounted_for(tmp_path):
         assert c.received == d.delivered == health[seg].samples  # nothing vanished on the way
         assert c.duplicates == 0 and c.late == 0
     # The recorded files show every lost sample as missing (legcap inspect's count).
-    out = subprocess.run([sys.executable, "-m", "app", "inspect", str(tmp_path / "rec"), "--json"],
+    out = subprocess.run([sys.executable, "-m", "legcap", "inspect", str(tmp_path / "rec"), "--json"],
                          cwd=ROOT, capture_output=True, text=True)  # fmt: skip
     assert out.returncode == 0, out.stderr
     report = json.loads(out.stdout)["sensors"]
-    from app.formats.session import read_session
+    from legcap.formats.session import read_session
 
     assert read_session(tmp_path / "rec").recording["time_base"] == "host receive times"
     for seg in SEGMENTS:
@@ -147,7 +147,7 @@ def test_a_sensor_configured_by_tag_is_found_by_asking_each_dot_in_turn():
 
 
 def test_legcap_live_emulate_runs_the_whole_live_path():
-    out = subprocess.run([sys.executable, "-m", "app", "live", "--emulate", "--duration", "3", "--quiet"],
+    out = subprocess.run([sys.executable, "-m", "legcap", "live", "--emulate", "--duration", "3", "--quiet"],
                          cwd=ROOT, capture_output=True, text=True, timeout=120)  # fmt: skip
     assert out.returncode == 0, out.stderr
     assert "frames from" in out.stdout and "pelvis" in out.stdout
@@ -215,8 +215,8 @@ def test_the_dot_sync_puts_all_sensors_on_the_root_clock(tmp_path, sync):
         faults, seconds=5.0, record=tmp_path / "rec", sync=sync
     )
     assert [h.clock for h in source.health] == (["synced"] * 5 if sync else ["host"] * 5)
-    from app.formats.dotcsv import WRAP_US
-    from app.formats.session import read_session
+    from legcap.formats.session import read_session
+    from legcap.stream import WRAP_US
 
     back = read_session(tmp_path / "rec")
     stamps = [set((back.read_sensor(seg).time_us % WRAP_US).tolist()) for seg in SEGMENTS]
@@ -340,7 +340,7 @@ def test_start_notify_can_be_forced_for_the_measurements(bluez_like):
 
 
 def test_legcap_live_start_notify_reports_the_method_per_sensor():
-    command = [sys.executable, "-m", "app", "live", "--emulate", "--start-notify", "--duration", "2", "--quiet"]  # fmt: skip
+    command = [sys.executable, "-m", "legcap", "live", "--emulate", "--start-notify", "--duration", "2", "--quiet"]  # fmt: skip
     out = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.count("notify start") == 5

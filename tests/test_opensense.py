@@ -6,14 +6,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app.alignment import align
-from app.calibration import calibrate
-from app.evaluation import process_session, read_recordings
-from app.export import opensense_sto, write_new
-from app.formats.session import append_calibration, read_session
-from app.kinematics import joint_angles
-from app.sources.simulator import SimulationSettings, simulate, write_simulation
 from conftest import require, shared_file
+from legcap.alignment import align
+from legcap.calibration import calibrate
+from legcap.export import opensense_sto, write_new
+from legcap.formats.session import append_calibration, read_session
+from legcap.kinematics import joint_angles
+from legcap.processing import process_session, read_recordings
+from legcap.sources.simulator import SimulationSettings, simulate, write_simulation
 
 pytestmark = pytest.mark.opensim
 
@@ -24,7 +24,7 @@ def test_knee_and_hip_flexion_agree_with_opensense_within_two_degrees(tmp_path, 
         importlib.util.find_spec("opensim") is not None,
         "opensim not installed (pip install -e '.[opensim]')",
     )
-    from app.opensense import run_opensense
+    from legcap.opensense import run_opensense
 
     model = shared_file("data/opensense/Rajagopal2015_opensense.osim")
     sim = simulate(

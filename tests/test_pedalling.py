@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 
-from app.evaluation import process_session, read_recordings
-from app.formats.session import read_session
-from app.kinematics import joint_angles
-from app.pedalling import ANGLES, check_cycling, pedalling_metrics
-from app.sources.simulator import SimulationSettings, simulate, write_simulation
 from conftest import ROOT
+from legcap.formats.session import read_session
+from legcap.kinematics import joint_angles
+from legcap.pedalling import ANGLES, check_cycling, pedalling_metrics
+from legcap.processing import process_session, read_recordings
+from legcap.sources.simulator import SimulationSettings, simulate, write_simulation
 
 
 @pytest.fixture(scope="module")

@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from app import quaternion as quat
-from app.qkf import FilterBank, FilterSettings, noise_diagonal, run_batch, steady_gain
 from conftest import shared_file
+from legcap import quaternion as quat
+from legcap.qkf import FilterBank, FilterSettings, noise_diagonal, run_batch, steady_gain
 
 T60 = 1 / 60
 

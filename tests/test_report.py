@@ -3,13 +3,13 @@
 import subprocess
 import sys
 
-from app.sources.simulator import SimulationSettings, simulate, write_simulation
 from conftest import ROOT
+from legcap.sources.simulator import SimulationSettings, simulate, write_simulation
 
 
 def legcap(*args):
     return subprocess.run(
-        [sys.executable, "-m", "app", *args], capture_output=True, text=True, cwd=ROOT
+        [sys.executable, "-m", "legcap", *args], capture_output=True, text=True, cwd=ROOT
     )
 
 

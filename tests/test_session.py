@@ -7,11 +7,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app.alignment import align
-from app.config import SEGMENTS, load_config
-from app.errors import UserError
-from app.formats.dotcsv import SESSION_COLUMNS
-from app.formats.session import Reference, SensorSamples, read_session, write_session
+from legcap.alignment import align
+from legcap.config import SEGMENTS, load_config
+from legcap.errors import UserError
+from legcap.formats.dotcsv import SESSION_COLUMNS
+from legcap.formats.session import Reference, SensorSamples, read_session, write_session
 
 
 def samples(n=120, start_us=4_294_900_000, seed=0, drop=()):

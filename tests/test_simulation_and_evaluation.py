@@ -6,11 +6,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app.config import SEGMENTS, load_config
-from app.evaluation import PAPER_TABLE1, evaluate
-from app.formats.session import read_session
-from app.kinematics import joint_angles
-from app.sources.simulator import SimulationSettings, simulate, write_simulation
+from legcap.config import SEGMENTS, load_config
+from legcap.evaluation import PAPER_TABLE1, evaluate
+from legcap.formats.session import read_session
+from legcap.kinematics import joint_angles
+from legcap.sources.simulator import SimulationSettings, simulate, write_simulation
 
 JOINTS4 = ("knee_left", "knee_right", "ankle_left", "ankle_right")
 
@@ -63,8 +63,8 @@ def test_the_simulated_motion_is_pedalling_within_the_stated_ranges():
 
 
 def test_the_simulated_angular_rate_integrates_to_the_true_orientation():
-    from app import quaternion as quat
-    from app.sources import simulator
+    from legcap import quaternion as quat
+    from legcap.sources import simulator
 
     settings = SimulationSettings(seconds=1, seed=2)
     motion = {"heading": 0.3, "tilt": 0.05, "wander": (0.03, 1.0)}

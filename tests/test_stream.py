@@ -14,17 +14,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app.alignment import ClockUnwrapper, Sample, StreamAligner
-from app.clock import VirtualClock
-from app.config import SEGMENTS, load_config
-from app.evaluation import process_session, read_recordings
-from app.formats.dotcsv import WRAP_US
-from app.formats.session import read_session
-from app.pipeline import Pipeline
-from app.recorder import SessionRecorder
-from app.sources.replay import Discontinuity, ReplaySource
-from app.sources.simulator import SimulationSettings, simulate, write_simulation
 from conftest import ROOT
+from legcap.alignment import StreamAligner
+from legcap.clock import VirtualClock
+from legcap.config import SEGMENTS, load_config
+from legcap.formats.session import read_session
+from legcap.pipeline import Pipeline
+from legcap.processing import process_session, read_recordings
+from legcap.recorder import SessionRecorder
+from legcap.sources.replay import ReplaySource
+from legcap.sources.simulator import SimulationSettings, simulate, write_simulation
+from legcap.stream import WRAP_US, ClockUnwrapper, Discontinuity, Sample
 
 P = 1e6 / 60
 Q1 = np.array([1.0, 0, 0, 0])
@@ -337,7 +337,7 @@ def test_after_sigkill_the_recording_reads_back_with_at_most_a_second_lost(sessi
     out = tmp_path / "killed"
     log = open(tmp_path / "stderr.txt", "w")
     proc = subprocess.Popen(
-        [sys.executable, "-m", "app", "replay", str(session), "--record", str(out), "--quiet", "--loop"],
+        [sys.executable, "-m", "legcap", "replay", str(session), "--record", str(out), "--quiet", "--loop"],
         cwd=ROOT, stdout=subprocess.DEVNULL, stderr=log,
     )  # fmt: skip
     try:
@@ -360,7 +360,7 @@ def test_after_sigkill_the_recording_reads_back_with_at_most_a_second_lost(sessi
             proc.wait(10)
         log.close()
     inspected = subprocess.run(
-        [sys.executable, "-m", "app", "inspect", str(out), "--json"],
+        [sys.executable, "-m", "legcap", "inspect", str(out), "--json"],
         cwd=ROOT,
         capture_output=True,
         text=True,

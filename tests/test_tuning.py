@@ -1,4 +1,4 @@
-"""Auto-tuning G and R (app.tuning), against known truth and a grid search.
+"""Auto-tuning G and R (legcap.tuning), against known truth and a grid search.
 
 White measurement noise: the filter's own innovation likelihood. Correlated measurement noise
 (the realistic simulator): the extrapolated prediction error of the segment axes.
@@ -9,13 +9,14 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from app.alignment import align
-from app.config import load_config
-from app.evaluation import evaluate, read_recordings
-from app.formats.session import read_session
-from app.sources.simulator import SimulationSettings, simulate, write_simulation
-from app.tuning import innovation_log_likelihood, tune, white_noise_truth
 from conftest import ROOT
+from legcap.alignment import align
+from legcap.config import load_config
+from legcap.evaluation import evaluate
+from legcap.formats.session import read_session
+from legcap.processing import read_recordings
+from legcap.sources.simulator import SimulationSettings, simulate, write_simulation
+from legcap.tuning import innovation_log_likelihood, tune, white_noise_truth
 
 
 def _session(tmp_path, settings):
@@ -27,7 +28,7 @@ def _session(tmp_path, settings):
 def test_white_noise_truth_follows_the_tangent_space_variance():
     # 10 000 small rotations of σ = 0.05 rad per axis: each quaternion component varies by 3σ²/16
     rng = np.random.default_rng(0)
-    from app import quaternion as quat
+    from legcap import quaternion as quat
 
     v = rng.normal(0.0, 0.05, (100_000, 3))
     angle = np.linalg.norm(v, axis=1)

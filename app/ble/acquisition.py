@@ -37,12 +37,11 @@ from typing import Any
 
 import numpy as np
 
-from app.alignment import ClockUnwrapper, Sample
-from app.ble import protocol as dot
-from app.clock import Clock, MonotonicClock, first_of
-from app.config import SEGMENTS, Config
-from app.errors import UserError
-from app.sources.replay import Discontinuity
+from legcap.ble import protocol as dot
+from legcap.clock import Clock, MonotonicClock, first_of
+from legcap.config import SEGMENTS, Config
+from legcap.errors import UserError
+from legcap.stream import ClockUnwrapper, Discontinuity, Sample
 
 log = logging.getLogger("legcap.ble")
 

@@ -2,13 +2,13 @@
 
 Nothing here touches a radio, a socket or a file, so the live acquisition and the emulated DOTs
 share one implementation of every byte layout, and all of it is tested without hardware.
-References in brackets (§2.5, S1 …) point into ``../shared/reference/xsens_dot_ble_and_csv.md``.
+References in brackets (§2.5, S1 …) point into ``docs/dot_protocol.md``.
 
 Conventions of this module:
 
 * every multi-byte field is little-endian (S1 §1.3);
 * timestamps are the sensor's uint32 microsecond clock as sent (wraps at 2³²; unwrapping is the
-  aligner's job, see ``app.alignment.ClockUnwrapper``);
+  aligner's job, see ``legcap.alignment.ClockUnwrapper``);
 * quaternions are (w, x, y, z); Euler angles, angular velocity in degrees (per second) as the DOT
   sends them, accelerations in m/s², velocity increments in m/s, magnetic field in the DOT's
   arbitrary units (int16 / 4096, 1 a.u. ≈ 40 µT);

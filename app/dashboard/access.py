@@ -35,7 +35,7 @@ from websockets.asyncio.server import ServerConnection, serve
 from websockets.datastructures import Headers
 from websockets.http11 import Request, Response
 
-from app.clock import first_of
+from legcap.clock import first_of
 
 log = logging.getLogger("legcap.dashboard")
 
@@ -48,7 +48,7 @@ REFUSED_MESSAGES = frozenset({"ShareUrlRequest", "ShareUrlDisconnect"})
 
 
 def is_loopback(host: str) -> bool:
-    """127.0.0.0/8, ::1 and "localhost" (conventions.md)."""
+    """127.0.0.0/8, ::1 and "localhost" (docs/conventions.md)."""
     if host == "localhost":
         return True
     try:

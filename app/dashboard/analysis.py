@@ -14,11 +14,12 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import NDArray
 
-from app.alignment import common_clock_origin
-from app.config import JOINTS, SEGMENTS, Config
-from app.evaluation import JOINT_SENSORS, ProcessedSession, process_session, reference_ticks
-from app.formats.dotcsv import SensorRecording
-from app.formats.session import REFERENCE_JOINTS, Reference
+from legcap.alignment import common_clock_origin
+from legcap.config import JOINTS, SEGMENTS, Config
+from legcap.evaluation import JOINT_SENSORS, reference_ticks
+from legcap.formats.dotcsv import SensorRecording
+from legcap.formats.session import REFERENCE_JOINTS, Reference
+from legcap.processing import ProcessedSession, process_session
 
 Array = NDArray[np.float64]
 STAGES = ("before", "after")

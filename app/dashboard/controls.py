@@ -11,8 +11,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from app import qkf
-from app.config import SIDES, BodyModel
+from legcap import qkf
+from legcap.config import SIDES, BodyModel
 
 
 @dataclass(frozen=True)
@@ -75,7 +75,7 @@ def body_from_height(height_m: float, body: BodyModel) -> BodyModel:
 
 def steady_gain(g: float, r: float) -> float:
     """Steady-state Kalman gain per quaternion component for isotropic G = g·I, R = r·I, at
-    rest (≈ √(g/r) when g ≪ r; conventions.md: only g/r changes the estimate)."""
+    rest (≈ √(g/r) when g ≪ r; docs/conventions.md: only g/r changes the estimate)."""
     return qkf.steady_gain(g / r)
 
 

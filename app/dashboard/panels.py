@@ -13,15 +13,15 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from app.config import SEGMENTS, SIDES
-from app.dashboard import controls
-from app.dashboard.access import VIEWER
-from app.errors import UserError
-from app.formats.session import REFERENCE_JOINTS
-from app.pedalling import ANGLES, pedalling_metrics
+from legcap.config import SEGMENTS, SIDES
+from legcap.dashboard import controls
+from legcap.dashboard.access import VIEWER
+from legcap.errors import UserError
+from legcap.formats.session import REFERENCE_JOINTS
+from legcap.pedalling import ANGLES, pedalling_metrics
 
 if TYPE_CHECKING:
-    from app.dashboard.view import ClientPanel, Dashboard
+    from legcap.dashboard.view import ClientPanel, Dashboard
 
 COMPONENTS = "wxyz"
 AXES = "xyz"

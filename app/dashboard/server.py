@@ -18,10 +18,10 @@ from dataclasses import dataclass
 import viser
 from viser import _messages as viser_messages
 
-from app.dashboard.access import AccessProxy, Tokens
-from app.dashboard.view import Dashboard, DashboardContext
-from app.errors import UserError
-from app.pipeline import Pipeline
+from legcap.dashboard.access import AccessProxy, Tokens
+from legcap.dashboard.view import Dashboard, DashboardContext
+from legcap.errors import UserError
+from legcap.pipeline import Pipeline
 
 log = logging.getLogger("legcap.dashboard")
 DEFAULT_PORT = 8080

@@ -6,7 +6,7 @@ refreshed by one dashboard thread; browser callbacks run in viser's pool. Every 
 browser goes through `controls` before it reaches the pipeline, whose setters are thread-safe;
 replay controls are handed to the pipeline's loop with `call_soon_threadsafe`.
 
-Scene (display frame, conventions.md): gravity up, pelvis heading forward — frame-C positions
+Scene (display frame, docs/conventions.md): gravity up, pelvis heading forward — frame-C positions
 rotated by the pelvis orientation without its heading, lifted so that a straight leg stands on
 the floor grid. Filtered skeleton solid, raw one faint, the reference (when the session has one)
 green.
@@ -30,22 +30,22 @@ import numpy as np
 import viser
 import yaml
 
-from app import quaternion as quat
-from app.alignment import align
-from app.calibration import Calibration, calibrate
-from app.config import JOINTS, SEGMENTS, SIDES, BodyModel, Config, config_to_mapping
-from app.dashboard import controls
-from app.dashboard.access import VIEWER, Tokens, upstream_role
-from app.dashboard.analysis import SessionScores, score_session
-from app.dashboard.panels import build_panel, refresh_charts, refresh_text, sync_controls
-from app.errors import UserError
-from app.formats.dotcsv import SensorRecording
-from app.formats.session import Reference
-from app.kinematics import joint_positions
-from app.pipeline import BoundedHandover, Pipeline, PipelineFrame
-from app.recorder import SessionRecorder
-from app.sources.replay import ReplaySource
-from app.tuning import tune
+from legcap import quaternion as quat
+from legcap.alignment import align
+from legcap.calibration import Calibration, calibrate
+from legcap.config import JOINTS, SEGMENTS, SIDES, BodyModel, Config, config_to_mapping
+from legcap.dashboard import controls
+from legcap.dashboard.access import VIEWER, Tokens, upstream_role
+from legcap.dashboard.analysis import SessionScores, score_session
+from legcap.dashboard.panels import build_panel, refresh_charts, refresh_text, sync_controls
+from legcap.errors import UserError
+from legcap.formats.dotcsv import SensorRecording
+from legcap.formats.session import Reference
+from legcap.kinematics import joint_positions
+from legcap.pipeline import BoundedHandover, Pipeline, PipelineFrame
+from legcap.recorder import SessionRecorder
+from legcap.sources.replay import ReplaySource
+from legcap.tuning import tune
 
 log = logging.getLogger("legcap.dashboard")
 
@@ -387,7 +387,7 @@ class Dashboard:
         self._rescore()
 
     def tune_noise(self) -> str:
-        """G and R tuned from the replayed session (app.tuning), applied."""
+        """G and R tuned from the replayed session (legcap.tuning), applied."""
         if self.ctx.recordings is None:
             raise UserError("tune: only a replayed session can be tuned from")
         cfg = self.current_config()
@@ -513,7 +513,7 @@ class Dashboard:
         live = self.ctx.live
         if live is None:
             raise UserError("scan: only for live sensors")
-        from app.ble.acquisition import scan
+        from legcap.ble.acquisition import scan
 
         found = asyncio.run_coroutine_threadsafe(scan(3.0, live.scanner), self.loop).result(15.0)
         mapping = {a: seg for seg, a in live.mapping().items()}

@@ -24,7 +24,7 @@ a Latin-1 copyright sign (a file re-saved by a spreadsheet). A `nan` cell is a m
 a bad line (the recorder writes `nan` gyroscope cells for a sensor that sends none); an infinity
 or a counter that is not a whole number is a bad line.
 
-The sample clock (conventions.md "Time base") is a uint32 µs counter (PC SDK: µs / 100): a step
+The sample clock (docs/conventions.md "Time base") is a uint32 µs counter (PC SDK: µs / 100): a step
 that is huge *forward* modulo 2³² is a wrap and is unwrapped. A backward step of at most
 `REBOOT_BACKSTEP_US` is a line out of order (dropped, listed as a bad line); a larger one is a
 sensor reboot and starts a new clock segment (`clock_segments`) — unless it is a single stray line
@@ -48,11 +48,11 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from app import __version__
-from app.config import DOT_RATES_HZ  # a rate inferred from the samples snaps to these
-from app.errors import UserError
+from legcap import __version__
+from legcap.config import DOT_RATES_HZ  # a rate inferred from the samples snaps to these
+from legcap.errors import UserError
+from legcap.stream import WRAP_US
 
-WRAP_US = 2**32  # SampleTimeFine is a uint32
 #: PC SDK logs count SampleTimeFine in 100 µs ticks (xsens_dot_ble_and_csv.md §5.4, §7.3).
 PC_SDK_TICK_US = 100
 #: A backward clock step longer than this (µs) is a reboot, shorter ones are lines out of order.

@@ -25,7 +25,7 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from app.config import (
+from legcap.config import (
     SEGMENTS,
     SIDES,
     Config,
@@ -34,14 +34,14 @@ from app.config import (
     parse_config_mapping,
     read_yaml,
 )
-from app.errors import UserError
-from app.formats.dotcsv import (
-    WRAP_US,
+from legcap.errors import UserError
+from legcap.formats.dotcsv import (
     SensorRecording,
     format_session_rows,
     read_dot_csv,
     session_csv_header,
 )
+from legcap.stream import WRAP_US
 
 FORMAT = "legcap-session/1"
 REFERENCE_JOINTS: tuple[str, ...] = ("knee_left", "knee_right", "ankle_left", "ankle_right")

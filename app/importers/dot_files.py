@@ -14,11 +14,12 @@ from dataclasses import replace
 from datetime import datetime
 from pathlib import Path
 
-from app.alignment import common_clock_origin, near_origin
-from app.config import SEGMENTS, Config
-from app.errors import UserError
-from app.formats.dotcsv import SensorRecording, read_dot_csv
-from app.formats.session import SensorSamples, write_session
+from legcap.alignment import common_clock_origin
+from legcap.config import SEGMENTS, Config
+from legcap.errors import UserError
+from legcap.formats.dotcsv import SensorRecording, read_dot_csv
+from legcap.formats.session import SensorSamples, write_session
+from legcap.stream import near_origin
 
 _KIND = (
     ("pelvis", r"pelvis|pelv|sacrum|waist|abdomen|trunk|hip(?!_)"),

@@ -31,9 +31,9 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.io.matlab import MatReadError
 from scipy.spatial.transform import Rotation
 
-from app.config import SEGMENTS, Config
-from app.errors import UserError
-from app.formats.session import SensorSamples, write_session
+from legcap.config import SEGMENTS, Config
+from legcap.errors import UserError
+from legcap.formats.session import SensorSamples, write_session
 
 Array = NDArray[np.float64]
 

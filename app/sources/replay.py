@@ -9,24 +9,17 @@ monotonic stream; a seek emits a `Discontinuity` first so that the pipeline rest
 from __future__ import annotations
 
 from collections.abc import AsyncIterator
-from dataclasses import dataclass
 
 import numpy as np
 
-from app.alignment import Sample, common_clock_origin, near_origin
-from app.clock import Clock, MonotonicClock
-from app.config import SEGMENTS, Config
-from app.errors import UserError
-from app.formats.dotcsv import SensorRecording
+from legcap.alignment import common_clock_origin
+from legcap.clock import Clock, MonotonicClock
+from legcap.config import SEGMENTS, Config
+from legcap.errors import UserError
+from legcap.formats.dotcsv import SensorRecording
+from legcap.stream import Discontinuity, Sample, near_origin
 
 MIN_SPEED, MAX_SPEED = 0.25, 8.0
-
-
-@dataclass(frozen=True)
-class Discontinuity:
-    """The stream jumped (a seek): filters and alignment must start afresh."""
-
-    at_s: float
 
 
 class ReplaySource:

@@ -3,7 +3,7 @@
 Truth: the crank turns at a cadence that wanders slowly; each leg's hip and knee flexion follow
 the crank angle (legs in anti-phase, hip 20–60°, knee 30–110°, with a little hip ab/adduction and
 rotation); the pelvis is nearly still. Segment orientations come from these angles through the
-inverse of app.kinematics' angle definitions; body-frame angular rates are their exact derivatives.
+inverse of legcap.kinematics' angle definitions; body-frame angular rates are their exact derivatives.
 
 Sensors, as a DOT would stream them: orientation = slow heading drift ⊗ truth ⊗ noise (white plus
 a correlated part, a few degrees), sign convention w ≥ 0 (so hemispheres flip as real exports do);
@@ -19,10 +19,10 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from app import quaternion as quat
-from app.config import JOINTS, SEGMENTS, SIDES, BodyModel, Config
-from app.formats.session import Reference, SensorSamples, write_session
-from app.kinematics import joint_positions, shank_from_knee_angle, thigh_from_hip_angles
+from legcap import quaternion as quat
+from legcap.config import JOINTS, SEGMENTS, SIDES, BodyModel, Config
+from legcap.formats.session import Reference, SensorSamples, write_session
+from legcap.kinematics import joint_positions, shank_from_knee_angle, thigh_from_hip_angles
 
 Array = NDArray[np.float64]
 
@@ -55,7 +55,7 @@ class SimulationSettings:
     ) -> SimulationSettings:
         """Only white noise of the stated standard deviations (per axis): no correlated part,
         heading drift or gyroscope bias, so the filter's model holds and the true g and r are
-        known (`app.tuning.white_noise_truth`)."""
+        known (`legcap.tuning.white_noise_truth`)."""
         return cls(
             orientation_noise_deg=orientation_noise_deg, gyro_noise_rad_s=gyro_noise_rad_s,
             correlated_noise_deg=0.0, heading_drift_deg_per_sqrt_min=0.0, gyro_bias_rad_s=0.0,

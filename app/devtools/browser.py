@@ -1,7 +1,7 @@
 """Headless Chromium for the browser tests, the benchmarks and the README screenshot.
 
 Debian's `chromium` driven by Playwright's Python package (no browser download); flags measured
-in ../shared/reference/viser_notes.md (WebGL2 through SwiftShader, no network side traffic).
+in docs/dashboard.md (WebGL2 through SwiftShader, no network side traffic).
 """
 
 from __future__ import annotations

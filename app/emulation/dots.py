@@ -1,12 +1,12 @@
 """Emulated Xsens DOTs, in process, behind the same interface as bleak.
 
-A device model streams byte-exact Custom mode 3 notifications (app.ble.protocol) from a motion
+A device model streams byte-exact Custom mode 3 notifications (legcap.ble.protocol) from a motion
 source at the configured rate, with injectable faults: packet loss, disconnect/reconnect windows,
 wrong-length packets, delayed or reordered delivery, a draining battery, a reboot (the sample
 clock back to 0), a sensor that never answers. `EmulatedScanner` and `EmulatedClient` offer the
-part of bleak's `BleakScanner`/`BleakClient` API that app.ble.acquisition uses, so
+part of bleak's `BleakScanner`/`BleakClient` API that legcap.ble.acquisition uses, so
 `legcap live --emulate` runs the unmodified acquisition code on five emulated sensors. (The
-emulated BlueZ of app.ble.bluez_emulator runs the same code through real bleak.)
+emulated BlueZ of legcap.emulation.bluez runs the same code through real bleak.)
 """
 
 from __future__ import annotations
@@ -20,9 +20,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from app.ble import protocol as dot
-from app.clock import Clock, MonotonicClock
-from app.config import SEGMENTS
+from legcap.ble import protocol as dot
+from legcap.clock import Clock, MonotonicClock
+from legcap.config import SEGMENTS
 
 
 @dataclass
@@ -139,7 +139,7 @@ class EmulatedDot:
 
 
 class EmulatedClient:
-    """The subset of `bleak.BleakClient` used by app.ble.acquisition, on an `EmulatedDot`."""
+    """The subset of `bleak.BleakClient` used by legcap.ble.acquisition, on an `EmulatedDot`."""
 
     #: address → device, filled by `emulated_set` (the emulated radio neighbourhood)
     registry: ClassVar[dict[str, EmulatedDot]] = {}
@@ -302,7 +302,7 @@ def emulated_set(
 ) -> dict[str, EmulatedDot]:
     """Five emulated DOTs (addresses D4:22:CD:00:00:01…05, tags = segment names) streaming a
     simulated pedalling session, registered for `EmulatedClient` / `EmulatedScanner`."""
-    from app.sources.simulator import SimulationSettings, simulate
+    from legcap.sources.simulator import SimulationSettings, simulate
 
     sim = simulate(SimulationSettings(seconds=seconds, seed=seed, rate_hz=float(rate_hz)))
     EmulatedClient.registry.clear()

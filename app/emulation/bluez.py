@@ -1,8 +1,8 @@
 """An emulated BlueZ with Xsens DOT sensors, served on a D-Bus bus for bleak's BlueZ backend.
 
-Run it in its own process on a private bus (app.ble.private_bus)::
+Run it in its own process on a private bus (legcap.emulation.private_bus)::
 
-    python -m app.ble.bluez_emulator --bus ADDRESS --devices 5 [--rate 60] [--loss 0.02] ...
+    python -m legcap.emulation.bluez --bus ADDRESS --devices 5 [--rate 60] [--loss 0.02] ...
 
 It owns `org.bluez` on that bus and exports what bleak 3.1 reads from a real bluetoothd: the
 ObjectManager at `/`, one adapter `/org/bluez/hci0` (org.bluez.Adapter1, powered, role
@@ -50,7 +50,7 @@ process.
 
 The motion is a smooth synthetic rotation per device (`SyntheticMotion`); any callable
 `t -> (quaternion, gyroscope deg/s)` can replace it (`Motion`). Payloads are built with
-app.ble.protocol, the same module the acquisition parses them with.
+legcap.ble.protocol, the same module the acquisition parses them with.
 """
 
 from __future__ import annotations
@@ -77,10 +77,10 @@ from dbus_fast import Message, MessageFlag, MessageType, Variant
 from dbus_fast.aio import MessageBus
 from dbus_fast.constants import NameFlag, RequestNameReply
 
-from app.ble import protocol
-from app.ble.emulated import DotSync
-from app.ble.private_bus import stop_process
-from app.ble.protocol import dot_uuid, encode_custom_mode_3
+from legcap.ble import protocol
+from legcap.ble.protocol import dot_uuid, encode_custom_mode_3
+from legcap.emulation.dots import DotSync
+from legcap.emulation.private_bus import stop_process
 
 __all__ = [
     "ADAPTER_PATH",
@@ -1532,7 +1532,7 @@ async def serve(args: argparse.Namespace) -> int:
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="python -m app.ble.bluez_emulator",
+        prog="python -m legcap.emulation.bluez",
         description="An emulated BlueZ with Xsens DOT sensors on a (private) D-Bus bus.",
     )
     parser.add_argument("--bus", required=True, help="D-Bus address to serve on (unix:path=…)")
@@ -1604,7 +1604,7 @@ class EmulatorProcess:
         self.command = [
             sys.executable,
             "-m",
-            "app.ble.bluez_emulator",
+            "legcap.emulation.bluez",
             "--bus",
             bus_address,
             "--devices",

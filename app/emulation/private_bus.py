@@ -6,7 +6,7 @@ own, let the emulator own `org.bluez` there and point bleak at it with
 `DBUS_SYSTEM_BUS_ADDRESS`::
 
     with private_bus() as address:
-        ...  # start app.ble.bluez_emulator --bus address; set DBUS_SYSTEM_BUS_ADDRESS=address
+        ...  # start legcap.emulation.bluez --bus address; set DBUS_SYSTEM_BUS_ADDRESS=address
 
 The bus runs as the calling user, listens on a Unix socket in a fresh temporary folder and its
 policy lets any client of that bus own the names given (only `org.bluez` by default) and call

@@ -8,14 +8,14 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from app.config import load_config
-from app.dashboard.server import ServedDashboard, serve_dashboard
-from app.dashboard.view import DashboardContext
-from app.evaluation import read_recordings
-from app.formats.session import read_session
-from app.pipeline import Pipeline
-from app.recorder import SessionRecorder
-from app.sources.replay import ReplaySource
+from legcap.config import load_config
+from legcap.dashboard.server import ServedDashboard, serve_dashboard
+from legcap.dashboard.view import DashboardContext
+from legcap.formats.session import read_session
+from legcap.pipeline import Pipeline
+from legcap.processing import read_recordings
+from legcap.recorder import SessionRecorder
+from legcap.sources.replay import ReplaySource
 
 
 class BackgroundReplay:

@@ -1,0 +1,96 @@
+"""The batch data path every command uses: a session's files → alignment → filter → kinematics.
+
+`read_recordings` reads a session's sensor files, `process_session` aligns them on the tick grid,
+runs the filter bank over the whole session (`legcap.qkf.run_batch`) and the kinematics on the raw
+and the filtered orientations. Evaluation, calibration, pedalling metrics, tuning, the report, the
+exports and the dashboard's whole-session statistics all start from its `ProcessedSession`.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from legcap import quaternion as quat
+from legcap.alignment import AlignedStreams, align
+from legcap.config import SEGMENTS, Config
+from legcap.formats.dotcsv import SensorRecording
+from legcap.formats.session import Session
+from legcap.kinematics import joint_positions, segment_orientations
+from legcap.qkf import FilterResult, FilterSettings, accepted_samples, run_batch
+
+Array = NDArray[np.float64]
+#: Receives one line of progress or warning text.
+Progress = Callable[[str], None]
+
+
+@dataclass(frozen=True)
+class ProcessedSession:
+    """A session through the data path. N ticks; arrays in SEGMENTS / JOINTS order.
+
+    accepted `(N, 5)`: a usable sample at the tick; q_raw / q_filtered `(N, 5, 4)` segment
+    orientations from the raw and the filtered quaternions; positions_raw / positions_filtered
+    `(N, 6, 3)` joint positions in frame C (m).
+    """
+
+    config: Config
+    aligned: AlignedStreams
+    filtered: FilterResult
+    accepted: NDArray[np.bool_]
+    q_raw: Array
+    q_filtered: Array
+    positions_raw: Array
+    positions_filtered: Array
+
+
+def filter_settings(config: Config) -> FilterSettings:
+    return FilterSettings(G=config.filter.G, R=config.filter.R, max_gap_s=config.filter.max_gap_s)
+
+
+def process_session(
+    recordings: dict[str, SensorRecording], config: Config, progress: Progress | None = None
+) -> ProcessedSession:
+    """Align, filter (batch) and run the kinematics on raw and filtered orientations."""
+    say = progress or (lambda _msg: None)
+    aligned = align(recordings, config)
+    say(f"aligned {aligned.n_ticks} ticks at {config.rate_hz:g} Hz")
+    settings = filter_settings(config)
+    t = time.perf_counter()
+    filtered = run_batch(aligned.Z, aligned.omega, aligned.valid, aligned.T, settings)
+    say(
+        f"filtered {aligned.n_ticks} ticks × {len(SEGMENTS)} sensors in {time.perf_counter() - t:.2f} s"
+    )
+    accepted = accepted_samples(aligned.Z, aligned.valid, settings.max_norm_error)
+    mounting, heading = config.mountings(), config.headings()
+    z_raw = np.where(accepted[..., None], quat.normalize(aligned.Z), np.nan)
+    q_raw = segment_orientations(z_raw, mounting, heading)
+    q_filtered = segment_orientations(filtered.Q, mounting, heading)
+    return ProcessedSession(
+        config=config,
+        aligned=aligned,
+        filtered=filtered,
+        accepted=accepted,
+        q_raw=q_raw,
+        q_filtered=q_filtered,
+        positions_raw=joint_positions(q_raw, config.body),
+        positions_filtered=joint_positions(q_filtered, config.body),
+    )
+
+
+def read_recordings(
+    session: Session, progress: Progress | None = None, warn: Progress | None = None
+) -> dict[str, SensorRecording]:
+    """Every sensor file of a session; skipped bad lines are reported through `warn`."""
+    say = progress or (lambda _msg: None)
+    out = {}
+    for i, seg in enumerate(SEGMENTS, start=1):
+        rec = out[seg] = session.read_sensor(seg)
+        if rec.bad_lines and warn is not None:
+            no, why = rec.bad_lines[0]
+            warn(f"{rec.path}: skipped {len(rec.bad_lines)} bad line(s), first: line {no}: {why}")
+        say(f"read {seg} ({rec.rows} samples) [{i}/{len(SEGMENTS)}]")
+    return out

@@ -602,18 +602,6 @@ def cmd_scan(args: argparse.Namespace) -> int:
     return 0
 
 
-HOST_TIME_BASE = (
-    "host receive times: each sensor's clock offset is the shortest receive delay of the "
-    "last 10 s (no DOT sync)"
-)
-
-
-SYNC_TIME_BASE = (
-    "DOT sync: the synced sensors share the root's clock, mapped to host time as one; a sensor "
-    "whose sync failed uses its own host mapping (see each sensor's health)"
-)
-
-
 def cmd_live(args: argparse.Namespace) -> int:
     import asyncio
 
@@ -657,9 +645,8 @@ def cmd_live(args: argparse.Namespace) -> int:
         )  # fmt: skip
         recorder = None
         if args.record:
-            time_base = SYNC_TIME_BASE if args.sync else HOST_TIME_BASE
             recorder = SessionRecorder(
-                Path(args.record), cfg, source="legcap live", time_base=time_base
+                Path(args.record), cfg, source="legcap live", time_base=source.time_base
             ).open()
         pipeline = Pipeline(source, cfg, recorder=recorder)
         status = TerminalStatus(quiet=args.quiet or not args.no_dashboard)

@@ -609,8 +609,7 @@ def test_the_dot_sync_runs_through_real_bleak_and_puts_all_sensors_on_the_root_c
     service 0x7001), the sensors left alone to agree, then every acknowledgement read (0x7002):
     one shared clock, and the recording says so."""
 
-    from legcap.ble.acquisition import DotSource
-    from legcap.cli import SYNC_TIME_BASE
+    from legcap.ble.acquisition import SYNC_TIME_BASE, DotSource
     from legcap.config import SEGMENTS
     from legcap.formats.session import read_session
     from legcap.pipeline import Pipeline

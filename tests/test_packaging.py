@@ -7,7 +7,6 @@ import tomllib
 from pathlib import Path
 
 from conftest import ROOT
-
 from legcap import bundled
 
 
@@ -64,7 +63,7 @@ def test_no_import_cycle_between_the_packages_modules():
 
     def visit(m: str) -> None:
         if m in stack:
-            cycle = stack[stack.index(m) :] + [m]
+            cycle = [*stack[stack.index(m) :], m]
             raise AssertionError("import cycle: " + " → ".join(cycle))
         if m in done:
             return
@@ -96,7 +95,9 @@ def test_no_module_over_800_lines_and_no_function_over_120():
 def test_docstrings_point_only_at_files_in_the_repository():
     import re
 
-    pointer = re.compile(r"\b((?:docs|app|tests|bench|static_configs|recordings)/[\w./-]+\.(?:md|py|yaml))")
+    pointer = re.compile(
+        r"\b((?:docs|app|tests|bench|static_configs|recordings)/[\w./-]+\.(?:md|py|yaml))"
+    )
     dangling = []
     for path in sorted((ROOT / "app").rglob("*.py")):
         text = path.read_text()

@@ -430,6 +430,19 @@ class DotLink:
         )
 
 
+#: What a live recording's time base is, as session.yaml's `recording.time_base` says it.
+HOST_TIME_BASE = (
+    "host receive times: each sensor's clock offset is the shortest receive delay of the "
+    "last 10 s (no DOT sync)"
+)
+
+
+SYNC_TIME_BASE = (
+    "DOT sync: the synced sensors share the root's clock, mapped to host time as one; a sensor "
+    "whose sync failed uses its own host mapping (see each sensor's health)"
+)
+
+
 class DotSource:
     """The configured DOTs as one stream of samples for the pipeline.
 
@@ -462,6 +475,11 @@ class DotSource:
         self.start_notify = start_notify
         self.links: list[DotLink] = []
         self.not_found: list[str] = []
+
+    @property
+    def time_base(self) -> str:
+        """What a recording of this source's samples is timed by (`recording.time_base`)."""
+        return SYNC_TIME_BASE if self.sync else HOST_TIME_BASE
 
     @property
     def health(self) -> list[SensorHealth]:

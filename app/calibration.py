@@ -28,17 +28,17 @@ yaw error stays in the pelvis mounting). After a DOT heading reset all turns are
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 from scipy.optimize import minimize_scalar
 from scipy.spatial.transform import Rotation
 
 from legcap import quaternion as quat
 from legcap.config import SEGMENTS, SIDES
 from legcap.errors import UserError
+from legcap.types import Array
 
-Array = NDArray[np.float64]
 UP = np.array([0.0, 0.0, 1.0])
 #: A standing pose is refused when a sensor turns faster than this (RMS, rad/s, bias removed) …
 MAX_STILL_RATE_RAD_S = 0.15
@@ -84,7 +84,7 @@ class Calibration:
 
     def to_mapping(
         self, standing_s: tuple[float, float], functional_s: tuple[float, float] | None
-    ) -> dict:
+    ) -> dict[str, Any]:
         """The entry for session.yaml's `calibrations` (append-only)."""
         return {
             "standing_s": [round(standing_s[0], 3), round(standing_s[1], 3)],
@@ -110,21 +110,12 @@ class Calibration:
         }
 
 
-def _to_scipy(q: Array) -> Rotation:
-    return Rotation.from_quat(np.asarray(q)[..., [1, 2, 3, 0]])
-
-
-def _from_scipy(r: Rotation) -> Array:
-    q = r.as_quat()[..., [3, 0, 1, 2]]
-    return np.where(q[..., :1] < 0, -q, q)
-
-
 def mean_orientation(q: Array) -> Array:
     """The mean rotation of `(M, 4)` quaternions (either sign), NaN rows ignored."""
     ok = np.all(np.isfinite(q), axis=-1)
     if not ok.any():
         raise UserError("calibration: a sensor has no samples in the standing window")
-    return _from_scipy(_to_scipy(q[ok]).mean())
+    return quat.from_rotation(quat.to_rotation(q[ok]).mean(), nonnegative_w=True)
 
 
 def _check_still(seg: str, q: Array, omega: Array | None) -> float:
@@ -156,7 +147,7 @@ def standing_targets(forward: Array) -> Array:
     pelvis = np.column_stack([f, left, UP])
     leg = np.column_stack([-UP, left, f])  # x distal (down), y left, z = x × y = anterior
     mats = [pelvis, leg, leg, leg, leg]
-    return _from_scipy(Rotation.from_matrix(np.stack(mats)))
+    return quat.from_rotation(Rotation.from_matrix(np.stack(mats)), nonnegative_w=True)
 
 
 def _horizontal(v: Array) -> Array:
@@ -166,10 +157,11 @@ def _horizontal(v: Array) -> Array:
         raise UserError(
             "calibration: the direction is close to vertical; cannot take a heading from it"
         )
-    return h / n
+    unit: Array = h / n
+    return unit
 
 
-def pelvis_forward(q_pelvis_mean: Array) -> Array:
+def _pelvis_forward(q_pelvis_mean: Array) -> Array:
     """The pelvis sensor's x-axis, made horizontal (the default mounting's forward)."""
     x = quat.rotate(q_pelvis_mean, [1.0, 0.0, 0.0])
     if np.linalg.norm(x - np.dot(x, UP) * UP) < 0.2:
@@ -201,7 +193,7 @@ def _yaw(v: Array) -> float:
 
 
 @dataclass(frozen=True)
-class KneeHinge:
+class _KneeHinge:
     """One knee seen by its two sensors while pedalling.
 
     turn: the rotation about the vertical (rad) that takes the shank sensor's navigation frame
@@ -214,14 +206,14 @@ class KneeHinge:
     share: float
 
 
-def knee_hinge(
+def _knee_hinge(
     q_thigh: Array,
     omega_thigh: Array,
     q_shank: Array,
     omega_shank: Array,
     q_thigh_standing: Array,
     q_shank_standing: Array,
-) -> KneeHinge:
+) -> _KneeHinge:
     """Fit the knee as a hinge: q `(M, 4)` sensor orientations and omega `(M, 3)` body-frame
     rates (rad/s, bias removed) of one leg's thigh and shank during pedalling, and their mean
     orientations `(4,)` in the standing pose (to sign the axis).
@@ -235,12 +227,14 @@ def knee_hinge(
 
     def relative(turn: Array) -> Array:  # (G, M, 3) for G turns
         v = _turn_about_up(u[None], np.asarray(turn)[:, None])
-        return np.einsum("mij,gmj->gmi", to_thigh, v) - omega_thigh[None]
+        w: Array = np.einsum("mij,gmj->gmi", to_thigh, v) - omega_thigh[None]
+        return w
 
     def off_axis(turn: Array) -> Array:  # the share of the rotation not about the main axis
         w = relative(turn)
         vals = np.linalg.eigvalsh(np.einsum("gmi,gmj->gij", w, w))
-        return 1.0 - vals[:, -1] / vals.sum(axis=-1)
+        share: Array = 1.0 - vals[:, -1] / vals.sum(axis=-1)
+        return share
 
     grid = np.radians(np.arange(-180.0, 180.0, 2.0))
     best = float(grid[np.argmin(off_axis(grid))])
@@ -260,10 +254,10 @@ def knee_hinge(
         quat.conjugate(q_thigh_standing), _turn_quaternion(turn, q_shank_standing)
     )
     now = quat.multiply(quat.conjugate(q_thigh), _turn_quaternion(turn, q_shank))
-    bend = _to_scipy(quat.multiply(now, quat.conjugate(standing))).as_rotvec()
+    bend = quat.to_rotation(quat.multiply(now, quat.conjugate(standing))).as_rotvec()
     if np.nanmean(bend @ axis) < 0:
         axis = -axis
-    return KneeHinge(turn, axis, float(vals[-1] / vals.sum()))
+    return _KneeHinge(turn, axis, float(vals[-1] / vals.sum()))
 
 
 def _turn_quaternion(turn: Array | float, q: Array) -> Array:
@@ -271,7 +265,7 @@ def _turn_quaternion(turn: Array | float, q: Array) -> Array:
     return quat.multiply(quat.from_axis_angle(UP, np.asarray(turn)), q)
 
 
-def functional_headings(
+def _functional_headings(
     q: Array, omega: Array, means: Array, bias: Array | None = None
 ) -> tuple[Array, float, float]:
     """The DOTs' heading offsets and the body's lateral direction from a pedalling bout: q
@@ -282,7 +276,7 @@ def functional_headings(
     into the shared one (the pelvis sensor's, so turn[0] = 0); the left direction's heading in
     the shared frame (rad); the weaker knee's hinge share, 0–1).
 
-    The knees' axes fix the shank-to-thigh turns exactly (a hinge, `knee_hinge`) and, standing
+    The knees' axes fix the shank-to-thigh turns exactly (a hinge, `_knee_hinge`) and, standing
     straight, both point to the left: the thighs are turned so that they agree, half each way.
     The pelvis sensor's own heading against the thighs' cannot be seen (the pelvis hardly turns
     while pedalling): turn[0] stays 0 here, and `calibrate` takes it from the pelvis sensor's
@@ -298,7 +292,7 @@ def functional_headings(
             raise UserError(
                 f"calibration: too few {side}-leg samples with a gyroscope while pedalling"
             )
-        hinge = knee_hinge(q[ok, t], w[ok, t], q[ok, s], w[ok, s], means[t], means[s])
+        hinge = _knee_hinge(q[ok, t], w[ok, t], q[ok, s], w[ok, s], means[t], means[s])
         if hinge.share < MIN_HINGE_SHARE:
             raise UserError(
                 f"calibration: the {side} knee did not turn like a hinge in the pedalling window "
@@ -337,7 +331,7 @@ def calibrate(
         bias = None
         if omega_standing is not None and np.isfinite(omega_standing).any():
             bias = np.nanmedian(omega_standing, axis=0)  # still: the gyroscopes' own offsets
-        found, left, share = functional_headings(q_pedalling, omega_pedalling, means, bias)
+        found, left, share = _functional_headings(q_pedalling, omega_pedalling, means, bias)
         forward = np.array([np.sin(left), -np.cos(left), 0.0])  # left × up
         source = f"the knees' flexion axis while pedalling ({100 * share:.1f} % of the rotation)"
         spread = _heading_spread_deg(found)
@@ -345,7 +339,7 @@ def calibrate(
             heading = found.copy()
             # The pelvis hardly turns on a bicycle, so only its x-axis (forward when strapped
             # as by default) can say how its DOT's heading sits against the legs'.
-            px = pelvis_forward(means[0])
+            px = _pelvis_forward(means[0])
             heading[0] = wrap_angle(_yaw(forward) - _yaw(px))
             note = (
                 f"the DOTs' headings differed by up to {spread:.0f}°: turned into one frame "
@@ -353,7 +347,7 @@ def calibrate(
                 "pointing forward); a heading reset of the DOTs before calibrating avoids this"
             )
     else:
-        forward, source = pelvis_forward(means[0]), "the pelvis sensor's x-axis"
+        forward, source = _pelvis_forward(means[0]), "the pelvis sensor's x-axis"
     aligned = _turn_quaternion(heading, means)
     mounting = quat.multiply(quat.conjugate(aligned), standing_targets(forward))
     mounting = np.where(mounting[:, :1] < 0, -mounting, mounting)
@@ -366,7 +360,7 @@ def calibrate(
 
 def _heading_spread_deg(turn: Array) -> float:
     """The largest heading difference the knees show (°): shank against thigh, and thigh against
-    thigh (`functional_headings`' turns)."""
+    thigh (`_functional_headings`' turns)."""
     t, s = (
         [SEGMENTS.index(f"thigh_{x}") for x in SIDES],
         [SEGMENTS.index(f"shank_{x}") for x in SIDES],

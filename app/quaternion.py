@@ -3,14 +3,32 @@
 Every function takes the quaternion axis as `axis` (default: last) so the filter's fast path can work
 on component-first `(4, N)` arrays without copies. NaN propagates (a missing sample stays missing).
 `q` rotates the sensor frame b into the navigation frame n: `v_n = q ⊗ v_b ⊗ q*` (docs/conventions.md).
+
+Two representations, one boundary. Everything in legcap holds orientations as these `[w, x, y, z]`
+arrays and multiplies them here: the filter, kinematics, alignment, the sources and every file
+format (the compiled kernels of qkf.py and kinematics.py spell the same product out on scalars,
+since numba cannot call these). scipy's `Rotation` (scalar *last* in its own `as_quat`) is used
+only where one of its algorithms is needed, and is entered and left only through `to_rotation` /
+`from_rotation`:
+
+* calibration.py: the mean of a pose's orientations, rotations from frame matrices, and a knee's
+  bend as a rotation vector;
+* formats/dotcsv.py: orientations from the DOT's Euler angles (`Rotation.from_euler`, ZYX);
+* importers/qmt.py: the least-squares fit of a constant rotation (`Rotation.align_vectors`),
+  rotation vectors between samples and their integration.
 """
 
 from __future__ import annotations
 
-import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from typing import TYPE_CHECKING
 
-Array = NDArray[np.float64]
+import numpy as np
+from numpy.typing import ArrayLike
+
+from legcap.types import Array
+
+if TYPE_CHECKING:
+    from scipy.spatial.transform import Rotation
 
 IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
 
@@ -71,12 +89,14 @@ def normalize(q: ArrayLike, axis: int = -1) -> Array:
     """`q / |q|` (a zero quaternion gives NaN, never a silent identity)."""
     q = np.asarray(q, dtype=float)
     with np.errstate(invalid="ignore", divide="ignore"):
-        return q / np.linalg.norm(q, axis=axis, keepdims=True)
+        out: Array = q / np.linalg.norm(q, axis=axis, keepdims=True)
+    return out
 
 
 def rotate(q: ArrayLike, v: ArrayLike) -> Array:
     """Rotate vectors: `q ⊗ [0, v] ⊗ q*`; q `(..., 4)` unit, v `(..., 3)` → `(..., 3)`."""
-    return np.einsum("...ij,...j->...i", as_matrix(q), np.asarray(v, dtype=float))
+    out: Array = np.einsum("...ij,...j->...i", as_matrix(q), np.asarray(v, dtype=float))
+    return out
 
 
 def as_matrix(q: ArrayLike) -> Array:
@@ -106,4 +126,19 @@ def from_axis_angle(axis: ArrayLike, angle_rad: ArrayLike) -> Array:
 def angle_between(p: ArrayLike, q: ArrayLike) -> Array:
     """Rotation angle (rad) taking unit `p` to unit `q`, sign-insensitive (q and −q agree)."""
     d = np.abs(np.sum(np.asarray(p, float) * np.asarray(q, float), axis=-1))
-    return 2.0 * np.arccos(np.clip(d, 0.0, 1.0))
+    out: Array = 2.0 * np.arccos(np.clip(d, 0.0, 1.0))
+    return out
+
+
+def to_rotation(q: ArrayLike) -> Rotation:
+    """scipy rotation(s) of `(..., 4)` `[w, x, y, z]` (scipy normalises them)."""
+    from scipy.spatial.transform import Rotation  # imported on use: scipy is slow to import
+
+    return Rotation.from_quat(np.asarray(q, dtype=float), scalar_first=True)
+
+
+def from_rotation(r: Rotation, *, nonnegative_w: bool = False) -> Array:
+    """`(..., 4)` `[w, x, y, z]` of scipy rotation(s); with `nonnegative_w` the sign is chosen
+    with w ≥ 0 (q and −q are the same rotation; the positive one reads more easily)."""
+    q: Array = r.as_quat(scalar_first=True)
+    return np.where(q[..., :1] < 0, -q, q) if nonnegative_w else q

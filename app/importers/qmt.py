@@ -27,15 +27,15 @@ from typing import Any
 
 import numpy as np
 import scipy.io
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 from scipy.io.matlab import MatReadError
 from scipy.spatial.transform import Rotation
 
 from legcap.config import SEGMENTS, Config
 from legcap.errors import UserError
 from legcap.formats.session import SensorSamples, write_session
-
-Array = NDArray[np.float64]
+from legcap.quaternion import from_rotation, to_rotation
+from legcap.types import Array, BoolArray
 
 SOURCE = "qmt full_body_example_data.mat (MIT, © 2021 Bo Yang)"
 SOURCE_URL = (
@@ -136,7 +136,7 @@ class GyroFit:
 
     @property
     def rotation(self) -> Rotation:
-        return Rotation.from_quat(self.quaternion, scalar_first=True)
+        return to_rotation(self.quaternion)
 
     def failures(self) -> list[str]:
         """Each acceptance threshold that does not hold, as a phrase with the numbers."""
@@ -194,7 +194,7 @@ class GyroFit:
 # --- The pieces of the fit ------------------------------------------------------------------
 
 
-def body_rate(quat: ArrayLike, rate_hz: float) -> Array:
+def _body_rate(quat: ArrayLike, rate_hz: float) -> Array:
     """Body-frame angular rate implied by a quaternion sequence: `(N, 4)` → `(N−1, 3)` rad/s.
 
     Row k is the rotation vector of q_k* ⊗ q_{k+1} times the rate, i.e. the constant rate that
@@ -208,17 +208,17 @@ def body_rate(quat: ArrayLike, rate_hz: float) -> Array:
     return w
 
 
-def _rotations(quat: ArrayLike) -> tuple[Rotation, NDArray[np.bool_]]:
+def _rotations(quat: ArrayLike) -> tuple[Rotation, BoolArray]:
     """scipy rotations of `(N, 4)` w,x,y,z and which rows were usable; a non-finite or zero
     quaternion (a lost sample) becomes the identity, flagged False."""
     q = np.array(quat, dtype=float)
     norm = np.linalg.norm(q, axis=1)
     ok = np.isfinite(norm) & (norm > 0.5)  # a real sample is unit, up to rounding
     q[~ok] = (1.0, 0.0, 0.0, 0.0)
-    return Rotation.from_quat(q, scalar_first=True), ok
+    return to_rotation(q), ok
 
 
-def shift_gyro(gyr: ArrayLike, lag: int, length: int) -> Array:
+def _shift_gyro(gyr: ArrayLike, lag: int, length: int) -> Array:
     """`out[k] = gyr[k + lag]` for k < length, NaN where that index is outside `gyr`."""
     gyr = np.asarray(gyr, dtype=float)
     out = np.full((length, 3), np.nan)
@@ -309,14 +309,14 @@ def estimate_gyro_rotation(quat: ArrayLike, gyr: ArrayLike, rate_hz: float) -> G
         )
     if q.shape[0] < 4:
         raise ValueError("estimate_gyro_rotation: need at least four samples")
-    wq = body_rate(q, rate_hz)  # (N-1, 3)
+    wq = _body_rate(q, rate_hz)  # (N-1, 3)
     n = wq.shape[0]
     half = n // 2
     in_fit = np.arange(n) < half
 
     best: tuple[float, int, Rotation, Array, Array] | None = None
     for lag in LAGS:
-        gs = shift_gyro(g, lag, n)
+        gs = _shift_gyro(g, lag, n)
         finite = np.isfinite(wq).all(axis=1) & np.isfinite(gs).all(axis=1)
         moving = np.zeros(n, bool)
         moving[finite] = (np.linalg.norm(wq[finite], axis=1) > MIN_RATE_RAD_S) & (
@@ -347,9 +347,7 @@ def estimate_gyro_rotation(quat: ArrayLike, gyr: ArrayLike, rate_hz: float) -> G
     def pct(x: Array, p: float) -> float:
         return float(np.percentile(x, p)) if x.size else float("nan")
 
-    quat_a = rot.as_quat(scalar_first=True)
-    if quat_a[0] < 0:  # the same rotation; a non-negative w reads more easily
-        quat_a = -quat_a
+    quat_a = from_rotation(rot, nonnegative_w=True)
     fit = GyroFit(
         quaternion=(float(quat_a[0]), float(quat_a[1]), float(quat_a[2]), float(quat_a[3])),
         angle_deg=float(np.degrees(rot.magnitude())),

@@ -15,13 +15,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from legcap import quaternion as quat
 from legcap.compiled import njit
 from legcap.config import JOINTS, SEGMENTS, BodyModel
-
-Array = NDArray[np.float64]
+from legcap.types import Array
 
 _SEG = {s: i for i, s in enumerate(SEGMENTS)}
 _X = np.array([1.0, 0.0, 0.0])
@@ -150,7 +149,9 @@ def shank_from_knee_angle(q_thigh: ArrayLike, flexion: ArrayLike) -> Array:
 
 
 @njit(cache=True)
-def _multiply(a0, a1, a2, a3, b0, b1, b2, b3):  # type: ignore[no-untyped-def]
+def _multiply(
+    a0: float, a1: float, a2: float, a3: float, b0: float, b1: float, b2: float, b3: float
+) -> tuple[float, float, float, float]:
     return (
         a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
         a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
@@ -160,7 +161,10 @@ def _multiply(a0, a1, a2, a3, b0, b1, b2, b3):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def _frame_kernel(q_sensor, mounting, heading, lengths, hips, q_segment, positions, angles):  # type: ignore[no-untyped-def]
+def _frame_kernel(
+    q_sensor: Array, mounting: Array, heading: Array, lengths: Array, hips: Array,
+    q_segment: Array, positions: Array, angles: Array,
+) -> None:  # fmt: skip
     K = q_sensor.shape[0]
     R = np.empty((5, 3, 3))
     for k in range(K):

@@ -29,11 +29,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from legcap.compiled import njit
-
-Array = NDArray[np.float64]
+from legcap.types import Array, BoolArray, IntArray
 
 #: Gaps are compared with this slack so that 30 nominal ticks of 1/60 s are "0.5 s", not 0.5000001 s.
 _GAP_SLACK_S = 1e-9
@@ -115,10 +114,10 @@ class FilterResult:
     K: Array
     innovation: Array
     S: Array
-    updated: NDArray[np.bool_]
-    missing: NDArray[np.int64]
-    rejected: NDArray[np.int64]
-    restarts: NDArray[np.int64]
+    updated: BoolArray
+    missing: IntArray
+    rejected: IntArray
+    restarts: IntArray
 
     @property
     def isotropic(self) -> bool:
@@ -130,7 +129,8 @@ class FilterResult:
         """`(N, n)` νᵀ S⁻¹ ν per update (≈ 4 on average for a consistent filter), NaN elsewhere."""
         nu = self.innovation
         if self.isotropic:
-            return np.sum(nu * nu, axis=-1) / self.S
+            nis: Array = np.sum(nu * nu, axis=-1) / self.S
+            return nis
         ok = self.updated
         out = np.full(ok.shape, np.nan)
         out[ok] = np.einsum(
@@ -154,18 +154,17 @@ class FilterState:
     P: Array
     omega: Array
     since_accepted_s: Array
-    missing: NDArray[np.int64]
-    rejected: NDArray[np.int64]
-    restarts: NDArray[np.int64]
+    missing: IntArray
+    rejected: IntArray
+    restarts: IntArray
 
 
-def accepted_samples(
-    Z: Array, valid: NDArray[np.bool_], max_norm_error: float
-) -> NDArray[np.bool_]:
+def accepted_samples(Z: Array, valid: BoolArray, max_norm_error: float) -> BoolArray:
     """Samples that are present, finite and of (nearly) unit norm; Z `(..., 4)`."""
     with np.errstate(invalid="ignore"):
         norm = np.sqrt(np.sum(Z * Z, axis=-1))
-        return valid & np.isfinite(norm) & (np.abs(norm - 1.0) <= max_norm_error)
+        accepted: BoolArray = valid & np.isfinite(norm) & (np.abs(norm - 1.0) <= max_norm_error)
+    return accepted
 
 
 class FilterBank:
@@ -290,7 +289,10 @@ def run_batch(
 
 
 @njit(cache=True, inline="always")
-def _begin_tick(Z, valid, T, t, j, tol, max_gap, since, counts):  # type: ignore[no-untyped-def]
+def _begin_tick(
+    Z: Array, valid: BoolArray, T: Array, t: int, j: int, tol: float, max_gap: float,
+    since: Array, counts: IntArray,
+) -> tuple[bool, float, bool, float]:  # fmt: skip
     """Classify sample [t, j]: (accepted, |Z|, fresh = the last accepted sample is recent enough,
     time since it). Counts missing and rejected samples."""
     z = Z[t, j]
@@ -305,7 +307,7 @@ def _begin_tick(Z, valid, T, t, j, tol, max_gap, since, counts):  # type: ignore
 
 
 @njit(cache=True, inline="always")
-def _keep_rate(W, t, j, omega, restart):  # type: ignore[no-untyped-def]
+def _keep_rate(W: Array, t: int, j: int, omega: Array, restart: bool) -> None:
     """The rate for the next prediction: this sample's gyroscope when finite, else the last one
     (zero after a restart)."""
     w = W[t, j]
@@ -316,7 +318,10 @@ def _keep_rate(W, t, j, omega, restart):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True, inline="always")
-def _restart(Z, W, t, j, norm, Q, omega, since, counts):  # type: ignore[no-untyped-def]
+def _restart(
+    Z: Array, W: Array, t: int, j: int, norm: float, Q: Array, omega: Array, since: Array,
+    counts: IntArray,
+) -> None:  # fmt: skip
     """Start sensor j from its measurement: Q = Z/|Z| (the caller sets P = R)."""
     for i in range(4):
         Q[j, i] = Z[t, j, i] / norm
@@ -326,7 +331,9 @@ def _restart(Z, W, t, j, norm, Q, omega, since, counts):  # type: ignore[no-unty
 
 
 @njit(cache=True, inline="always")
-def _predict_quaternion(Q, omega, j, T, m):  # type: ignore[no-untyped-def]
+def _predict_quaternion(
+    Q: Array, omega: Array, j: int, T: float, m: Array
+) -> tuple[float, float, float]:
     """m = Q[j] ⊗ [1, ωT/2] (eqs. 1, 4); returns h = ωT/2."""
     hx, hy, hz = 0.5 * T * omega[j, 0], 0.5 * T * omega[j, 1], 0.5 * T * omega[j, 2]
     w, x, y, z = Q[j, 0], Q[j, 1], Q[j, 2], Q[j, 3]
@@ -338,7 +345,7 @@ def _predict_quaternion(Q, omega, j, T, m):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True, inline="always")
-def _innovation(Z, t, j, m, nu):  # type: ignore[no-untyped-def]
+def _innovation(Z: Array, t: int, j: int, m: Array, nu: Array) -> None:
     """nu = Z − m with Z moved to the hemisphere of the prediction m."""
     z = Z[t, j]
     sign = -1.0 if z[0] * m[0] + z[1] * m[1] + z[2] * m[2] + z[3] * m[3] < 0.0 else 1.0
@@ -347,14 +354,16 @@ def _innovation(Z, t, j, m, nu):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True, inline="always")
-def _renormalise(m, Q, j):  # type: ignore[no-untyped-def]
+def _renormalise(m: Array, Q: Array, j: int) -> None:
     qn = math.sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2] + m[3] * m[3])
     for i in range(4):
         Q[j, i] = m[i] / qn
 
 
 @njit(cache=True, inline="always")
-def _no_update(out_K, out_S, out_nu, out_updated, t, j):  # type: ignore[no-untyped-def]
+def _no_update(
+    out_K: Array, out_S: Array, out_nu: Array, out_updated: BoolArray, t: int, j: int
+) -> None:
     out_K[t, j] = np.nan
     out_S[t, j] = np.nan
     for i in range(4):  # element loops: slice assignments cost views in the hot loop
@@ -363,7 +372,10 @@ def _no_update(out_K, out_S, out_nu, out_updated, t, j):  # type: ignore[no-unty
 
 
 @njit(cache=True, inline="always")
-def _update_outputs(out_K, out_S, out_nu, out_updated, t, j, K, S, nu):  # type: ignore[no-untyped-def]
+def _update_outputs(
+    out_K: Array, out_S: Array, out_nu: Array, out_updated: BoolArray, t: int, j: int,
+    K: float | Array, S: float | Array, nu: Array,
+) -> None:  # fmt: skip
     out_K[t, j] = K
     out_S[t, j] = S
     for i in range(4):
@@ -372,7 +384,9 @@ def _update_outputs(out_K, out_S, out_nu, out_updated, t, j, K, S, nu):  # type:
 
 
 @njit(cache=True, inline="always")
-def _state_outputs(out_Q, out_P, t, j, Q, P, lost):  # type: ignore[no-untyped-def]
+def _state_outputs(
+    out_Q: Array, out_P: Array, t: int, j: int, Q: Array, P: Array, lost: bool
+) -> None:
     """The tick's Q and P, or NaN for a sensor not started or silent beyond the gap limit."""
     for i in range(4):
         out_Q[t, j, i] = np.nan if lost else Q[j, i]
@@ -383,27 +397,11 @@ def _state_outputs(out_Q, out_P, t, j, Q, P, lost):  # type: ignore[no-untyped-d
 
 
 @njit(cache=True)
-def _advance_isotropic(  # type: ignore[no-untyped-def]
-    Z,
-    W,
-    valid,
-    T,
-    g,
-    r,
-    max_gap,
-    tol,
-    Q,
-    p,
-    omega,
-    since,
-    out_Q,
-    out_P,
-    out_K,
-    out_nu,
-    out_S,
-    out_updated,
-    counts,
-):
+def _advance_isotropic(
+    Z: Array, W: Array, valid: BoolArray, T: Array, g: Array, r: Array, max_gap: float,
+    tol: float, Q: Array, p: Array, omega: Array, since: Array, out_Q: Array, out_P: Array,
+    out_K: Array, out_nu: Array, out_S: Array, out_updated: BoolArray, counts: IntArray,
+) -> None:  # fmt: skip
     """The scalar recursion p⁻ = p(1 + |h|²) + g, k = p⁻/(p⁻ + r), p = (1 − k)p⁻."""
     N, n = valid.shape
     m, nu = np.empty(4), np.empty(4)
@@ -434,27 +432,11 @@ def _advance_isotropic(  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def _advance_full(  # type: ignore[no-untyped-def]
-    Z,
-    W,
-    valid,
-    T,
-    G,
-    R,
-    max_gap,
-    tol,
-    Q,
-    P,
-    omega,
-    since,
-    out_Q,
-    out_P,
-    out_K,
-    out_nu,
-    out_S,
-    out_updated,
-    counts,
-):
+def _advance_full(
+    Z: Array, W: Array, valid: BoolArray, T: Array, G: Array, R: Array, max_gap: float,
+    tol: float, Q: Array, P: Array, omega: Array, since: Array, out_Q: Array, out_P: Array,
+    out_K: Array, out_nu: Array, out_S: Array, out_updated: BoolArray, counts: IntArray,
+) -> None:  # fmt: skip
     """The general recursion with 4×4 covariances (eqs. 5, 6, 8) for diagonal G and R."""
     N, n = valid.shape
     m, nu = np.empty(4), np.empty(4)

@@ -66,15 +66,14 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 from scipy.optimize import minimize, minimize_scalar, nnls
 
 from legcap import quaternion as quat
 from legcap.alignment import AlignedStreams
 from legcap.compiled import njit
 from legcap.qkf import FilterSettings, accepted_samples, run_batch
-
-Array = NDArray[np.float64]
+from legcap.types import Array, BoolArray, IntArray
 
 #: The search range (per-tick variances), the same as the dashboard's sliders.
 LOG10_G_RANGE = (-10.0, -2.0)
@@ -180,12 +179,12 @@ def tune(
     order (default identity: the segment axis is the sensor's x axis).
     """
     start, _ = innovation_log_likelihood(aligned, *_clip_noise(g0, r0), max_gap_s)
-    tracks = GyroTracks(aligned, max_gap_s)
+    tracks = _GyroTracks(aligned, max_gap_s)
     noise = tracks.noise_correlation()
     if noise.is_white:
         return _maximum_likelihood(aligned, g0, r0, max_gap_s, start, noise)
     horizon = max(1, min(noise.horizon_ticks(), aligned.n_ticks // 8))
-    criterion = AxisPrediction(tracks, horizon, _segment_axes(aligned, mountings))
+    criterion = _AxisPrediction(tracks, horizon, _segment_axes(aligned, mountings))
     ratio, evaluations = criterion.minimise()
     g, r, ll, updates = _scale_at_ratio(aligned, ratio, max_gap_s)
     return TuneResult(
@@ -278,7 +277,9 @@ def _scale_at_ratio(
 
 
 @njit(cache=True)
-def _integrate_gyro(W, ok, T, max_gap, out_track, out_piece):  # type: ignore[no-untyped-def]
+def _integrate_gyro(
+    W: Array, ok: BoolArray, T: Array, max_gap: float, out_track: Array, out_piece: IntArray
+) -> None:
     """Each sensor's orientation from its gyroscope alone, restarted (at identity) where the filter
     restarts. A step uses the mean of the rates at its two ends when both samples are accepted
     (the filter's own prediction uses the older one: half a tick of lag, which would otherwise
@@ -327,7 +328,7 @@ def _integrate_gyro(W, ok, T, max_gap, out_track, out_piece):  # type: ignore[no
             out_piece[t, j] = piece
 
 
-class GyroTracks:
+class _GyroTracks:
     """The gyroscope tracks Γ of a session and the measurements relative to them, u = Z ⊗ Γ⁻¹."""
 
     def __init__(self, aligned: AlignedStreams, max_gap_s: float) -> None:
@@ -346,7 +347,7 @@ class GyroTracks:
         z = np.where(ok[..., None], quat.normalize(np.where(ok[..., None], aligned.Z, 1.0)), np.nan)
         self.u = quat.multiply(z, self.track_inverse)
 
-    def variogram(self, lags: NDArray[np.int64]) -> Array:
+    def variogram(self, lags: IntArray) -> Array:
         """V(L): mean squared chordal angle 4(1 − (u_t·u_{t+L})²) ≈ θ² (rad²) within pieces."""
         u, piece = self.u, self.piece
         out = np.empty(lags.size)
@@ -398,10 +399,10 @@ def _segment_axes(aligned: AlignedStreams, mountings: ArrayLike | None) -> Array
     return quat.rotate(quat.normalize(m), np.tile([1.0, 0.0, 0.0], (n, 1)))
 
 
-class AxisPrediction:
+class _AxisPrediction:
     """J(g/r) = 2·C(H) − C(2H) for the segment axes (module docstring, step 2)."""
 
-    def __init__(self, tracks: GyroTracks, horizon: int, axes: Array) -> None:
+    def __init__(self, tracks: _GyroTracks, horizon: int, axes: Array) -> None:
         self.tracks, self.lags = tracks, (horizon, 2 * horizon)
         segments = tracks.aligned.segments
         # In frame C the common factors cancel: with û = Q ⊗ Γ⁻¹ the filtered segment axis is

@@ -1,6 +1,6 @@
 """One self-contained HTML report of a session (no network, no scripts): metadata, calibration,
-the Table-1 errors when there is a reference, joint-angle curves, pedalling metrics per
-revolution, and the CDF of the 3-D joint error. Charts are inline SVG drawn here (a polyline per
+the Table-1 errors and the CDF of the 3-D joint error when there is a reference, joint-angle
+curves, and pedalling metrics per revolution. Charts are inline SVG drawn here (a polyline per
 series), so the file opens anywhere and adds no dependency.
 """
 
@@ -12,26 +12,27 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from legcap.config import SEGMENTS
+from legcap.config import SEGMENTS, Config
 from legcap.evaluation import Evaluation
 from legcap.formats.session import Session
 from legcap.kinematics import joint_angles
 from legcap.pedalling import CyclingCheck, Revolutions
 from legcap.processing import ProcessedSession
+from legcap.types import Array
 
 COLOURS = ("#1f77b4", "#d62728", "#17becf", "#ff7f0e", "#2ca02c", "#9467bd")
 
 
 @dataclass(frozen=True)
-class Series:
+class _Series:
     label: str
-    x: np.ndarray
-    y: np.ndarray
+    x: Array
+    y: Array
 
 
-def svg_chart(
+def _svg_chart(
     title: str,
-    series: list[Series],
+    series: list[_Series],
     x_label: str,
     y_label: str,
     width: int = 760,
@@ -50,10 +51,10 @@ def svg_chart(
     if x1 - x0 < 1e-9:
         x1 = x0 + 1
 
-    def px(x: np.ndarray) -> np.ndarray:
+    def px(x: Array) -> Array:
         return left + (x - x0) / (x1 - x0) * (width - left - right)
 
-    def py(y: np.ndarray) -> np.ndarray:
+    def py(y: Array) -> Array:
         return top + (y1 - y) / (y1 - y0) * (height - top - bottom)
 
     parts = [
@@ -108,19 +109,39 @@ def build_report(
     run: ProcessedSession,
     evaluation: Evaluation | None,
     cycling: tuple[CyclingCheck, Revolutions | None],
-    cdf: tuple[np.ndarray, dict[str, np.ndarray]] | None,
+    cdf: tuple[Array, dict[str, Array]] | None,
 ) -> str:
-    cfg = run.config
-    t = np.arange(run.aligned.n_ticks) * run.aligned.period_s
-    out = [
+    """The whole page: one section after the other, in the order of the module docstring.
+
+    cdf: (fraction of frames `(M,)`, {"before"/"after": the sorted 3-D joint errors `(M,)` cm}).
+    """
+    check, revs = cycling
+    sections = (
+        _head(session.path.name),
+        _session_section(session, run),
+        _calibration_section(session, run.config),
+        _accuracy_section(evaluation, cdf),
+        _joint_angles_section(run),
+        _pedalling_section(check, revs, run.config.rate_hz),
+        ["<p style='color:#888'>Written by legcap.</p></body></html>"],
+    )
+    return "\n".join(line for section in sections for line in section)
+
+
+def _head(name: str) -> list[str]:
+    return [
         "<!DOCTYPE html><html><head><meta charset='utf-8'>",
-        f"<title>legcap report — {html.escape(session.path.name)}</title>",
+        f"<title>legcap report — {html.escape(name)}</title>",
         "<style>body{font-family:sans-serif;max-width:820px;margin:2em auto;color:#222}"
         "table{border-collapse:collapse;margin:.5em 0}td,th{border:1px solid #ccc;padding:2px 8px;"
         "text-align:right}th{background:#f3f3f3}h2{border-bottom:1px solid #ddd}</style></head><body>",
-        f"<h1>legcap report: {html.escape(session.path.name)}</h1>",
-        "<h2>Session</h2>",
+        f"<h1>legcap report: {html.escape(name)}</h1>",
     ]
+
+
+def _session_section(session: Session, run: ProcessedSession) -> list[str]:
+    """Where the recording comes from, its length and the model's settings."""
+    cfg = run.config
     rec = session.recording
     meta = [
         ["folder", str(session.path)],
@@ -145,32 +166,42 @@ def build_report(
     meta.append(
         ["missing samples", ", ".join(f"{s} {m}" for s, m in zip(SEGMENTS, missing, strict=True))]
     )
-    out.append(_table(["", ""], meta))
+    return ["<h2>Session</h2>", _table(["", ""], meta)]
 
-    out.append("<h2>Calibration</h2>")
-    if session.calibrations:
-        c = session.calibrations[-1]
-        out.append(
-            f"<p>{len(session.calibrations)} calibration(s); the latest is applied: standing "
-            f"{c.get('standing_s')} s, pedalling {c.get('functional_s') or '–'}, forward from "
-            f"{html.escape(str(c.get('forward_from', '–')))}.</p>"
-        )
-        if c.get("heading_note"):
-            out.append(f"<p>{html.escape(str(c['heading_note']))}.</p>")
-        rows = [
-            [
-                seg,
-                ", ".join(f"{v:+.4f}" for v in cfg.sensors[seg].mounting),
-                f"{math.degrees(cfg.sensors[seg].heading_rad):+.1f}",
-            ]
-            for seg in SEGMENTS
-        ]
-        out.append(_table(["sensor", "mounting w, x, y, z", "heading turn (°)"], rows))
-    else:
+
+def _calibration_section(session: Session, cfg: Config) -> list[str]:
+    """The latest calibration and the mountings and heading turns it gave."""
+    out = ["<h2>Calibration</h2>"]
+    if not session.calibrations:
         out.append(
             "<p>None: the configured mountings are used (identity = the paper's assumption).</p>"
         )
+        return out
+    c = session.calibrations[-1]
+    out.append(
+        f"<p>{len(session.calibrations)} calibration(s); the latest is applied: standing "
+        f"{c.get('standing_s')} s, pedalling {c.get('functional_s') or '–'}, forward from "
+        f"{html.escape(str(c.get('forward_from', '–')))}.</p>"
+    )
+    if c.get("heading_note"):
+        out.append(f"<p>{html.escape(str(c['heading_note']))}.</p>")
+    rows = [
+        [
+            seg,
+            ", ".join(f"{v:+.4f}" for v in cfg.sensors[seg].mounting),
+            f"{math.degrees(cfg.sensors[seg].heading_rad):+.1f}",
+        ]
+        for seg in SEGMENTS
+    ]
+    out.append(_table(["sensor", "mounting w, x, y, z", "heading turn (°)"], rows))
+    return out
 
+
+def _accuracy_section(
+    evaluation: Evaluation | None, cdf: tuple[Array, dict[str, Array]] | None
+) -> list[str]:
+    """Against a reference: the Table-1 errors, the knee flexion error and the error's CDF."""
+    out = []
     if evaluation is not None:
         out.append("<h2>Joint position error against the reference (the paper's Table 1, cm)</h2>")
         rows = []
@@ -188,69 +219,72 @@ def build_report(
     if cdf is not None:
         prob, err = cdf
         out.append(
-            svg_chart(
+            _svg_chart(
                 "CDF of the 3-D joint error (the paper's Figs. 8–9)",
                 [
-                    Series("before filtering", err["before"], prob),
-                    Series("after filtering", err["after"], prob),
+                    _Series("before filtering", err["before"], prob),
+                    _Series("after filtering", err["after"], prob),
                 ],
                 "error (cm)",
                 "fraction of frames",
             )
         )
+    return out
 
-    out.append("<h2>Joint angles (filtered; °)</h2>")
-    out.append(
+
+def _joint_angles_section(run: ProcessedSession) -> list[str]:
+    """The filtered knee and hip angles over time, both sides in one chart per angle."""
+    t: Array = np.arange(run.aligned.n_ticks, dtype=np.float64) * run.aligned.period_s
+    out = [
+        "<h2>Joint angles (filtered; °)</h2>",
         "<p>Knee flexion: the shank relative to the thigh about the thigh's y-axis, 0° straight, "
         "positive when the ankle moves back. Hip flexion/ab-duction: the thigh relative to the "
-        "pelvis, flexion first, then ab/adduction; 0° standing.</p>"
-    )
+        "pelvis, flexion first, then ab/adduction; 0° standing.</p>",
+    ]
     angles = joint_angles(run.q_filtered)
     for joint in ("knee_flexion", "hip_flexion", "hip_abduction"):
         out.append(
-            svg_chart(
+            _svg_chart(
                 joint.replace("_", " "),
                 [
-                    Series(side, t, np.degrees(angles[f"{joint}_{side}"]))
+                    _Series(side, t, np.degrees(angles[f"{joint}_{side}"]))
                     for side in ("left", "right")
                 ],
                 "time (s)",
                 "°",
             )
         )
+    return out
 
-    check, revs = cycling
-    out.append("<h2>Pedalling</h2>")
+
+#: The range of motion columns of the pedalling table, in its order.
+_ROM_ANGLES = ("knee_flexion_left", "knee_flexion_right", "hip_flexion_left", "hip_flexion_right")
+
+
+def _pedalling_section(check: CyclingCheck, revs: Revolutions | None, rate_hz: float) -> list[str]:
+    """Whether the session is cycling, and then cadence, symmetry and one row per revolution."""
+    out = ["<h2>Pedalling</h2>"]
     if revs is None or revs.cadence_rpm.size == 0:
         out.append(f"<p>Not cycling: {html.escape(check.reason)}; no pedalling metrics.</p>")
-    else:
-        m = revs.summary()
-        out.append(
-            f"<p>{html.escape(check.reason)}; {int(m['revolutions'])} revolutions, mean cadence "
-            f"{m['cadence_rpm']:.1f} rpm; symmetry index (R − L)/mean of the ROM: knee "
-            f"{m['knee_symmetry_index_percent']:+.1f} %, hip {m['hip_symmetry_index_percent']:+.1f} %.</p>"
+        return out
+    m = revs.summary()
+    out.append(
+        f"<p>{html.escape(check.reason)}; {int(m['revolutions'])} revolutions, mean cadence "
+        f"{m['cadence_rpm']:.1f} rpm; symmetry index (R − L)/mean of the ROM: knee "
+        f"{m['knee_symmetry_index_percent']:+.1f} %, hip {m['hip_symmetry_index_percent']:+.1f} %.</p>"
+    )
+    knee_si = revs.symmetry_index("knee")
+    rows = [
+        [str(i + 1), f"{revs.start[i] / rate_hz:.2f}", _fmt(revs.cadence_rpm[i], 1)]
+        + [_fmt(math.degrees(revs.rom[n][i]), 1) for n in _ROM_ANGLES]
+        + [_fmt(knee_si[i], 1)]
+        for i in range(revs.cadence_rpm.size)
+    ]
+    out.append(
+        _table(
+            ["rev.", "start (s)", "cadence (rpm)", "knee ROM L (°)", "knee ROM R (°)",
+             "hip ROM L (°)", "hip ROM R (°)", "SI knee (%)"],
+            rows,
         )
-        rows = []
-        for i in range(revs.cadence_rpm.size):
-            rows.append(
-                [str(i + 1), f"{revs.start[i] / cfg.rate_hz:.2f}", _fmt(revs.cadence_rpm[i], 1)]
-                + [
-                    _fmt(math.degrees(revs.rom[n][i]), 1)
-                    for n in (
-                        "knee_flexion_left",
-                        "knee_flexion_right",
-                        "hip_flexion_left",
-                        "hip_flexion_right",
-                    )
-                ]
-                + [_fmt(revs.symmetry_index("knee")[i], 1)]
-            )
-        out.append(
-            _table(
-                ["rev.", "start (s)", "cadence (rpm)", "knee ROM L (°)", "knee ROM R (°)",
-                 "hip ROM L (°)", "hip ROM R (°)", "SI knee (%)"],
-                rows,
-            )
-        )  # fmt: skip
-    out.append("<p style='color:#888'>Written by legcap.</p></body></html>")
-    return "\n".join(out)
+    )  # fmt: skip
+    return out

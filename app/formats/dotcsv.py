@@ -36,7 +36,6 @@ This module only parses text; nothing here touches the clock mapping or the filt
 
 from __future__ import annotations
 
-import io
 import math
 import re
 from dataclasses import dataclass, field
@@ -45,13 +44,15 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from legcap import __version__
 from legcap.config import DOT_RATES_HZ  # a rate inferred from the samples snaps to these
 from legcap.errors import UserError
+from legcap.formats.csvrows import parse_rows
+from legcap.quaternion import from_rotation
 from legcap.stream import WRAP_US
+from legcap.types import Array, BoolArray, IntArray
 
 #: PC SDK logs count SampleTimeFine in 100 µs ticks (xsens_dot_ble_and_csv.md §5.4, §7.3).
 PC_SDK_TICK_US = 100
@@ -75,8 +76,6 @@ KNOWN_COLUMNS = frozenset(
     | {f"dq_{a}" for a in "WXYZ"} | {"dv[1]", "dv[2]", "dv[3]"} | {"iq_W"}
 )  # fmt: skip
 
-#: What empty fields at the end of a line are made of (Variant B pads with commas).
-_PAD = ", \t"
 #: The two DOT Bluetooth OUIs (§7.5): D4:CA:6E (DOT v1) and D4:22:CD; file names carry the address.
 _ADDRESS = re.compile(
     r"(?<![0-9A-Fa-f])(D4([-:]?)(?:CA\2?6E|22\2?CD)(?:\2?[0-9A-F]{2}){3})(?![0-9A-Fa-f])",
@@ -119,11 +118,11 @@ class SensorRecording:
     producer: str
     metadata: dict[str, str]
     column_names: tuple[str, ...]
-    columns: dict[str, NDArray[np.float64]]
-    time_us: NDArray[np.int64]
-    packet_counter: NDArray[np.int64] | None
-    quat: NDArray[np.float64] | None
-    gyr_rad_s: NDArray[np.float64] | None
+    columns: dict[str, Array]
+    time_us: IntArray
+    packet_counter: IntArray | None
+    quat: Array | None
+    gyr_rad_s: Array | None
     bad_lines: list[tuple[int, str]] = field(default_factory=list)
     clock_segments: tuple[int, ...] = (0,)
     tick_us: int = 1
@@ -222,7 +221,7 @@ class SensorRecording:
         rate = self.rate_hz
         return None if rate is None else _typical_step_us(self._steps_us(), 1e6 / rate)
 
-    def _steps_us(self) -> NDArray[np.int64]:
+    def _steps_us(self) -> IntArray:
         """Clock steps between consecutive samples of the same clock segment (µs)."""
         steps = np.diff(self.time_us)
         if len(self.clock_segments) > 1:
@@ -260,7 +259,7 @@ def _header_rate_hz(metadata: dict[str, str]) -> float | None:
     return rate if rate > 0 and math.isfinite(rate) else None
 
 
-def _typical_step_us(steps: NDArray[np.int64], around: float | None) -> float | None:
+def _typical_step_us(steps: IntArray, around: float | None) -> float | None:
     """The mean of the steps within ±25 % of `around` (default: the median positive step), or
     `around` when none are; None when there is no step at all."""
     positive = steps[steps > 0]
@@ -324,132 +323,9 @@ def _header_pairs(line: str) -> list[tuple[str, str]]:
     return pairs
 
 
-def _load_block(data: bytes) -> NDArray[np.float64] | None:
-    """Comma-separated numbers, one row per line → `(rows, fields)` floats, or None when any line
-    has another field count or any cell is not a number. (numpy's C parser reads a byte stream
-    about a third faster than a text stream; encoding the ASCII block costs almost nothing.)"""
-    try:
-        return np.loadtxt(
-            io.BytesIO(data), delimiter=",", comments=None, ndmin=2, encoding="latin-1"
-        )
-    except ValueError:
-        return None
-
-
-def _parse_line(line: str, names: tuple[str, ...]) -> list[float] | str | None:
-    """One data line → its values, the reason it is bad, or None for a blank line."""
-    # Trailing empty fields are padding (Variant B style) or a row torn after a comma.
-    text = line.strip().rstrip(_PAD)
-    if not text:
-        return None
-    cells = text.split(",")
-    if len(cells) != len(names):
-        return f"expected {len(names)} fields, found {len(cells)}"
-    values = []
-    for name, cell in zip(names, cells, strict=True):
-        try:
-            if "_" in cell:  # float() takes 1_000; numpy and every DOT producer do not
-                raise ValueError
-            value = float(cell)
-        except ValueError:
-            return f"a field is not a number ({name}: {cell.strip()[:20]!r})"
-        if math.isinf(value):
-            return f"a field is not a finite number ({name}: {cell.strip()[:20]!r})"
-        values.append(value)
-    return values
-
-
-def _parse_lines(
-    lines: list[str], first_line: int, names: tuple[str, ...]
-) -> tuple[NDArray[np.float64], NDArray[np.int64], list[tuple[int, str]]]:
-    """The slow path, line by line: (table, kept lines' numbers, bad lines with reasons)."""
-    rows: list[list[float]] = []
-    numbers: list[int] = []
-    bad: list[tuple[int, str]] = []
-    for i, line in enumerate(lines):
-        parsed = _parse_line(line, names)
-        if isinstance(parsed, str):
-            bad.append((first_line + i, parsed))
-        elif parsed is not None:
-            rows.append(parsed)
-            numbers.append(first_line + i)
-    table = np.array(rows, dtype=float).reshape(len(rows), len(names))
-    return table, np.array(numbers, dtype=np.int64), bad
-
-
-#: Bytes per block handed to numpy at once: a bad line costs the per-line path only its block.
-_CHUNK_BYTES = 1 << 18
-
-
-def _parse_rows(
-    block: str, first_line: int, names: tuple[str, ...]
-) -> tuple[NDArray[np.float64], NDArray[np.int64], list[tuple[int, str]]]:
-    """The data block (text after the column row, `\\n` line ends) → `(rows, len(names))`
-    floats, the kept lines' numbers (`first_line` = the block's first line), and (line number,
-    reason) for each line that does not parse. Blank lines are layout, neither kept nor bad.
-
-    `nan` is a value (our session files write it for a sensor without a gyroscope; the counters
-    are checked later), an infinity is a bad line.
-
-    Fast path: blocks of about 256 kB, each in one `numpy.loadtxt` call, accepted only when it
-    yields one row per line, the right number of fields and no infinity (loadtxt itself
-    rejects a line with another field count or a cell that is not a number); a block that fails
-    goes line by line. The last lines are looked at alone first — a crash leaves a torn last line,
-    the PC SDK ends its logs with lines holding only a time stamp — so such files stay fast.
-    """
-    n_cols = len(names)
-    body = block.rstrip()
-    if not body:
-        return np.empty((0, n_cols)), np.empty(0, np.int64), []
-    first_end = body.find("\n")
-    if body[: first_end if first_end >= 0 else None].rstrip().endswith(","):
-        # rows padded with empty fields (Variant B style): drop them so numpy can take the block
-        body = "\n".join(ln.rstrip(_PAD) for ln in body.split("\n"))
-    data = body.encode("utf-8")
-
-    end = len(data)  # data[:end] is the head for the fast path, the rest the peeled tail
-    for _ in range(8):
-        start = data.rfind(b"\n", 0, end) + 1
-        if isinstance(_parse_line(data[start:end].decode("utf-8", "replace"), names), list):
-            break
-        end = max(start - 1, 0)
-        if end == 0:
-            break
-    tables: list[NDArray[np.float64]] = []
-    numbers: list[NDArray[np.int64]] = []
-    bad: list[tuple[int, str]] = []
-    line, pos = first_line, 0
-    while pos < end:
-        stop = data.find(b"\n", min(pos + _CHUNK_BYTES, end), end)
-        stop = end if stop < 0 else stop
-        chunk = data[pos:stop]
-        n = chunk.count(b"\n") + 1
-        table = _load_block(chunk) if chunk.strip() else None
-        if table is not None and table.shape == (n, n_cols) and not np.isinf(table).any():
-            tables.append(table)
-            numbers.append(np.arange(line, line + n, dtype=np.int64))
-        else:
-            t, no, b = _parse_lines(chunk.decode("utf-8", "replace").split("\n"), line, names)
-            tables.append(t)
-            numbers.append(no)
-            bad += b
-        line, pos = line + n, stop + 1
-    if end < len(data):
-        tail = data[end:].decode("utf-8", "replace").split("\n")
-        if end > 0:
-            tail = tail[1:]  # data[end] is the newline that ends the head
-        t, no, b = _parse_lines(tail, line, names)
-        tables.append(t)
-        numbers.append(no)
-        bad += b
-    if not tables:
-        return np.empty((0, n_cols)), np.empty(0, np.int64), bad
-    return np.concatenate(tables), np.concatenate(numbers), bad
-
-
 def _unwrap_clock(
-    raw_us: NDArray[np.int64], line_numbers: NDArray[np.int64], period_us: float
-) -> tuple[NDArray[np.int64], NDArray[np.bool_], tuple[int, ...], list[tuple[int, str]]]:
+    raw_us: IntArray, line_numbers: IntArray, period_us: float
+) -> tuple[IntArray, BoolArray, tuple[int, ...], list[tuple[int, str]]]:
     """Raw uint32 clock values (µs) → (unwrapped times of the kept rows, keep mask over the
     input rows, clock segment starts as indices into the kept rows, dropped lines)."""
     step = np.diff(raw_us) % WRAP_US
@@ -507,20 +383,6 @@ def _unwrap_clock(
     return time_us[keep], keep, tuple(sorted(set(segments))), reasons
 
 
-def _producer(metadata: dict[str, str], has_sep: bool, names: tuple[str, ...], b_like: bool) -> str:
-    """Which program wrote the file, from the header's shape (see the module docstring)."""
-    keys = {_key(k): v for k, v in metadata.items()}
-    if keys.get("appversion", "").startswith("legcap"):
-        return "legcap"
-    if not has_sep and "PacketCounter" not in names:
-        return "dot-pc-sdk"
-    if b_like:
-        return "dot-app-b"
-    if "outputrate" not in keys and "measurementmode" not in keys:
-        return "dot-app-recording"
-    return "dot-app-a"
-
-
 def _decode(path: Path, raw: bytes) -> str:
     """Bytes → text with `\\n` line ends; UTF-8 (BOM or not), else Latin-1 for text files."""
     try:
@@ -537,14 +399,8 @@ def _decode(path: Path, raw: bytes) -> str:
     return text
 
 
-def read_dot_csv(path: Path | str) -> SensorRecording:
-    """Read a DOT export (any producer of the module docstring) or one of our session files.
-
-    A file that is not a DOT export (no column row), has no data, an unknown or duplicated column,
-    no time column, or no readable data row raises one `UserError` naming the file and line; a
-    bad line inside a good file is skipped and listed in `bad_lines`.
-    """
-    path = Path(path)
+def _read_text(path: Path) -> str:
+    """The file's text (`_decode`); an unreadable or empty file is a `UserError`."""
     try:
         raw = path.read_bytes()
     except OSError as exc:
@@ -552,20 +408,38 @@ def read_dot_csv(path: Path | str) -> SensorRecording:
     text = _decode(path, raw)
     if not text or text.isspace():  # (isspace stops at the first character that is not)
         raise UserError(f"{path}: line 1: empty file (expected a DOT CSV export)")
+    return text
 
-    # The header: scan line by line without splitting the (possibly large) data block.
+
+@dataclass(frozen=True)
+class _Header:
+    """What precedes the samples: the metadata, its layout, and where the data block starts.
+
+    column_line: the column row's line number (1-based); data_start: the offset of the first
+    data line in the text; padded: header values padded with commas (Variant B)."""
+
+    metadata: dict[str, str]
+    has_sep: bool
+    padded: bool
+    names: tuple[str, ...]
+    column_line: int
+    data_start: int
+
+
+def _read_header(path: Path, text: str) -> _Header:
+    """The header lines up to the column row, scanned line by line without splitting the
+    (possibly large) data block; the column row is checked by `_column_names`."""
     metadata: dict[str, str] = {}
     has_sep = padded = False
     pos = 0
-    header_line = data_start = -1
-    column_row = ""
     for i in range(HEADER_SCAN_LINES):
         end = text.find("\n", pos)
         line = text[pos:] if end < 0 else text[pos:end]
         stripped = line.strip()
         if stripped.startswith(("PacketCounter", "SampleTimeFine")):
-            header_line, data_start, column_row = i, len(text) if end < 0 else end + 1, stripped
-            break
+            names = _column_names(path, stripped, i + 1)
+            data_start = len(text) if end < 0 else end + 1
+            return _Header(metadata, has_sep, padded, names, i + 1, data_start)
         if stripped.lower().startswith("sep="):
             if stripped[4:5] != ",":
                 raise UserError(
@@ -580,13 +454,15 @@ def read_dot_csv(path: Path | str) -> SensorRecording:
         if end < 0:
             break
         pos = end + 1
-    if header_line < 0:
-        first = text.lstrip().split("\n", 1)[0].strip()
-        raise UserError(
-            f"{path}: not a DOT export: no column row starting with PacketCounter or "
-            f"SampleTimeFine in lines 1–{HEADER_SCAN_LINES} (line 1 reads {first[:60]!r})"
-        )
-    column_line = header_line + 1
+    first = text.lstrip().split("\n", 1)[0].strip()
+    raise UserError(
+        f"{path}: not a DOT export: no column row starting with PacketCounter or "
+        f"SampleTimeFine in lines 1–{HEADER_SCAN_LINES} (line 1 reads {first[:60]!r})"
+    )
+
+
+def _column_names(path: Path, column_row: str, column_line: int) -> tuple[str, ...]:
+    """The column row's names; unknown, repeated or incomplete columns are a `UserError`."""
     names = tuple(c.strip() for c in column_row.split(","))
     while names and names[-1] == "":
         names = names[:-1]
@@ -606,19 +482,50 @@ def read_dot_csv(path: Path | str) -> SensorRecording:
         if have and len(have) != len(group):
             lacking = next(c for c in group if c not in names)
             raise UserError(f"{path}: line {column_line}: {have[0]} without {lacking}")
+    return names
 
-    table, line_numbers, bad = _parse_rows(text[data_start:], column_line + 1, names)
+
+def _producer(header: _Header, text: str) -> str:
+    """Which program wrote the file, from the header's shape (see the module docstring)."""
+    keys = {_key(k): v for k, v in header.metadata.items()}
+    if keys.get("appversion", "").startswith("legcap"):
+        return "legcap"
+    if not header.has_sep and "PacketCounter" not in header.names:
+        return "dot-pc-sdk"
+    spaced = ", " in text[header.data_start : header.data_start + 4096]  # Variant B's data
+    if header.padded or spaced:
+        return "dot-app-b"
+    if "outputrate" not in keys and "measurementmode" not in keys:
+        return "dot-app-recording"
+    return "dot-app-a"
+
+
+def _read_rows(
+    path: Path, text: str, header: _Header, tick_us: int
+) -> tuple[Array, IntArray, list[tuple[int, str]]]:
+    """The data rows (`parse_rows`) whose counters are valid: (table, their line numbers, bad
+    lines with reasons, in line order). A file without one such row is a `UserError`."""
+    names = header.names
+    table, line_numbers, bad = parse_rows(text[header.data_start :], header.column_line + 1, names)
+    if table.shape[0] == 0 and not bad:
+        raise UserError(f"{path}: line {header.column_line}: no data rows after the column row")
+    if table.shape[0] > 0:
+        table, line_numbers, bad = _drop_bad_counters(table, line_numbers, bad, names, tick_us)
     if table.shape[0] == 0:
-        if not bad:
-            raise UserError(f"{path}: line {column_line}: no data rows after the column row")
         no, why = bad[0]
         raise UserError(f"{path}: line {no}: {why}; no readable data rows")
+    return table, line_numbers, bad
 
-    spaced = ", " in text[data_start : data_start + 4096]  # Variant B's data separator
-    producer = _producer(metadata, has_sep, names, padded or spaced)
-    tick_us = PC_SDK_TICK_US if producer == "dot-pc-sdk" else 1
 
-    # Cells that must be counters: SampleTimeFine a uint32 (in ticks), PacketCounter ≥ 0.
+def _drop_bad_counters(
+    table: Array,
+    line_numbers: IntArray,
+    bad: list[tuple[int, str]],
+    names: tuple[str, ...],
+    tick_us: int,
+) -> tuple[Array, IntArray, list[tuple[int, str]]]:
+    """Rows whose counters are not counters become bad lines: SampleTimeFine must be a uint32
+    (in ticks of `tick_us` µs), PacketCounter a whole number ≥ 0."""
     stf = table[:, names.index("SampleTimeFine")]
     valid = (stf == np.floor(stf)) & (stf >= 0) & (stf < WRAP_US / tick_us)
     why_not = {"SampleTimeFine": "SampleTimeFine is not a uint32 clock value"}
@@ -628,33 +535,35 @@ def read_dot_csv(path: Path | str) -> SensorRecording:
         why_not["PacketCounter"] = "PacketCounter is not a whole number ≥ 0"
     else:
         pc_ok = np.ones(stf.size, bool)
-    if not (valid & pc_ok).all():
-        for k in np.flatnonzero(~(valid & pc_ok)):
-            which = "SampleTimeFine" if not valid[k] else "PacketCounter"
-            bad.append((int(line_numbers[k]), why_not[which]))
-        bad.sort()
-        table, line_numbers = table[valid & pc_ok], line_numbers[valid & pc_ok]
-        if table.shape[0] == 0:
-            no, why = bad[0]
-            raise UserError(f"{path}: line {no}: {why}; no readable data rows")
+    if (valid & pc_ok).all():
+        return table, line_numbers, bad
+    for k in np.flatnonzero(~(valid & pc_ok)):
+        which = "SampleTimeFine" if not valid[k] else "PacketCounter"
+        bad.append((int(line_numbers[k]), why_not[which]))
+    bad.sort()
+    return table[valid & pc_ok], line_numbers[valid & pc_ok], bad
 
-    # The sample clock, in µs: PC SDK ticks are the µs clock / 100, so ×100 and unwrap mod 2³².
-    raw_us = table[:, names.index("SampleTimeFine")].astype(np.int64) * tick_us
-    header_rate = _header_rate_hz(metadata)
+
+def _sample_clock(
+    table: Array, line_numbers: IntArray, header: _Header, tick_us: int
+) -> tuple[IntArray, BoolArray, tuple[int, ...], list[tuple[int, str]]]:
+    """The samples' clock in µs, unwrapped (`_unwrap_clock`, which needs the nominal period for a
+    reboot: the header's rate, else the median forward step, else the DOT default of 60 Hz)."""
+    # PC SDK ticks are the µs clock / 100, so ×100 and unwrap mod 2³².
+    raw_us = table[:, header.names.index("SampleTimeFine")].astype(np.int64) * tick_us
+    header_rate = _header_rate_hz(header.metadata)
     if header_rate is not None:
         period_us = 1e6 / header_rate
     else:
         fwd = np.diff(raw_us) % WRAP_US
         fwd = fwd[(fwd > 0) & (fwd <= WRAP_US // 2)]
-        period_us = float(np.median(fwd)) if fwd.size else 1e6 / 60  # 60 Hz: the DOT default
-    time_us, keep, segments, dropped = _unwrap_clock(raw_us, line_numbers, period_us)
-    if dropped:
-        bad = sorted(bad + dropped)
-        table = table[keep]
-    columns = {name: table[:, i] for i, name in enumerate(names)}
+        period_us = float(np.median(fwd)) if fwd.size else 1e6 / 60
+    return _unwrap_clock(raw_us, line_numbers, period_us)
 
-    # A column group that is NaN on every row carries nothing: our session files write `nan`
-    # for a sensor that has no gyroscope, and that reads back as no gyroscope.
+
+def _orientation(columns: dict[str, Array]) -> Array | None:
+    """`(N, 4)` w, x, y, z from the Quat or else the Euler columns; None without either, or when
+    they are NaN on every row (our session files write `nan` for what a sensor does not send)."""
     quat = None
     if "Quat_W" in columns:
         quat = np.stack([columns[c] for c in QUAT_COLUMNS], axis=1)
@@ -662,25 +571,49 @@ def read_dot_csv(path: Path | str) -> SensorRecording:
         # DOT Euler angles (§2.3): X roll, Y pitch, Z yaw, degrees, ZYX (aerospace) sequence, i.e.
         # q = q_z(yaw) ⊗ q_y(pitch) ⊗ q_x(roll): scipy's intrinsic "ZYX".
         e = np.stack([columns["Euler_Z"], columns["Euler_Y"], columns["Euler_X"]], axis=1)
-        quat = Rotation.from_euler("ZYX", e, degrees=True).as_quat(scalar_first=True)
+        quat = from_rotation(Rotation.from_euler("ZYX", e, degrees=True))
     if quat is not None and np.isnan(quat).all():
-        quat = None
-    gyr = None
-    if "Gyr_X" in columns:
-        gyr = np.radians(np.stack([columns[c] for c in GYR_COLUMNS], axis=1))
-        if np.isnan(gyr).all():
-            gyr = None
+        return None
+    return quat
+
+
+def _gyroscope(columns: dict[str, Array]) -> Array | None:
+    """`(N, 3)` body-frame rate (rad/s) from the Gyr columns (deg/s); None as for `_orientation`."""
+    if "Gyr_X" not in columns:
+        return None
+    gyr = np.radians(np.stack([columns[c] for c in GYR_COLUMNS], axis=1))
+    return None if np.isnan(gyr).all() else gyr
+
+
+def read_dot_csv(path: Path | str) -> SensorRecording:
+    """Read a DOT export (any producer of the module docstring) or one of our session files.
+
+    A file that is not a DOT export (no column row), has no data, an unknown or duplicated column,
+    no time column, or no readable data row raises one `UserError` naming the file and line; a
+    bad line inside a good file is skipped and listed in `bad_lines`.
+    """
+    path = Path(path)
+    text = _read_text(path)
+    header = _read_header(path, text)
+    producer = _producer(header, text)
+    tick_us = PC_SDK_TICK_US if producer == "dot-pc-sdk" else 1
+    table, line_numbers, bad = _read_rows(path, text, header, tick_us)
+    time_us, keep, segments, dropped = _sample_clock(table, line_numbers, header, tick_us)
+    if dropped:
+        bad = sorted(bad + dropped)
+        table = table[keep]
+    columns = {name: table[:, i] for i, name in enumerate(header.names)}
     pc = columns["PacketCounter"].astype(np.int64) if "PacketCounter" in columns else None
     return SensorRecording(
         path=path,
         producer=producer,
-        metadata=metadata,
-        column_names=names,
+        metadata=header.metadata,
+        column_names=header.names,
         columns=columns,
         time_us=time_us,
         packet_counter=pc,
-        quat=quat,
-        gyr_rad_s=gyr,
+        quat=_orientation(columns),
+        gyr_rad_s=_gyroscope(columns),
         bad_lines=bad,
         clock_segments=segments,
         tick_us=tick_us,
@@ -742,10 +675,10 @@ def session_csv_header(
 
 
 def format_session_rows(
-    packet_counter: NDArray[np.int64],
-    sample_time_us: NDArray[np.int64],
-    quat: NDArray[np.float64],
-    gyr_rad_s: NDArray[np.float64] | None,
+    packet_counter: IntArray,
+    sample_time_us: IntArray,
+    quat: Array,
+    gyr_rad_s: Array | None,
 ) -> str:
     """Data lines for a session file: SampleTimeFine wrapped like the sensor's uint32 clock;
     quaternions with 9 decimals, the gyroscope in deg/s with 6 (omitted when None)."""

@@ -23,7 +23,6 @@ from typing import Any
 
 import numpy as np
 import yaml
-from numpy.typing import NDArray
 
 from legcap.config import (
     SEGMENTS,
@@ -42,6 +41,7 @@ from legcap.formats.dotcsv import (
     session_csv_header,
 )
 from legcap.stream import WRAP_US
+from legcap.types import Array, IntArray
 
 FORMAT = "legcap-session/1"
 REFERENCE_JOINTS: tuple[str, ...] = ("knee_left", "knee_right", "ankle_left", "ankle_right")
@@ -52,9 +52,9 @@ class SensorSamples:
     """Samples to write for one sensor: time_us `(N,)` sample clock (µs, int), quat `(N, 4)`
     w,x,y,z, gyr_rad_s `(N, 3)` body-frame rate (rad/s), or None for a sensor without one."""
 
-    time_us: NDArray[np.int64]
-    quat: NDArray[np.float64]
-    gyr_rad_s: NDArray[np.float64] | None
+    time_us: IntArray
+    quat: Array
+    gyr_rad_s: Array | None
 
 
 @dataclass(frozen=True)
@@ -62,9 +62,9 @@ class Reference:
     """Truth for evaluation: time_us `(M,)` on the sensors' common clock (µs, unwrapped like the
     sensor files), positions {joint: `(M, 3)` m in frame C}, knee_flexion_deg {side: `(M,)`}."""
 
-    time_us: NDArray[np.int64]
-    positions: dict[str, NDArray[np.float64]]
-    knee_flexion_deg: dict[str, NDArray[np.float64]] = field(default_factory=dict)
+    time_us: IntArray
+    positions: dict[str, Array]
+    knee_flexion_deg: dict[str, Array] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -152,9 +152,8 @@ def _apply_calibration(cfg: Config, entry: Any, where: str) -> Config:
         n = float(np.linalg.norm(q))
         if abs(n - 1.0) > 1e-3:
             raise UserError(f"{where}: mounting.{seg}: expected a unit quaternion, norm {n:.4f}")
-        sensors[seg] = replace(
-            cfg.sensors[seg], mounting=tuple(float(v) / n for v in q), heading_rad=0.0
-        )
+        w, x, y, z = (float(v) / n for v in q)
+        sensors[seg] = replace(cfg.sensors[seg], mounting=(w, x, y, z), heading_rad=0.0)
     # Mountings and heading turns are found together: an entry without turns (older ones) had
     # the sensors share a heading.
     heading = entry.get("heading_rad")
@@ -227,7 +226,7 @@ def read_reference(path: Path) -> Reference:
 
 def _reference_csv(ref: Reference) -> str:
     names = ["SampleTimeFine"] + [f"{j}_{a}" for j in REFERENCE_JOINTS for a in "xyz"]
-    cols = [np.asarray(ref.time_us, dtype=np.int64) % WRAP_US]
+    cols: list[Array | IntArray] = [np.asarray(ref.time_us, dtype=np.int64) % WRAP_US]
     cols += [ref.positions[j][:, i] for j in REFERENCE_JOINTS for i in range(3)]
     for side in SIDES:
         if side in ref.knee_flexion_deg:

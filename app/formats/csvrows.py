@@ -1,0 +1,141 @@
+"""Rows of comma-separated numbers, fast, with bad lines tolerated (the data block of a DOT CSV
+file, app/formats/dotcsv.py): numpy parses whole blocks, and only a block with a bad line is read
+line by line, so one torn or garbled line costs little and is reported with its line number.
+
+This module only parses text; what the columns mean is dotcsv.py's business.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+
+import numpy as np
+
+from legcap.types import Array, IntArray
+
+#: What empty fields at the end of a line are made of (Variant B pads with commas).
+_PAD = ", \t"
+
+
+def _load_block(data: bytes) -> Array | None:
+    """Comma-separated numbers, one row per line → `(rows, fields)` floats, or None when any line
+    has another field count or any cell is not a number. (numpy's C parser reads a byte stream
+    about a third faster than a text stream; encoding the ASCII block costs almost nothing.)"""
+    try:
+        return np.loadtxt(
+            io.BytesIO(data), delimiter=",", comments=None, ndmin=2, encoding="latin-1"
+        )
+    except ValueError:
+        return None
+
+
+def _parse_line(line: str, names: tuple[str, ...]) -> list[float] | str | None:
+    """One data line → its values, the reason it is bad, or None for a blank line."""
+    # Trailing empty fields are padding (Variant B style) or a row torn after a comma.
+    text = line.strip().rstrip(_PAD)
+    if not text:
+        return None
+    cells = text.split(",")
+    if len(cells) != len(names):
+        return f"expected {len(names)} fields, found {len(cells)}"
+    values = []
+    for name, cell in zip(names, cells, strict=True):
+        try:
+            if "_" in cell:  # float() takes 1_000; numpy and every DOT producer do not
+                raise ValueError
+            value = float(cell)
+        except ValueError:
+            return f"a field is not a number ({name}: {cell.strip()[:20]!r})"
+        if math.isinf(value):
+            return f"a field is not a finite number ({name}: {cell.strip()[:20]!r})"
+        values.append(value)
+    return values
+
+
+def _parse_lines(
+    lines: list[str], first_line: int, names: tuple[str, ...]
+) -> tuple[Array, IntArray, list[tuple[int, str]]]:
+    """The slow path, line by line: (table, kept lines' numbers, bad lines with reasons)."""
+    rows: list[list[float]] = []
+    numbers: list[int] = []
+    bad: list[tuple[int, str]] = []
+    for i, line in enumerate(lines):
+        parsed = _parse_line(line, names)
+        if isinstance(parsed, str):
+            bad.append((first_line + i, parsed))
+        elif parsed is not None:
+            rows.append(parsed)
+            numbers.append(first_line + i)
+    table = np.array(rows, dtype=float).reshape(len(rows), len(names))
+    return table, np.array(numbers, dtype=np.int64), bad
+
+
+#: Bytes per block handed to numpy at once: a bad line costs the per-line path only its block.
+_CHUNK_BYTES = 1 << 18
+
+
+def parse_rows(
+    block: str, first_line: int, names: tuple[str, ...]
+) -> tuple[Array, IntArray, list[tuple[int, str]]]:
+    """The data block (text after the column row, `\\n` line ends) → `(rows, len(names))`
+    floats, the kept lines' numbers (`first_line` = the block's first line), and (line number,
+    reason) for each line that does not parse. Blank lines are layout, neither kept nor bad.
+
+    `nan` is a value (our session files write it for a sensor without a gyroscope; the counters
+    are checked later), an infinity is a bad line.
+
+    Fast path: blocks of about 256 kB, each in one `numpy.loadtxt` call, accepted only when it
+    yields one row per line, the right number of fields and no infinity (loadtxt itself
+    rejects a line with another field count or a cell that is not a number); a block that fails
+    goes line by line. The last lines are looked at alone first — a crash leaves a torn last line,
+    the PC SDK ends its logs with lines holding only a time stamp — so such files stay fast.
+    """
+    n_cols = len(names)
+    body = block.rstrip()
+    if not body:
+        return np.empty((0, n_cols)), np.empty(0, np.int64), []
+    first_end = body.find("\n")
+    if body[: first_end if first_end >= 0 else None].rstrip().endswith(","):
+        # rows padded with empty fields (Variant B style): drop them so numpy can take the block
+        body = "\n".join(ln.rstrip(_PAD) for ln in body.split("\n"))
+    data = body.encode("utf-8")
+
+    end = len(data)  # data[:end] is the head for the fast path, the rest the peeled tail
+    for _ in range(8):
+        start = data.rfind(b"\n", 0, end) + 1
+        if isinstance(_parse_line(data[start:end].decode("utf-8", "replace"), names), list):
+            break
+        end = max(start - 1, 0)
+        if end == 0:
+            break
+    tables: list[Array] = []
+    numbers: list[IntArray] = []
+    bad: list[tuple[int, str]] = []
+    line, pos = first_line, 0
+    while pos < end:
+        stop = data.find(b"\n", min(pos + _CHUNK_BYTES, end), end)
+        stop = end if stop < 0 else stop
+        chunk = data[pos:stop]
+        n = chunk.count(b"\n") + 1
+        table = _load_block(chunk) if chunk.strip() else None
+        if table is not None and table.shape == (n, n_cols) and not np.isinf(table).any():
+            tables.append(table)
+            numbers.append(np.arange(line, line + n, dtype=np.int64))
+        else:
+            t, no, b = _parse_lines(chunk.decode("utf-8", "replace").split("\n"), line, names)
+            tables.append(t)
+            numbers.append(no)
+            bad += b
+        line, pos = line + n, stop + 1
+    if end < len(data):
+        tail = data[end:].decode("utf-8", "replace").split("\n")
+        if end > 0:
+            tail = tail[1:]  # data[end] is the newline that ends the head
+        t, no, b = _parse_lines(tail, line, names)
+        tables.append(t)
+        numbers.append(no)
+        bad += b
+    if not tables:
+        return np.empty((0, n_cols)), np.empty(0, np.int64), bad
+    return np.concatenate(tables), np.concatenate(numbers), bad

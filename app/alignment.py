@@ -12,11 +12,12 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike
 
 from legcap.config import SEGMENTS, Config
 from legcap.formats.dotcsv import SensorRecording
 from legcap.stream import Frame, Sample, SensorCounters, near_origin
+from legcap.types import Array, BoolArray, IntArray
 
 
 @dataclass(frozen=True)
@@ -34,18 +35,18 @@ class AlignedStreams:
     segments: tuple[str, ...]
     t0_us: float
     period_s: float
-    Z: NDArray[np.float64]
-    omega: NDArray[np.float64]
-    valid: NDArray[np.bool_]
-    T: NDArray[np.float64]
-    sample_time_us: NDArray[np.float64]
-    duplicates: NDArray[np.int64]
+    Z: Array
+    omega: Array
+    valid: BoolArray
+    T: Array
+    sample_time_us: Array
+    duplicates: IntArray
 
     @property
     def n_ticks(self) -> int:
         return int(self.valid.shape[0])
 
-    def tick_of(self, session_time_us: NDArray) -> NDArray[np.int64]:
+    def tick_of(self, session_time_us: ArrayLike) -> IntArray:
         """Nearest tick index of session-clock times (µs); may be outside 0..N−1."""
         return np.round((np.asarray(session_time_us) - self.t0_us) / (self.period_s * 1e6)).astype(
             np.int64
@@ -63,7 +64,7 @@ def align(
     """Put the sensors' samples on the tick grid of `config.rate_hz`."""
     period_us = 1e6 / config.rate_hz
     origin = common_clock_origin(recordings)
-    times: list[NDArray[np.float64]] = []
+    times: list[Array] = []
     for seg in segments:
         rec, sc = recordings[seg], config.sensors[seg]
         t = near_origin(rec.time_us, origin).astype(float)
@@ -129,7 +130,7 @@ class StreamAligner:
         n_sensors: int,
         rate_hz: float,
         *,
-        offsets_us: NDArray[np.float64] | None = None,
+        offsets_us: Array | None = None,
         lateness_s: float = DEFAULT_LATENESS_S,
     ) -> None:
         self.n = n_sensors

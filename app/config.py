@@ -191,7 +191,7 @@ def _unit_quaternion(value: Any, at: _Where) -> tuple[float, float, float, float
     return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
 
 
-def parse_noise(value: Any, at: _Where | str) -> Noise:
+def _parse_noise(value: Any, at: _Where | str) -> Noise:
     """A noise variance: a positive number or four positive numbers (a diagonal)."""
     at = at if isinstance(at, _Where) else _Where(at)
     what = "a positive variance or a list of four positive variances"
@@ -211,7 +211,7 @@ def parse_noise_option(text: str, option: str) -> Noise:
         raise UserError(
             f"{option}: expected a positive number or four comma-separated numbers, got {text!r}"
         ) from None
-    return parse_noise(parts if len(parts) > 1 else parts[0], _Where("command line", (option,)))
+    return _parse_noise(parts if len(parts) > 1 else parts[0], _Where("command line", (option,)))
 
 
 def parse_mounting_option(segment: str, text: str) -> tuple[float, float, float, float]:
@@ -307,9 +307,9 @@ def parse_config_mapping(
         raw = _mapping(data["filter"], f_at, ("G", "R", "max_gap_s"), "filter settings")
         flt = cfg.filter
         if "G" in raw:
-            flt = replace(flt, G=parse_noise(raw["G"], f_at / "G"))
+            flt = replace(flt, G=_parse_noise(raw["G"], f_at / "G"))
         if "R" in raw:
-            flt = replace(flt, R=parse_noise(raw["R"], f_at / "R"))
+            flt = replace(flt, R=_parse_noise(raw["R"], f_at / "R"))
         if "max_gap_s" in raw:
             gap = _number(raw["max_gap_s"], f_at / "max_gap_s", positive=True, what="seconds > 0")
             flt = replace(flt, max_gap_s=gap)

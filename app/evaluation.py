@@ -11,7 +11,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from legcap.alignment import AlignedStreams, common_clock_origin
 from legcap.config import JOINTS, SEGMENTS, SIDES, Config, Noise
@@ -21,6 +20,7 @@ from legcap.kinematics import knee_flexion
 from legcap.processing import Progress, process_session, read_recordings
 from legcap.statistics import percentile_error, rmse, rmse_per_axis
 from legcap.stream import near_origin
+from legcap.types import IntArray
 
 #: The seed paper's Table 1: joint position RMSE (cm) per axis X, Y, Z, before → after filtering.
 PAPER_TABLE1: dict[str, dict[str, tuple[float, float, float]]] = {
@@ -109,9 +109,7 @@ class Evaluation:
         return "\n".join(lines)
 
 
-def reference_ticks(
-    reference: Reference, aligned: AlignedStreams, origin: int
-) -> NDArray[np.int64]:
+def reference_ticks(reference: Reference, aligned: AlignedStreams, origin: int) -> IntArray:
     """Tick index of each reference row (−1 where it matches no tick)."""
     t = near_origin(reference.time_us, origin).astype(float)
     k = aligned.tick_of(t)

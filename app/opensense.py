@@ -43,10 +43,10 @@ def run_opensense(
     ik.set_results_directory(str(out_dir))
     ik.run(False)
     mot = next(out_dir.glob("ik_*.mot"))
-    return read_mot(mot)
+    return _read_mot(mot)
 
 
-def read_mot(path: Path) -> dict[str, np.ndarray]:
+def _read_mot(path: Path) -> dict[str, np.ndarray]:
     lines = path.read_text().splitlines()
     end = next(i for i, ln in enumerate(lines) if ln.strip().lower() == "endheader")
     names = lines[end + 1].split("\t")

@@ -15,12 +15,13 @@ saddle — walking is periodic and anti-phase too, but extends the hips.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.signal import find_peaks, savgol_filter
 
-Array = NDArray[np.float64]
+from legcap.types import Array, IntArray
 
 CADENCE_RANGE_RPM = (18.0, 150.0)
 MIN_PERIODICITY = 0.6
@@ -41,8 +42,8 @@ class Revolutions:
     """R revolutions: first/last+1 tick `(R,)`, cadence `(R,)` rpm, and per angle name (ANGLES)
     min / max / rom `(R,)` rad."""
 
-    start: NDArray[np.int64]
-    end: NDArray[np.int64]
+    start: IntArray
+    end: IntArray
     cadence_rpm: Array
     minimum: dict[str, Array]
     maximum: dict[str, Array]
@@ -158,8 +159,12 @@ WINDOW_S, HOP_S = 10.0, 2.5
 
 
 def _concatenate(parts: list[Revolutions]) -> Revolutions:
-    cat = lambda key: np.concatenate([getattr(r, key) for r in parts])  # noqa: E731
-    per = lambda key: {n: np.concatenate([getattr(r, key)[n] for r in parts]) for n in ANGLES}  # noqa: E731
+    def cat(key: str) -> NDArray[Any]:  # start and end are counts, the rest floats
+        return np.concatenate([getattr(r, key) for r in parts])
+
+    def per(key: str) -> dict[str, Array]:
+        return {n: np.concatenate([getattr(r, key)[n] for r in parts]) for n in ANGLES}
+
     return Revolutions(
         cat("start"), cat("end"), cat("cadence_rpm"), per("minimum"), per("maximum"), per("rom")
     )

@@ -20,7 +20,6 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from legcap import quaternion as quat
 from legcap.alignment import DEFAULT_LATENESS_S, StreamAligner
@@ -33,9 +32,7 @@ from legcap.qkf import FilterBank, FilterResult, warm_up
 from legcap.recorder import SessionRecorder
 from legcap.statistics import RunningStatistics
 from legcap.stream import Discontinuity, Frame, Sample, SensorCounters, Source
-
-Array = NDArray[np.float64]
-
+from legcap.types import Array, BoolArray
 
 #: Samples the pipeline takes in one go before it lets the event loop run other tasks.
 YIELD_EVERY = 16
@@ -56,7 +53,7 @@ class PipelineFrame:
     tick: int
     time_s: float
     time_us: float
-    valid: NDArray[np.bool_]
+    valid: BoolArray
     q_sensor: Array
     omega: Array
     q_raw: Array

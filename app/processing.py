@@ -13,7 +13,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
 from legcap import quaternion as quat
 from legcap.alignment import AlignedStreams, align
@@ -22,8 +21,8 @@ from legcap.formats.dotcsv import SensorRecording
 from legcap.formats.session import Session
 from legcap.kinematics import joint_positions, segment_orientations
 from legcap.qkf import FilterResult, FilterSettings, accepted_samples, run_batch
+from legcap.types import Array, BoolArray
 
-Array = NDArray[np.float64]
 #: Receives one line of progress or warning text.
 Progress = Callable[[str], None]
 
@@ -40,7 +39,7 @@ class ProcessedSession:
     config: Config
     aligned: AlignedStreams
     filtered: FilterResult
-    accepted: NDArray[np.bool_]
+    accepted: BoolArray
     q_raw: Array
     q_filtered: Array
     positions_raw: Array

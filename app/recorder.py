@@ -67,7 +67,7 @@ class SessionRecorder:
         self.rows_written = [0] * len(SEGMENTS)
         # One writer thread: jobs run in order, so the files stay append-only and in order.
         self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="legcap-recorder")
-        self._job: Future | None = None  # the writer thread's current job
+        self._job: Future[None] | None = None  # the writer thread's current job
         self._due: list[list[str]] = [[] for _ in SEGMENTS]  # lines waiting for the next job
         self._recording: dict[str, Any] = {}
         self._subject = {k: v for k, v in (subject or {}).items() if v}  # pseudonymous only

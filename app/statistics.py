@@ -7,9 +7,9 @@ the cumulative distribution of the 3-D joint error (its Figs. 8–9, read at y =
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
-Array = NDArray[np.float64]
+from legcap.types import Array
 
 
 def rmse_per_axis(estimate: ArrayLike, reference: ArrayLike) -> Array:
@@ -17,17 +17,19 @@ def rmse_per_axis(estimate: ArrayLike, reference: ArrayLike) -> Array:
     e = np.asarray(estimate, float) - np.asarray(reference, float)
     if e.shape[0] == 0:
         return np.full(e.shape[1:], np.nan)
-    return np.sqrt(np.mean(e * e, axis=0))
+    out: Array = np.sqrt(np.mean(e * e, axis=0))
+    return out
 
 
-def error_norm(estimate: ArrayLike, reference: ArrayLike) -> Array:
+def _error_norm(estimate: ArrayLike, reference: ArrayLike) -> Array:
     """3-D error per frame, `(M, 3)` → `(M,)`."""
-    return np.linalg.norm(np.asarray(estimate, float) - np.asarray(reference, float), axis=-1)
+    out: Array = np.linalg.norm(np.asarray(estimate, float) - np.asarray(reference, float), axis=-1)
+    return out
 
 
 def percentile_error(estimate: ArrayLike, reference: ArrayLike, percent: float = 90.0) -> float:
     """The 3-D error that `percent` % of frames stay below (the error CDF read at percent/100)."""
-    d = error_norm(estimate, reference)
+    d = _error_norm(estimate, reference)
     return float(np.percentile(d, percent)) if d.size else float("nan")
 
 

@@ -14,9 +14,9 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
-from numpy.typing import NDArray
 
 from legcap.config import Config
+from legcap.types import Array, BoolArray, IntArray
 
 #: A DOT's SampleTimeFine is a uint32 count of µs: it wraps every 71.6 minutes.
 WRAP_US = 2**32
@@ -33,8 +33,8 @@ class Sample:
 
     sensor: int
     time_us: int
-    quat: NDArray[np.float64]
-    gyr_rad_s: NDArray[np.float64]
+    quat: Array
+    gyr_rad_s: Array
     host_time_s: float = 0.0
 
 
@@ -49,10 +49,10 @@ class Frame:
 
     tick: int
     time_us: float
-    Z: NDArray[np.float64]
-    omega: NDArray[np.float64]
-    valid: NDArray[np.bool_]
-    T: NDArray[np.float64]
+    Z: Array
+    omega: Array
+    valid: BoolArray
+    T: Array
 
 
 @dataclass
@@ -87,7 +87,7 @@ class Source(Protocol):
         ...
 
 
-def near_origin(time_us: NDArray[np.int64], origin: int) -> NDArray[np.int64]:
+def near_origin(time_us: IntArray, origin: int) -> IntArray:
     """Shift an unwrapped uint32 µs clock by whole wraps so it starts nearest to `origin`.
 
     Synced DOTs share one clock, but each file is unwrapped from its own first sample: a file that

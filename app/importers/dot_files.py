@@ -20,6 +20,7 @@ from legcap.errors import UserError
 from legcap.formats.dotcsv import SensorRecording, read_dot_csv
 from legcap.formats.session import SensorSamples, write_session
 from legcap.stream import near_origin
+from legcap.types import Array
 
 _KIND = (
     ("pelvis", r"pelvis|pelv|sacrum|waist|abdomen|trunk|hip(?!_)"),
@@ -71,12 +72,13 @@ def _start_time_s(rec: SensorRecording) -> float | None:
     return datetime.strptime(f"{m[1]} {m[2]}", "%Y-%m-%d %H:%M:%S").timestamp() + int(m[3]) / 1000
 
 
-def clock_offsets_us(recordings: dict[str, SensorRecording]) -> tuple[dict[str, float], str]:
+def _clock_offsets_us(recordings: dict[str, SensorRecording]) -> tuple[dict[str, float], str]:
     """Per-sensor offsets onto a common clock, and how they were found."""
     if all(r.metadata.get("SyncStatus", "").lower() == "synced" for r in recordings.values()):
         return {seg: 0.0 for seg in recordings}, "synced sensors (one shared sample clock)"
-    starts = {seg: _start_time_s(r) for seg, r in recordings.items()}
-    if any(v is None for v in starts.values()):
+    read = {seg: _start_time_s(r) for seg, r in recordings.items()}
+    starts = {seg: s for seg, s in read.items() if s is not None}
+    if len(starts) < len(read):
         return {
             seg: 0.0 for seg in recordings
         }, "unsynced and no StartTime: clocks taken as they are"
@@ -84,8 +86,7 @@ def clock_offsets_us(recordings: dict[str, SensorRecording]) -> tuple[dict[str, 
     origin = common_clock_origin(recordings)
     first = {seg: float(near_origin(r.time_us, origin)[0]) for seg, r in recordings.items()}
     offsets = {
-        seg: (starts[seg] - starts[ref]) * 1e6 - (first[seg] - first[ref])  # type: ignore[operator]
-        for seg in recordings
+        seg: (starts[seg] - starts[ref]) * 1e6 - (first[seg] - first[ref]) for seg in recordings
     }
     return offsets, "unsynced: offsets from the StartTime headers (±1 ms)"
 
@@ -101,16 +102,17 @@ def import_dot_files(
     """Write a session at `out` from one DOT CSV per segment."""
     say = progress or (lambda _m: None)
     recordings = {}
+    quats: dict[str, Array] = {}
     for seg in SEGMENTS:
         rec = read_dot_csv(mapping[seg])
         if rec.quat is None:
             raise UserError(f"{mapping[seg]}: no orientation columns (Quat_* or Euler_*)")
-        recordings[seg] = rec
+        recordings[seg], quats[seg] = rec, rec.quat
         gyr = "with gyroscope" if rec.gyr_rad_s is not None else "no gyroscope"
         say(f"{seg:<12} ← {mapping[seg].name}: {rec.rows} rows, {rec.producer}, {gyr}")
-    offsets, how = clock_offsets_us(recordings)
+    offsets, how = _clock_offsets_us(recordings)
     say(f"time base: {how}")
-    rates = {r.nominal_rate_hz for r in recordings.values()} - {None}
+    rates = {r.nominal_rate_hz for r in recordings.values() if r.nominal_rate_hz is not None}
     rate = rates.pop() if len(rates) == 1 else config.rate_hz
     sensors = dict(config.sensors)
     for seg in SEGMENTS:
@@ -122,7 +124,7 @@ def import_dot_files(
     cfg = replace(config, rate_hz=float(rate), sensors=sensors)
     origin = common_clock_origin(recordings)
     samples = {
-        seg: SensorSamples(near_origin(rec.time_us, origin), rec.quat, rec.gyr_rad_s)  # type: ignore[arg-type]
+        seg: SensorSamples(near_origin(rec.time_us, origin), quats[seg], rec.gyr_rad_s)
         for seg, rec in recordings.items()
     }
     source = {seg: str(mapping[seg]) for seg in SEGMENTS}

@@ -15,16 +15,15 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from legcap import quaternion as quat
 from legcap.config import JOINTS, SEGMENTS, SIDES, BodyModel, Config
 from legcap.formats.session import Reference, SensorSamples, write_session
 from legcap.kinematics import joint_positions, shank_from_knee_angle, thigh_from_hip_angles
-
-Array = NDArray[np.float64]
+from legcap.types import Array, BoolArray, IntArray
 
 
 @dataclass(frozen=True)
@@ -76,12 +75,12 @@ class Simulation:
     """
 
     settings: SimulationSettings
-    time_us: NDArray[np.int64]
+    time_us: IntArray
     q_true: Array
     omega_true: Array
     q_meas: Array
     gyr_meas: Array
-    received: NDArray[np.bool_]
+    received: BoolArray
     positions: Array
     knee_flexion: Array
     cadence_rpm: Array
@@ -105,7 +104,7 @@ def _envelope(t: Array, s: SimulationSettings) -> Array:
     return x * x * (3.0 - 2.0 * x)
 
 
-def _orientations(t: Array, s: SimulationSettings, motion: dict) -> tuple[Array, Array]:
+def _orientations(t: Array, s: SimulationSettings, motion: dict[str, Any]) -> tuple[Array, Array]:
     """True segment orientations `(len(t), 5, 4)` and knee flexion `(len(t), 2)` at times t."""
     phi = _crank_angle(t, s, motion["wander"])
     e = _envelope(t, s)
@@ -140,7 +139,7 @@ def _orientations(t: Array, s: SimulationSettings, motion: dict) -> tuple[Array,
     return q, flex
 
 
-def _body_rates(t: Array, s: SimulationSettings, motion: dict) -> Array:
+def _body_rates(t: Array, s: SimulationSettings, motion: dict[str, Any]) -> Array:
     """Body-frame angular rate ω = 2·Im(q* ⊗ dq/dt) by a central difference (rad/s)."""
     dt = 1e-5
     qa, _ = _orientations(t - dt, s, motion)
@@ -246,7 +245,7 @@ def write_simulation(path: Path, sim: Simulation, config: Config | None = None) 
     )
     settings = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(s).items()}
     settings.pop("body")
-    recording = {
+    recording: dict[str, Any] = {
         "state": "complete",
         "source": "legcap simulate",
         "simulation": settings,

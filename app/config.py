@@ -8,6 +8,7 @@ line. Every mistake is reported as one `UserError` naming the file, the key and 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -18,6 +19,7 @@ import yaml
 from legcap.bundled import default_config_path
 from legcap.errors import UserError
 from legcap.quaternion import from_axis_angle
+from legcap.types import Array
 
 SEGMENTS: tuple[str, ...] = ("pelvis", "thigh_left", "thigh_right", "shank_left", "shank_right")
 SIDES: tuple[str, ...] = ("left", "right")
@@ -85,11 +87,11 @@ class Config:
     body: BodyModel = field(default_factory=BodyModel)
     filter: FilterConfig = field(default_factory=FilterConfig)
 
-    def mountings(self) -> np.ndarray:
+    def mountings(self) -> Array:
         """`(5, 4)` mounting quaternions in SEGMENTS order."""
         return np.array([self.sensors[s].mounting for s in SEGMENTS], dtype=float)
 
-    def headings(self) -> np.ndarray:
+    def headings(self) -> Array:
         """`(5, 4)` quaternions of the sensors' heading turns (`SensorConfig.heading_rad`)."""
         turns = np.array([self.sensors[s].heading_rad for s in SEGMENTS], dtype=float)
         return from_axis_angle(np.array([0.0, 0.0, 1.0]), turns)
@@ -161,7 +163,7 @@ def _mapping(value: Any, at: _Where, allowed: tuple[str, ...], what: str) -> dic
     return value
 
 
-def _sided(value: Any, at: _Where, parse) -> dict[str, Any]:  # type: ignore[no-untyped-def]
+def _sided(value: Any, at: _Where, parse: Callable[[Any, _Where], Any]) -> dict[str, Any]:
     data = _mapping(value, at, SIDES, "one value per leg")
     return {side: parse(data[side], at / side) for side in SIDES if side in data}
 

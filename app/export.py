@@ -23,6 +23,7 @@ from legcap.config import JOINTS, SEGMENTS
 from legcap.errors import UserError
 from legcap.kinematics import joint_angles
 from legcap.processing import ProcessedSession
+from legcap.types import Array
 
 #: SEGMENTS → the Rajagopal2015 OpenSense model's IMU labels.
 OPENSENSE_LABELS = {
@@ -73,7 +74,7 @@ def joints_csv(run: ProcessedSession) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _hold(q: np.ndarray) -> np.ndarray:
+def _hold(q: Array) -> Array:
     """NaN rows take the previous valid orientation (the first valid one before it)."""
     q = q.copy()
     ok = np.all(np.isfinite(q), axis=-1)

@@ -14,10 +14,12 @@ from pathlib import Path
 
 import numpy as np
 
+from legcap.types import Array
+
 
 def run_opensense(
-    model_file: Path, orientations_sto: Path, out_dir: Path, forward: np.ndarray, end_time_s: float
-) -> dict[str, np.ndarray]:
+    model_file: Path, orientations_sto: Path, out_dir: Path, forward: Array, end_time_s: float
+) -> dict[str, Array]:
     """Calibrate the model on the file's first row, run IMU IK over [0, end_time_s]; returns the
     output coordinates (degrees) by name, with "time"."""
     import opensim as osim
@@ -46,7 +48,7 @@ def run_opensense(
     return _read_mot(mot)
 
 
-def _read_mot(path: Path) -> dict[str, np.ndarray]:
+def _read_mot(path: Path) -> dict[str, Array]:
     lines = path.read_text().splitlines()
     end = next(i for i, ln in enumerate(lines) if ln.strip().lower() == "endheader")
     names = lines[end + 1].split("\t")

@@ -234,7 +234,7 @@ def _maximum_likelihood(
     lo = np.array([LOG10_G_RANGE[0], LOG10_R_RANGE[0]])
     hi = np.array([LOG10_G_RANGE[1], LOG10_R_RANGE[1]])
 
-    def cost(x: np.ndarray) -> float:
+    def cost(x: Array) -> float:
         x = np.clip(x, lo, hi)
         return -innovation_log_likelihood(aligned, 10.0 ** x[0], 10.0 ** x[1], max_gap_s)[0]
 

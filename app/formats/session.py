@@ -108,11 +108,13 @@ def read_session(path: Path, base: Config | None = None) -> Session:
     cfg = parse_config_mapping(
         data, str(yaml_path), base if base is not None else load_config(), in_session=True
     )
-    sensors = {seg: replace(s, file=s.file or f"{seg}.csv") for seg, s in cfg.sensors.items()}
+    files = {seg: s.file or f"{seg}.csv" for seg, s in cfg.sensors.items()}
+    sensors = {seg: replace(s, file=files[seg]) for seg, s in cfg.sensors.items()}
     for seg in SEGMENTS:
-        name = sensors[seg].file
-        if not (path / name).is_file():  # type: ignore[operator]
-            raise UserError(f"{yaml_path}: sensors.{seg}.file: {name} does not exist in {path}")
+        if not (path / files[seg]).is_file():
+            raise UserError(
+                f"{yaml_path}: sensors.{seg}.file: {files[seg]} does not exist in {path}"
+            )
     cfg = replace(cfg, sensors=sensors)
     ref = data.get("reference")
     if ref is not None and (not isinstance(ref, str) or not (path / ref).is_file()):

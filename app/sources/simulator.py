@@ -50,7 +50,7 @@ class SimulationSettings:
 
     @classmethod
     def white_noise(
-        cls, orientation_noise_deg: float = 2.0, gyro_noise_rad_s: float = 0.2, **other: object
+        cls, orientation_noise_deg: float = 2.0, gyro_noise_rad_s: float = 0.2, **other: Any
     ) -> SimulationSettings:
         """Only white noise of the stated standard deviations (per axis): no correlated part,
         heading drift or gyroscope bias, so the filter's model holds and the true g and r are
@@ -58,7 +58,7 @@ class SimulationSettings:
         return cls(
             orientation_noise_deg=orientation_noise_deg, gyro_noise_rad_s=gyro_noise_rad_s,
             correlated_noise_deg=0.0, heading_drift_deg_per_sqrt_min=0.0, gyro_bias_rad_s=0.0,
-            **other,  # type: ignore[arg-type]
+            **other,
         )  # fmt: skip
 
 

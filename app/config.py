@@ -8,6 +8,7 @@ line. Every mistake is reported as one `UserError` naming the file, the key and 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -18,6 +19,7 @@ import yaml
 from legcap.bundled import default_config_path
 from legcap.errors import UserError
 from legcap.quaternion import from_axis_angle
+from legcap.types import Array
 
 SEGMENTS: tuple[str, ...] = ("pelvis", "thigh_left", "thigh_right", "shank_left", "shank_right")
 SIDES: tuple[str, ...] = ("left", "right")
@@ -85,11 +87,11 @@ class Config:
     body: BodyModel = field(default_factory=BodyModel)
     filter: FilterConfig = field(default_factory=FilterConfig)
 
-    def mountings(self) -> np.ndarray:
+    def mountings(self) -> Array:
         """`(5, 4)` mounting quaternions in SEGMENTS order."""
         return np.array([self.sensors[s].mounting for s in SEGMENTS], dtype=float)
 
-    def headings(self) -> np.ndarray:
+    def headings(self) -> Array:
         """`(5, 4)` quaternions of the sensors' heading turns (`SensorConfig.heading_rad`)."""
         turns = np.array([self.sensors[s].heading_rad for s in SEGMENTS], dtype=float)
         return from_axis_angle(np.array([0.0, 0.0, 1.0]), turns)
@@ -161,7 +163,7 @@ def _mapping(value: Any, at: _Where, allowed: tuple[str, ...], what: str) -> dic
     return value
 
 
-def _sided(value: Any, at: _Where, parse) -> dict[str, Any]:  # type: ignore[no-untyped-def]
+def _sided(value: Any, at: _Where, parse: Callable[[Any, _Where], Any]) -> dict[str, Any]:
     data = _mapping(value, at, SIDES, "one value per leg")
     return {side: parse(data[side], at / side) for side in SIDES if side in data}
 
@@ -191,7 +193,7 @@ def _unit_quaternion(value: Any, at: _Where) -> tuple[float, float, float, float
     return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
 
 
-def parse_noise(value: Any, at: _Where | str) -> Noise:
+def _parse_noise(value: Any, at: _Where | str) -> Noise:
     """A noise variance: a positive number or four positive numbers (a diagonal)."""
     at = at if isinstance(at, _Where) else _Where(at)
     what = "a positive variance or a list of four positive variances"
@@ -211,7 +213,7 @@ def parse_noise_option(text: str, option: str) -> Noise:
         raise UserError(
             f"{option}: expected a positive number or four comma-separated numbers, got {text!r}"
         ) from None
-    return parse_noise(parts if len(parts) > 1 else parts[0], _Where("command line", (option,)))
+    return _parse_noise(parts if len(parts) > 1 else parts[0], _Where("command line", (option,)))
 
 
 def parse_mounting_option(segment: str, text: str) -> tuple[float, float, float, float]:
@@ -307,9 +309,9 @@ def parse_config_mapping(
         raw = _mapping(data["filter"], f_at, ("G", "R", "max_gap_s"), "filter settings")
         flt = cfg.filter
         if "G" in raw:
-            flt = replace(flt, G=parse_noise(raw["G"], f_at / "G"))
+            flt = replace(flt, G=_parse_noise(raw["G"], f_at / "G"))
         if "R" in raw:
-            flt = replace(flt, R=parse_noise(raw["R"], f_at / "R"))
+            flt = replace(flt, R=_parse_noise(raw["R"], f_at / "R"))
         if "max_gap_s" in raw:
             gap = _number(raw["max_gap_s"], f_at / "max_gap_s", positive=True, what="seconds > 0")
             flt = replace(flt, max_gap_s=gap)

@@ -117,7 +117,7 @@ def with_dashboard(n_clients: int, seconds: float) -> dict:
             shown = d.frames_shown
             consume(frame)
             if d.frames_shown > shown:
-                key = np.asarray(d.h_joints.points, np.float32).tobytes()
+                key = np.asarray(d.scene.h_joints.points, np.float32).tobytes()
                 stamps[key] = tick_entered.pop(frame.tick, float("nan"))
 
         pipe._take = timed_take  # type: ignore[method-assign]

@@ -169,7 +169,7 @@ def _slider_uuid(bg, role: str, label: str) -> tuple[object, str]:
 def test_a_viewer_cannot_change_a_value_an_operator_can(protected):
     d = protected.served.dashboard
     port = protected.served.proxy.port
-    before = d.body.thigh_length_m["left"]
+    before = d.parameters.body.thigh_length_m["left"]
 
     async def send_as(role: str, value_cm: float) -> None:
         token = (
@@ -183,11 +183,11 @@ def test_a_viewer_cannot_change_a_value_an_operator_can(protected):
             await c.receive_for(1.0)
 
     asyncio.run(send_as(VIEWER, 60.0))
-    assert d.body.thigh_length_m["left"] == before
+    assert d.parameters.body.thigh_length_m["left"] == before
     asyncio.run(send_as(OPERATOR, 60.0))
-    assert d.body.thigh_length_m["left"] == pytest.approx(0.60)
+    assert d.parameters.body.thigh_length_m["left"] == pytest.approx(0.60)
     asyncio.run(send_as(OPERATOR, 500.0))  # out of range: clamped, said so
-    assert d.body.thigh_length_m["left"] == pytest.approx(controls.THIGH.high)
+    assert d.parameters.body.thigh_length_m["left"] == pytest.approx(controls.THIGH.high)
     assert any("outside" in m for m in d.messages)
 
 
@@ -206,14 +206,15 @@ def test_a_connection_straight_to_viser_cannot_claim_the_operator_role(protected
 
 def test_tune_from_this_session_sets_the_maximum_likelihood_noise(protected):
     d = protected.served.dashboard
-    before = (d.g, d.r)
-    message = d.tune_noise()
-    assert (d.g, d.r) != before and "filter runs" in message
+    params = d.parameters
+    before = (params.g, params.r)
+    message = params.tune_noise()
+    assert (params.g, params.r) != before and "filter runs" in message
     panel = next(iter(d.panels.values()), None)
     if panel is not None:  # the sliders show the tuned values
-        assert panel.handles["R"].value == pytest.approx(math.log10(d.r), abs=0.01)
-    d.set_noise("G", math.log10(before[0]))  # leave the shared fixture as it was
-    d.set_noise("R", math.log10(before[1]))
+        assert panel.handles["R"].value == pytest.approx(math.log10(params.r), abs=0.01)
+    params.set_noise("G", math.log10(before[0]))  # leave the shared fixture as it was
+    params.set_noise("R", math.log10(before[1]))
 
 
 def test_no_message_can_make_viser_open_its_share_tunnel(protected, monkeypatch, caplog):
@@ -296,7 +297,8 @@ def test_opening_another_recording_from_the_dashboard_replaces_the_replay():
     import threading
 
     from legcap.cli import _run_with_dashboard
-    from legcap.dashboard.view import Dashboard, DashboardContext
+    from legcap.dashboard import DashboardContext
+    from legcap.dashboard.view import Dashboard
     from legcap.pipeline import Pipeline
     from legcap.sources.replay import ReplaySource
 
@@ -320,10 +322,10 @@ def test_opening_another_recording_from_the_dashboard_replaces_the_replay():
         dashboard = next(h.consumer.__self__ for h in first.handovers)
         assert isinstance(dashboard, Dashboard)
         time.sleep(1.0)
-        assert "qmt_legs" in [p.name for p in dashboard.recordings_available()]
+        assert "qmt_legs" in [p.name for p in dashboard.sources.recordings_available()]
         with pytest.raises(Exception, match="expected one of"):
-            dashboard.open_recording("../../etc")
-        dashboard.open_recording("qmt_legs")
+            dashboard.sources.open_recording("../../etc")
+        dashboard.sources.open_recording("qmt_legs")
 
     opener = threading.Thread(target=open_qmt)
     opener.start()
@@ -340,9 +342,8 @@ def test_live_sensors_can_be_identified_swapped_and_saved_from_the_dashboard(tmp
     import yaml
 
     from legcap.ble.acquisition import DotSource
+    from legcap.dashboard import DashboardContext, serve_dashboard
     from legcap.dashboard.panels import health_text
-    from legcap.dashboard.server import serve_dashboard
-    from legcap.dashboard.view import DashboardContext
     from legcap.emulation.dots import EmulatedClient, EmulatedScanner, emulated_set
     from legcap.pipeline import Pipeline
 
@@ -368,14 +369,14 @@ def test_live_sensors_can_be_identified_swapped_and_saved_from_the_dashboard(tmp
             while len(frames) < 60:
                 time.sleep(0.05)
             out["health"] = health_text(d)
-            out["identify"] = d.identify("thigh_left")
-            out["reset"] = d.heading_reset()
-            out["scan"] = d.scan()
-            out["swap"] = d.reassign("thigh_left", dots["thigh_right"].address)
+            out["identify"] = d.sources.identify("thigh_left")
+            out["reset"] = d.sources.heading_reset()
+            out["scan"] = d.sources.scan()
+            out["swap"] = d.sources.reassign("thigh_left", dots["thigh_right"].address)
             with pytest.raises(Exception, match="not one of"):
-                d.reassign("thigh_left", "00:11:22:33:44:55")
+                d.sources.reassign("thigh_left", "00:11:22:33:44:55")
             time.sleep(0.5)
-            out["saved"] = d.save_config(str(tmp_path / "mapping.yaml"))
+            out["saved"] = d.parameters.save_config(str(tmp_path / "mapping.yaml"))
             pipeline.stop()
 
         worker = threading.Thread(target=operate)
@@ -400,7 +401,7 @@ def test_the_pedalling_line_reports_cadence_from_the_trace_window_and_says_when_
     from types import SimpleNamespace
 
     from legcap.dashboard.panels import pedalling_text
-    from legcap.dashboard.view import TraceWindow
+    from legcap.dashboard.traces import TraceWindow
 
     traces = TraceWindow(3600)
     d = SimpleNamespace(traces=traces, rate_hz=60.0)
@@ -437,15 +438,15 @@ def test_the_guided_calibration_counts_down_records_passes_and_applies(tmp_path)
     path = write_simulation(tmp_path / "crooked", sim)
     with BackgroundReplay(path, loop=False, record=tmp_path / "rec") as bg:
         d = bg.served.dashboard
-        d.calibration_timing = (0.5, 2.0, 6.0)
+        d.calibration.timing = (0.5, 2.0, 6.0)
         with pytest.raises(Exception, match="standing pose first"):
-            d.start_calibration("pedalling")
-        assert "starting in" in d.start_calibration("standing")
+            d.calibration.start("pedalling")
+        assert "starting in" in d.calibration.start("standing")
         deadline = time.monotonic() + 10
         while "Passed" not in d.calibration.status and time.monotonic() < deadline:
             time.sleep(0.1)
         assert "Passed" in d.calibration.status, d.calibration.status
-        d.start_calibration("pedalling")
+        d.calibration.start("pedalling")
         deadline = time.monotonic() + 15
         while "knees' flexion axis" not in d.calibration.status and time.monotonic() < deadline:
             time.sleep(0.1)
@@ -471,8 +472,8 @@ def test_the_guided_calibration_counts_down_records_passes_and_applies(tmp_path)
 def test_a_calibration_while_the_subject_moves_fails_with_the_reason():
     with BackgroundReplay(DEMO_SESSION) as bg:  # the demo pedals from the start
         d = bg.served.dashboard
-        d.calibration_timing = (0.2, 1.0, 1.0)
-        d.start_calibration("standing")
+        d.calibration.timing = (0.2, 1.0, 1.0)
+        d.calibration.start("standing")
         deadline = time.monotonic() + 8
         while "Failed" not in d.calibration.status and time.monotonic() < deadline:
             time.sleep(0.1)

@@ -79,7 +79,9 @@ def test_demo_page_renders_with_labelled_sliders_and_live_parameters(browser, tm
         thigh.focus()
         page.keyboard.press("ArrowRight")  # +0.5 cm
         page.keyboard.press("End")  # to the slider's maximum, 70 cm
-        _wait_for(lambda: abs(bg.served.dashboard.body.thigh_length_m["left"] - 0.70) < 1e-9)
+        _wait_for(
+            lambda: abs(bg.served.dashboard.parameters.body.thigh_length_m["left"] - 0.70) < 1e-9
+        )
         time.sleep(0.8)
         moved = np.array(_row(page, "knee_left")) - np.array(knee)
         assert np.linalg.norm(moved[:3]) == pytest.approx(25.0, abs=0.2)  # 45 → 70 cm
@@ -91,7 +93,7 @@ def test_demo_page_renders_with_labelled_sliders_and_live_parameters(browser, tm
         r = page.get_by_role("slider").nth(5)
         r.focus()
         page.keyboard.press("End")  # log10 R = −1
-        _wait_for(lambda: abs(math.log10(bg.served.dashboard.r) + 1.0) < 1e-9)
+        _wait_for(lambda: abs(math.log10(bg.served.dashboard.parameters.r) + 1.0) < 1e-9)
         page.get_by_role("tab", name="Statistics").click()
         _wait_for(lambda: _mean_after(page) != before)
         assert _mean_after(page) != pytest.approx(before, rel=1e-3)
@@ -123,11 +125,11 @@ def test_a_browser_without_the_token_is_rejected_and_a_viewer_cannot_move_a_slid
         page.get_by_text("Thigh L_p left (cm)").wait_for()
         assert page.get_by_role("slider").count() == 0  # disabled sliders have no thumb
         box = page.locator("input.mantine-NumberInput-input").first
-        before = served.dashboard.body.thigh_length_m["left"]
+        before = served.dashboard.parameters.body.thigh_length_m["left"]
         box.click(force=True)
         page.keyboard.type("60")
         page.keyboard.press("Enter")
         time.sleep(1.0)
-        assert served.dashboard.body.thigh_length_m["left"] == before
+        assert served.dashboard.parameters.body.thigh_length_m["left"] == before
         assert served.proxy.counters.dropped.get("GuiUpdateMessage", 0) >= 1  # it tried
         page.close()

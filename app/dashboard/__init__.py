@@ -6,7 +6,7 @@ links, `close`, and the `Dashboard` that takes a pipeline with `attach(pipeline,
 in this package is private to it.
 """
 
+from legcap.dashboard.context import DashboardContext
 from legcap.dashboard.server import ServedDashboard, serve_dashboard
-from legcap.dashboard.view import DashboardContext
 
 __all__ = ["DashboardContext", "ServedDashboard", "serve_dashboard"]

@@ -7,21 +7,29 @@ drops anything a viewer's browser sends besides its camera).
 
 from __future__ import annotations
 
+import functools
 import math
 import time
-from typing import TYPE_CHECKING, Any
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
+import viser
+from numpy.typing import NDArray
+from viser.uplot import Series
 
-from legcap.config import SEGMENTS, SIDES
-from legcap.dashboard import controls
+import legcap.dashboard.controls as controls
+from legcap.config import JOINTS, SEGMENTS, SIDES
 from legcap.dashboard.access import VIEWER
+from legcap.dashboard.panel_state import PanelState
 from legcap.errors import UserError
 from legcap.formats.session import REFERENCE_JOINTS
 from legcap.pedalling import ANGLES, pedalling_metrics
 
-if TYPE_CHECKING:
-    from legcap.dashboard.view import ClientPanel, Dashboard
+Array = NDArray[np.float64]
+#: A browser's GUI event (viser's, for any kind of control).
+Event = viser.GuiEvent[Any]
 
 COMPONENTS = "wxyz"
 AXES = "xyz"
@@ -29,11 +37,24 @@ SCORED_LABELS = {"knee_right": "Right knee", "ankle_right": "Right ankle",
                  "knee_left": "Left knee", "ankle_left": "Left ankle"}  # fmt: skip
 
 
+@dataclass
+class ClientPanel:
+    """One browser's controls (viser GUI elements are per client so that a viewer's are
+    disabled and each browser picks its own sensor, joint and window)."""
+
+    client: viser.ClientHandle
+    role: str
+    handles: dict[str, Any] = field(default_factory=dict)
+    sensor: str = "thigh_left"
+    joint: str = "knee_left"
+    window_s: float = 10.0
+
+
 def _fmt(v: float, digits: int = 2) -> str:
     return "–" if not math.isfinite(v) else f"{v:.{digits}f}"
 
 
-def build_panel(d: Dashboard, p: ClientPanel) -> None:
+def build_panel(d: PanelState, p: ClientPanel) -> None:
     gui, h = p.client.gui, p.handles
     viewer = p.role == VIEWER
     gui.configure_theme(control_width="large", show_share_button=False, dark_mode=False)
@@ -66,63 +87,60 @@ def build_panel(d: Dashboard, p: ClientPanel) -> None:
     refresh_text(d, p)
 
 
-def _parameters(d: Dashboard, p: ClientPanel, viewer: bool) -> None:
+def _parameters(d: PanelState, p: ClientPanel, viewer: bool) -> None:
     gui, h = p.client.gui, p.handles
-    b = d.body
+    params = d.parameters
     for kind, limits, name in (
         ("thigh", controls.THIGH, "Thigh L_p"),
         ("shank", controls.SHANK, "Shank L_d"),
     ):
         for side in SIDES:
-            lengths = getattr(b, f"{kind}_length_m")
+            lengths = getattr(params.body, f"{kind}_length_m")
             s = gui.add_slider(
                 f"{name} {side} (cm)", 100 * limits.low, 100 * limits.high, 0.5,
                 round(100 * lengths[side], 1), disabled=viewer,
                 hint=f"{'hip to knee' if kind == 'thigh' else 'knee to ankle'}, {side} leg, cm",
             )  # fmt: skip
-            s.on_update(
-                lambda e, k=kind, sd=side: _from_browser(e, lambda v: d.set_length(k, sd, v))
-            )
+            s.on_update(_from_browser(functools.partial(params.set_length, kind, side)))
             h[f"{kind}_{side}"] = s
-    lock = gui.add_checkbox("Same lengths for both legs", d.same_both_legs, disabled=viewer)
+    lock = gui.add_checkbox("Same lengths for both legs", params.same_both_legs, disabled=viewer)
 
-    def set_lock(e: Any) -> None:
-        if e.client is not None and isinstance(e.target.value, bool):
-            d.same_both_legs = e.target.value
+    def set_lock(value: bool) -> None:
+        params.same_both_legs = value
 
-    lock.on_update(set_lock)
+    lock.on_update(_flag_from_browser(set_lock))
     h["lock"] = lock
     height = gui.add_number(
         "Body height (m)", 1.75, min=controls.HEIGHT.low, max=controls.HEIGHT.high, step=0.01,
         disabled=viewer, hint="fills thigh/shank lengths and hip spacing from Winter (2009), Fig. 4.1",
     )  # fmt: skip
     fill = gui.add_button("Fill lengths from height", disabled=viewer)
-    fill.on_click(lambda e: _from_browser(e, lambda _v: d.set_height(height.value)))
+    fill.on_click(_from_browser(lambda _v: params.set_height(height.value)))
     h["height"] = height
     g = gui.add_slider(
         "log10 G (process noise)", math.log10(controls.G_LIMITS.low), math.log10(controls.G_LIMITS.high),
-        0.05, round(math.log10(d.g), 2), disabled=viewer, hint="per-tick variance of each quaternion component",
+        0.05, round(math.log10(params.g), 2), disabled=viewer, hint="per-tick variance of each quaternion component",
     )  # fmt: skip
     r = gui.add_slider(
         "log10 R (measurement noise)", math.log10(controls.R_LIMITS.low), math.log10(controls.R_LIMITS.high),
-        0.05, round(math.log10(d.r), 2), disabled=viewer, hint="per-tick variance of each quaternion component",
+        0.05, round(math.log10(params.r), 2), disabled=viewer, hint="per-tick variance of each quaternion component",
     )  # fmt: skip
-    g.on_update(lambda e: _from_browser(e, lambda v: d.set_noise("G", v)))
-    r.on_update(lambda e: _from_browser(e, lambda v: d.set_noise("R", v)))
+    g.on_update(_from_browser(functools.partial(params.set_noise, "G")))
+    r.on_update(_from_browser(functools.partial(params.set_noise, "R")))
     h["G"], h["R"] = g, r
     h["gain"] = gui.add_markdown(_gain_text(d))
     if d.ctx.recordings is not None:
         tune = gui.add_button("Tune G and R from this session", disabled=viewer,
                               hint="maximises the likelihood of the filter's innovations")  # fmt: skip
-        tune.on_click(lambda e: _notify(e, "Tuned", d.tune_noise))
+        tune.on_click(_notifying("Tuned", params.tune_noise))
     path = gui.add_text("Save to", "legcap-config.yaml", disabled=viewer)
     save = gui.add_button("Save current values", disabled=viewer)
 
-    def do_save(e: Any) -> None:
+    def do_save(e: Event) -> None:
         if e.client is None:
             return
         try:
-            written = d.save_config(path.value)
+            written = params.save_config(path.value)
             e.client.add_notification("Saved", f"wrote {written}", auto_close_seconds=4.0)
         except UserError as exc:
             e.client.add_notification("Not saved", str(exc), color="red", auto_close_seconds=6.0)
@@ -130,26 +148,22 @@ def _parameters(d: Dashboard, p: ClientPanel, viewer: bool) -> None:
     save.on_click(do_save)
 
 
-def _session(d: Dashboard, p: ClientPanel, viewer: bool) -> None:
+def _session(d: PanelState, p: ClientPanel, viewer: bool) -> None:
     gui, h = p.client.gui, p.handles
+    src = d.sources
     h["source"] = gui.add_markdown("")
     r = d.ctx.replay
     if r is not None:
         play = gui.add_button("Play / pause", disabled=viewer)
-        play.on_click(lambda e: e.client is not None and d.replay_toggle())
+        play.on_click(_from_browser(lambda _v: src.replay_toggle()))
         speed = gui.add_slider("Speed (×)", 0.25, 8.0, 0.25, r.speed, disabled=viewer)
-        speed.on_update(lambda e: _from_browser(e, d.replay_speed))
+        speed.on_update(_from_browser(src.replay_speed))
         seek = gui.add_slider("Seek (s)", 0.0, round(r.duration_s, 1), 0.5, 0.0, disabled=viewer)
-        seek.on_update(lambda e: _from_browser(e, d.replay_seek))
+        seek.on_update(_from_browser(src.replay_seek))
         loop = gui.add_checkbox("Loop", r.loop, disabled=viewer)
-
-        def set_loop(e: Any) -> None:
-            if e.client is not None and isinstance(e.target.value, bool):
-                r.loop = e.target.value
-
-        loop.on_update(set_loop)
+        loop.on_update(_flag_from_browser(src.replay_loop))
         h["speed"], h["seek"] = speed, seek
-    available = d.recordings_available()
+    available = src.recordings_available()
     if available:
         names = tuple(p_.name for p_ in available)
         current = d.ctx.session_path.name if d.ctx.session_path else names[0]
@@ -158,7 +172,7 @@ def _session(d: Dashboard, p: ClientPanel, viewer: bool) -> None:
             disabled=viewer,
         )  # fmt: skip
         open_button = gui.add_button("Open this recording", disabled=viewer)
-        open_button.on_click(lambda e: _notify(e, "Open", lambda: d.open_recording(pick.value)))
+        open_button.on_click(_notifying("Open", lambda: src.open_recording(pick.value)))
     with gui.add_folder("Calibration"):
         h["calibration"] = gui.add_markdown(d.calibration.status)
         for label, step in (
@@ -166,23 +180,22 @@ def _session(d: Dashboard, p: ClientPanel, viewer: bool) -> None:
             ("2. Pedal (10 s, optional)", "pedalling"),
         ):
             b = gui.add_button(label, disabled=viewer)
-            b.on_click(lambda e, s=step: _notify(e, "Calibration", lambda: d.start_calibration(s)))
+            b.on_click(_notifying("Calibration", functools.partial(d.calibration.start, step)))
         apply = gui.add_button("Apply calibration", disabled=viewer)
-        apply.on_click(lambda e: _notify(e, "Calibration", d.apply_calibration))
+        apply.on_click(_notifying("Calibration", d.apply_calibration))
     with gui.add_folder("Display"):
-        axes = gui.add_checkbox("Segment axes", d.h_axes.visible, disabled=viewer)
-        raw = gui.add_checkbox("Raw skeleton (faint)", d.h_raw.visible, disabled=viewer)
+        axes = gui.add_checkbox("Segment axes", d.shown("axes"), disabled=viewer)
+        raw = gui.add_checkbox("Raw skeleton (faint)", d.shown("raw"), disabled=viewer)
+        axes.on_update(_flag_from_browser(functools.partial(d.show, "axes")))
+        raw.on_update(_flag_from_browser(functools.partial(d.show, "raw")))
+    _recording(d, p, viewer)
+    if d.ctx.live is not None:
+        _sensors(d, p, viewer, d.ctx.live.mapping())
+    h["health"] = gui.add_markdown("")
 
-        def show(handle: Any) -> Any:
-            def apply(e: Any) -> None:
-                if e.client is not None and isinstance(e.target.value, bool):
-                    handle.visible = e.target.value
-                    d.redraw()
 
-            return apply
-
-        axes.on_update(show(d.h_axes))
-        raw.on_update(show(d.h_raw))
+def _recording(d: PanelState, p: ClientPanel, viewer: bool) -> None:
+    gui, src = p.client.gui, d.sources
     with gui.add_folder("Recording"):
         name = gui.add_text("Session name", "", disabled=viewer)
         subject = gui.add_text("Subject ID (pseudonym)", "", disabled=viewer)
@@ -193,28 +206,30 @@ def _session(d: Dashboard, p: ClientPanel, viewer: bool) -> None:
         marker_text = gui.add_text("Marker", "", disabled=viewer)
         marker = gui.add_button("Add marker", disabled=viewer)
 
-        details = lambda: {"id": subject.value, "affected_side": side.value, "notes": notes.value}  # noqa: E731
-        start.on_click(
-            lambda e: _notify(e, "Recording", lambda: d.start_recording(name.value, details()))
-        )
-        stop.on_click(lambda e: _notify(e, "Recording stopped", d.stop_recording))
-        marker.on_click(
-            lambda e: _notify(
-                e,
-                "Marker",
-                lambda: d.add_marker(marker_text.value) or marker_text.value or "marker",
-            )
-        )
-    if d.ctx.live is not None:
-        _sensors(d, p, viewer)
-    h["health"] = gui.add_markdown("")
+        def record() -> str:
+            details = {"id": subject.value, "affected_side": side.value, "notes": notes.value}
+            return src.start_recording(name.value, details)
+
+        def mark() -> str:
+            src.add_marker(marker_text.value)
+            return marker_text.value or "marker"
+
+        start.on_click(_notifying("Recording", record))
+        stop.on_click(_notifying("Recording stopped", src.stop_recording))
+        marker.on_click(_notifying("Marker", mark))
 
 
-def _sensors(d: Dashboard, p: ClientPanel, viewer: bool) -> None:
+def _sensors(d: PanelState, p: ClientPanel, viewer: bool, mapping: dict[str, str]) -> None:
     """Live sensor setup: which DOT is on which segment (a swap), identify by blinking."""
-    gui, h = p.client.gui, p.handles
-    mapping = d.ctx.live.mapping()
+    gui, h, src = p.client.gui, p.handles, d.sources
     addresses = tuple(sorted(mapping.values())) or ("none connected",)
+
+    def reassign(segment: str) -> Callable[[Event], None]:
+        def handler(e: Event) -> None:
+            _notify(e, "Sensor", lambda: src.reassign(segment, e.target.value))
+
+        return handler
+
     with gui.add_folder("Sensors"):
         gui.add_markdown(
             "Which DOT is on which segment (choosing swaps two sensors); Identify blinks its LED. Save the mapping with *Save current values* (Parameters)."
@@ -223,37 +238,32 @@ def _sensors(d: Dashboard, p: ClientPanel, viewer: bool) -> None:
             pick = gui.add_dropdown(
                 seg, addresses, initial_value=mapping.get(seg, addresses[0]), disabled=viewer
             )
-            pick.on_update(
-                lambda e, s=seg: (
-                    e.client is not None
-                    and _notify(e, "Sensor", lambda: d.reassign(s, e.target.value))
-                )
-            )
+            pick.on_update(reassign(seg))
             blink = gui.add_button(f"Identify {seg}", disabled=viewer)
-            blink.on_click(lambda e, s=seg: _notify(e, "Identify", lambda: d.identify(s)))
+            blink.on_click(_notifying("Identify", functools.partial(src.identify, seg)))
             h[f"sensor_{seg}"] = pick
         scan = gui.add_button("Scan for DOTs nearby", disabled=viewer)
-        scan.on_click(lambda e: _notify(e, "Scan", d.scan))
+        scan.on_click(_notifying("Scan", src.scan))
         reset = gui.add_button("Heading reset (all DOTs)", disabled=viewer,
                                hint="gives every sensor one heading; do it before calibrating")  # fmt: skip
-        reset.on_click(lambda e: _notify(e, "Heading reset", d.heading_reset))
+        reset.on_click(_notifying("Heading reset", src.heading_reset))
 
 
-def _traces(d: Dashboard, p: ClientPanel) -> None:
+def _traces(d: PanelState, p: ClientPanel) -> None:
     gui, h = p.client.gui, p.handles
     sensor = gui.add_dropdown("Sensor", SEGMENTS, initial_value=p.sensor)
-    joint = gui.add_dropdown("Joint", d.joint_names(), initial_value=p.joint)
+    joint = gui.add_dropdown("Joint", JOINTS, initial_value=p.joint)
     window = gui.add_slider("Window (s)", 2.0, 60.0, 1.0, p.window_s)
 
-    def on_sensor(e: Any) -> None:
+    def on_sensor(e: Event) -> None:
         if e.target.value in SEGMENTS:
             p.sensor = e.target.value
 
-    def on_joint(e: Any) -> None:
-        if e.target.value in d.joint_names():
+    def on_joint(e: Event) -> None:
+        if e.target.value in JOINTS:
             p.joint = e.target.value
 
-    def on_window(e: Any) -> None:
+    def on_window(e: Event) -> None:
         v, _ = controls.WINDOW.clamp(e.target.value)
         if v is not None:
             p.window_s = v
@@ -262,7 +272,7 @@ def _traces(d: Dashboard, p: ClientPanel) -> None:
     joint.on_update(on_joint)
     window.on_update(on_window)
     empty = (np.zeros(2),) * 9
-    quat_series = [{"label": "t (s)"}]
+    quat_series: list[Series] = [{"label": "t (s)"}]
     for i, c in enumerate(COMPONENTS):
         quat_series.append({"label": f"{c} raw", "stroke": SENSOR_FAINT[i], "width": 1})
         quat_series.append({"label": f"{c} filtered", "stroke": SENSOR_STRONG[i], "width": 2})
@@ -270,19 +280,20 @@ def _traces(d: Dashboard, p: ClientPanel) -> None:
         data=empty, series=tuple(quat_series), title="Segment quaternion, raw vs filtered",
         scales={"x": {"time": False}}, aspect=1.8,
     )  # fmt: skip
-    pos_series = [{"label": "t (s)"}]
+    pos_series: list[Series] = [{"label": "t (s)"}]
     for i, a in enumerate(AXES):
         pos_series.append({"label": f"{a} raw (cm)", "stroke": SENSOR_FAINT[i], "width": 1})
         pos_series.append({"label": f"{a} filtered (cm)", "stroke": SENSOR_STRONG[i], "width": 2})
     for i, a in enumerate(AXES):
         pos_series.append(
-            {"label": f"{a} reference (cm)", "stroke": REF_COLOURS[i], "dash": [4, 4]}
+            {"label": f"{a} reference (cm)", "stroke": REF_COLOURS[i], "dash": (4, 4)}
         )
     h["pos"] = gui.add_uplot(
         data=(np.zeros(2),) * 10, series=tuple(pos_series),
         title="Joint position in frame C (cm)", scales={"x": {"time": False}}, aspect=1.8,
     )  # fmt: skip
-    ang_series = [{"label": "t (s)"}] + [
+    ang_series: list[Series] = [{"label": "t (s)"}]
+    ang_series += [
         {"label": f"{n} (°)", "stroke": c, "width": 2}
         for n, c in zip(
             (
@@ -309,7 +320,7 @@ SENSOR_STRONG = ("#444444", "#d62728", "#2ca02c", "#9467bd")
 REF_COLOURS = ("#116611", "#118811", "#11aa11")
 
 
-def _notify(e: Any, title: str, action: Any) -> None:
+def _notify(e: Event, title: str, action: Callable[[], object]) -> None:
     """Run a button's action; the browser that pressed it gets the outcome as a notification."""
     if e.client is None:
         return
@@ -319,31 +330,52 @@ def _notify(e: Any, title: str, action: Any) -> None:
         e.client.add_notification(title, str(exc), color="red", auto_close_seconds=6.0)
 
 
-def _from_browser(event: Any, apply: Any) -> None:
-    """Only values a browser sent are applied (Python's own assignments echo back too)."""
-    if event.client is None:
-        return
-    value = getattr(event.target, "value", None)
-    apply(value)
+def _notifying(title: str, action: Callable[[], object]) -> Callable[[Event], None]:
+    """A button's callback that runs `action` and notifies (`_notify`)."""
+    return lambda e: _notify(e, title, action)
 
 
-def _gain_text(d: Dashboard) -> str:
-    k = controls.steady_gain(d.g, d.r)
-    tau = controls.time_constant_s(d.g, d.r, d.rate_hz)
+def _from_browser(apply: Callable[[object], object]) -> Callable[[Event], None]:
+    """A control's callback that applies only values a browser sent (Python's own assignments
+    echo back too)."""
+
+    def handler(event: Event) -> None:
+        if event.client is not None:
+            apply(getattr(event.target, "value", None))
+
+    return handler
+
+
+def _flag_from_browser(apply: Callable[[bool], object]) -> Callable[[Event], None]:
+    """A checkbox's callback: `_from_browser`, for booleans only."""
+
+    def handler(event: Event) -> None:
+        value = event.target.value
+        if event.client is not None and isinstance(value, bool):
+            apply(value)
+
+    return handler
+
+
+def _gain_text(d: PanelState) -> str:
+    g, r = d.parameters.g, d.parameters.r
+    k = controls.steady_gain(g, r)
+    tau = controls.time_constant_s(g, r, d.rate_hz)
     return (
-        f"G = {d.g:.3g}, R = {d.r:.3g}, G/R = {d.g / d.r:.3g}: steady gain **k = {k:.3f}**, "
+        f"G = {g:.3g}, R = {r:.3g}, G/R = {g / r:.3g}: steady gain **k = {k:.3f}**, "
         f"time constant **{tau:.2f} s** at {d.rate_hz:g} Hz. Only G/R changes the estimate."
     )
 
 
-def sync_controls(d: Dashboard, p: ClientPanel) -> None:
+def sync_controls(d: PanelState, p: ClientPanel) -> None:
     """Show the server's values (after a change from any browser, or a clamp)."""
     h = p.handles
     for kind in ("thigh", "shank"):
         for side in SIDES:
-            h[f"{kind}_{side}"].value = round(100 * getattr(d.body, f"{kind}_length_m")[side], 1)
-    h["G"].value = round(math.log10(d.g), 2)
-    h["R"].value = round(math.log10(d.r), 2)
+            lengths = getattr(d.parameters.body, f"{kind}_length_m")
+            h[f"{kind}_{side}"].value = round(100 * lengths[side], 1)
+    h["G"].value = round(math.log10(d.parameters.g), 2)
+    h["R"].value = round(math.log10(d.parameters.r), 2)
     h["gain"].content = _gain_text(d)
     if d.ctx.live is not None:
         for seg, address in d.ctx.live.mapping().items():
@@ -354,7 +386,7 @@ def sync_controls(d: Dashboard, p: ClientPanel) -> None:
 MAX_POINTS = 300  # per series: a chart is ~300 px wide; more only costs bandwidth
 
 
-def refresh_charts(d: Dashboard, p: ClientPanel) -> None:
+def refresh_charts(d: PanelState, p: ClientPanel) -> None:
     """The three trace charts of one browser (float32, at most MAX_POINTS per series)."""
     tr = d.traces
     idx = tr.last(p.window_s, d.rate_hz)
@@ -365,7 +397,7 @@ def refresh_charts(d: Dashboard, p: ClientPanel) -> None:
         t = tr.t[idx].copy()
         j = SEGMENTS.index(p.sensor)
         qr, qf = tr.q_raw[idx, j], tr.q_f[idx, j]
-        k = d.joint_names().index(p.joint)
+        k = JOINTS.index(p.joint)
         pr, pf, pref = 100 * tr.p_raw[idx, k], 100 * tr.p_f[idx, k], 100 * tr.p_ref[idx, k]
         ang = np.degrees(tr.angles[idx])
     # Hemisphere: show the filtered sign (q and −q are one rotation).
@@ -391,19 +423,19 @@ def _table1(title: str, rmse: dict[str, dict[str, list[float]]]) -> str:
     return "\n".join(lines)
 
 
-def statistics_text(d: Dashboard, window_s: float) -> str:
-    s = d.scores
+def statistics_text(d: PanelState, window_s: float) -> str:
+    s = d.parameters.scores
     if s is not None:
         k = d.playhead_tick()
         k = s.n_ticks if k is None else k + 1
         n = int(window_s * d.rate_hz)
         whole = s.rmse_cm(0, s.n_ticks)
-        after = np.nanmean([v for j in REFERENCE_JOINTS for v in whole[j]["after"]])
+        after = float(np.nanmean([v for j in REFERENCE_JOINTS for v in whole[j]["after"]]))
         so_far, recent = s.rmse_cm(0, k), s.rmse_cm(k - n, k)
         lines = [
-            f"Joint position RMSE against the reference (cm), G = {d.g:.3g}, R = {d.r:.3g}; "
-            f"mean after filtering **{_fmt(after, 3)} cm** (whole session recomputed in "
-            f"{1e3 * d.last_rescore_s:.0f} ms)", "",
+            f"Joint position RMSE against the reference (cm), G = {d.parameters.g:.3g}, "
+            f"R = {d.parameters.r:.3g}; mean after filtering **{_fmt(after, 3)} cm** (whole "
+            f"session recomputed in {1e3 * d.parameters.last_rescore_s:.0f} ms)", "",
             _table1("Whole session (the paper's Table 1)", whole), "",
             f"**3-D RMSE (cm): so far ({k / d.rate_hz:.0f} s) and the last {window_s:g} s**", "",
             "| Joint | So far, before | So far, after | Last, before | Last, after |",
@@ -419,7 +451,7 @@ def statistics_text(d: Dashboard, window_s: float) -> str:
                 f"| {SCORED_LABELS[joint]} | " + " | ".join(_fmt(v, 3) for v in vals) + " |"
             )
         return "\n".join(lines)
-    st = d.pipeline.statistics
+    st = d.statistics
     lines = [
         "No reference: raw vs filtered, and the filter's innovations (NIS ≈ 4 when G and R fit "
         "the data).", "",
@@ -431,12 +463,12 @@ def statistics_text(d: Dashboard, window_s: float) -> str:
             f"{_fmt(float(np.degrees(st.rms_angle_raw_filtered[j])))} |"
         )
     lines += ["", "| Joint | RMS raw–filtered distance (cm) |", "|---|---|"]
-    for j, joint in enumerate(d.joint_names()):
+    for j, joint in enumerate(JOINTS):
         lines.append(f"| {joint} | {_fmt(100 * float(st.rms_joint_raw_filtered[j]))} |")
     return "\n".join(lines)
 
 
-def current_text(d: Dashboard) -> str:
+def current_text(d: PanelState) -> str:
     f = d.frame
     if f is None:
         return "*waiting for the first frame …*"
@@ -444,7 +476,7 @@ def current_text(d: Dashboard) -> str:
         f"**Now** (t = {f.time_s:.2f} s) — joint positions, filtered, frame C (cm)", "",
         "| Joint | x | y | z |", "|---|---|---|---|",
     ]  # fmt: skip
-    for j, joint in enumerate(d.joint_names()):
+    for j, joint in enumerate(JOINTS):
         x, y, z = 100 * f.positions_filtered[j]
         lines.append(f"| {joint} | {_fmt(x, 1)} | {_fmt(y, 1)} | {_fmt(z, 1)} |")
     a = {k: math.degrees(v) for k, v in f.angles.items()}
@@ -458,7 +490,7 @@ def current_text(d: Dashboard) -> str:
     return "\n".join(lines)
 
 
-def pedalling_text(d: Dashboard, window_s: float) -> str:
+def pedalling_text(d: PanelState, window_s: float) -> str:
     """Cadence, ROM and symmetry over the last window (at least 10 s), or why there are none."""
     seconds = max(10.0, window_s)
     tr = d.traces
@@ -479,7 +511,7 @@ def pedalling_text(d: Dashboard, window_s: float) -> str:
     )
 
 
-def source_text(d: Dashboard) -> str:
+def source_text(d: PanelState) -> str:
     r = d.ctx.replay
     out = [f"**Source**: {d.ctx.title}"]
     if r is not None:
@@ -487,13 +519,14 @@ def source_text(d: Dashboard) -> str:
         out.append(
             f"Playhead {r.position_s:.1f} / {r.duration_s:.1f} s, {state}{', looping' if r.loop else ''}"
         )
-    out.append(f"Recording to `{d.recorder.path}`" if d.recorder is not None else "Not recording.")
+    recorder = d.sources.recorder
+    out.append(f"Recording to `{recorder.path}`" if recorder is not None else "Not recording.")
     if d.messages:
         out.append("Last refused/clamped values: " + "; ".join(d.messages[-3:]))
     return "  \n".join(out)
 
 
-def health_text(d: Dashboard) -> str:
+def health_text(d: PanelState) -> str:
     """Per-sensor health: counters from the pipeline; for live sensors also the link, the rate
     over the last refresh, the last sample's age, the battery, the clock and how notifications
     arrive (BlueZ's AcquireNotify socket or StartNotify's D-Bus signals); alerts on top."""
@@ -535,14 +568,14 @@ def health_text(d: Dashboard) -> str:
     return text
 
 
-def refresh_text(d: Dashboard, p: ClientPanel) -> None:
+def refresh_text(d: PanelState, p: ClientPanel) -> None:
     h = p.handles
     h["stats"].content = statistics_text(d, p.window_s)
     h["now"].content = current_text(d) + "\n\n" + pedalling_text(d, p.window_s)
     h["source"].content = source_text(d)
     h["health"].content = health_text(d)
     h["calibration"].content = d.calibration.status
-    s = d.scores
+    s = d.parameters.scores
     if s is not None and h["cdf"].visible:
         prob, cdf = s.cdf
         h["cdf"].data = _cdf_series(prob, cdf)

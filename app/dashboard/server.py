@@ -19,7 +19,8 @@ import viser
 from viser import _messages as viser_messages
 
 from legcap.dashboard.access import AccessProxy, Tokens
-from legcap.dashboard.view import Dashboard, DashboardContext
+from legcap.dashboard.context import DashboardContext
+from legcap.dashboard.view import Dashboard
 from legcap.errors import UserError
 from legcap.pipeline import Pipeline
 

@@ -7,16 +7,17 @@ value as a browser would, and counts what arrives.
 
 from __future__ import annotations
 
+import asyncio
 import time
-from typing import Any
 
 import msgspec
 import viser
 from viser import _messages as vm
 from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed
+from websockets.typing import Subprotocol
 
-SUBPROTOCOL = f"viser-v{viser.__version__}"
+SUBPROTOCOL = Subprotocol(f"viser-v{viser.__version__}")
 
 
 def encode(message: vm.Message) -> bytes:
@@ -39,7 +40,7 @@ def camera_message() -> bytes:
     )
 
 
-def gui_update(uuid: str, value: Any) -> bytes:
+def gui_update(uuid: str, value: object) -> bytes:
     return msgspec.msgpack.encode(
         {"type": "GuiUpdateMessage", "uuid": uuid, "updates": {"value": value}}
     )
@@ -59,7 +60,7 @@ class ProbeClient:
         self.ws = await connect(
             self.url,
             subprotocols=[SUBPROTOCOL],
-            additional_headers=self.headers,  # type: ignore[list-item]
+            additional_headers=self.headers,
             compression=None,
             max_size=None,
             open_timeout=10.0,
@@ -77,8 +78,6 @@ class ProbeClient:
 
     async def receive_for(self, seconds: float) -> None:
         """Read (and count) whatever arrives for `seconds`."""
-        import asyncio
-
         assert self.ws is not None
         end = time.monotonic() + seconds
         while (left := end - time.monotonic()) > 0:

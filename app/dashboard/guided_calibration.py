@@ -1,0 +1,166 @@
+"""The guided calibration an operator runs from the dashboard, as a state machine fed frames.
+
+    idle → countdown → standing (record) → computed → [countdown → pedalling (record) → computed]
+         → applied
+
+Start a step with `start`; every frame goes to `feed` (only recorded while a step records);
+`tick` (about 10 times a second) moves the countdown on, ends a step after its duration and
+computes the calibration (legcap.calibration) from the frames recorded; `apply` hands the result
+to the pipeline. `status` is the line the panels show. Times are the host's monotonic clock (s).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from legcap import quaternion as quat
+from legcap.calibration import Calibration, calibrate
+from legcap.errors import UserError
+
+Array = NDArray[np.float64]
+
+#: Seconds: the countdown before a step, the standing pose, the pedalling bout.
+COUNTDOWN_S, STANDING_S, PEDALLING_S = 3.0, 3.0, 10.0
+#: A step with fewer frames than this fails (half a second at 60 Hz).
+MIN_FRAMES = 30
+STEPS = ("standing", "pedalling")
+
+
+class CalibrationFrame(Protocol):
+    """What a calibration reads from a frame (legcap.pipeline.PipelineFrame has it)."""
+
+    @property
+    def q_sensor(self) -> Array:
+        """`(5, 4)` the sensors' own quaternions, NaN where missing."""
+        ...
+
+    @property
+    def omega(self) -> Array:
+        """`(5, 3)` the sensors' angular velocity (rad/s), NaN where missing."""
+        ...
+
+    @property
+    def time_s(self) -> float: ...
+
+
+@dataclass(frozen=True)
+class RecordedStep:
+    """One step's frames: q `(M, 5, 4)`, omega `(M, 5, 3)` (rad/s), span_s (first, last) in
+    stream time (s)."""
+
+    q: Array
+    omega: Array
+    span_s: tuple[float, float]
+
+
+class GuidedCalibration:
+    """A countdown, then the frames of a standing pose and, optionally, of a pedalling bout; the
+    result waits for `apply`."""
+
+    def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
+        self.clock = clock
+        self.timing = (COUNTDOWN_S, STANDING_S, PEDALLING_S)  # s: countdown, standing, pedalling
+        self.phase = (
+            "idle"  # idle | countdown-standing | standing | countdown-pedalling | pedalling
+        )
+        self.until = 0.0
+        self.q: list[Array] = []
+        self.w: list[Array] = []
+        self.t: list[float] = []
+        self.standing: RecordedStep | None = None
+        self.pedalling: RecordedStep | None = None
+        self.result: Calibration | None = None
+        self.status = "Not calibrated in this run."
+
+    def start(self, step: str) -> str:
+        """Begin the countdown of "standing" or "pedalling" (after a standing pose)."""
+        if step not in STEPS:
+            raise UserError(f"calibration: unknown step {step!r}")
+        if step == "pedalling" and self.standing is None:
+            raise UserError("calibration: do the standing pose first")
+        self.phase, self.until = f"countdown-{step}", self.clock() + self.timing[0]
+        what = (
+            "Stand still, legs straight, facing forward" if step == "standing" else "Pedal steadily"
+        )
+        self.status = f"{what}: starting in {self.timing[0]:.0f} s …"
+        return self.status
+
+    def feed(self, frame: CalibrationFrame) -> None:
+        """Keep the frame while a step records (the pipeline's loop calls this for every frame)."""
+        if self.phase in STEPS:
+            self.q.append(frame.q_sensor)
+            self.w.append(frame.omega)
+            self.t.append(frame.time_s)
+
+    def tick(self) -> None:
+        """Move the countdown on, end a step after its duration and compute the result."""
+        now = self.clock()
+        if self.phase.startswith("countdown-"):
+            step = self.phase.split("-", 1)[1]
+            if now < self.until:
+                self.status = f"{self.status.split(':')[0]}: starting in {self.until - now:.0f} s …"
+                return
+            self.phase = step
+            self.until = now + self.timing[1 if step == "standing" else 2]
+            self.q, self.w, self.t = [], [], []
+            self.status = f"{'Standing still' if step == 'standing' else 'Pedalling'}: recording …"
+        elif self.phase in STEPS and now >= self.until:
+            step, self.phase = self.phase, "idle"
+            if len(self.q) < MIN_FRAMES:
+                self.status = f"✗ Failed: only {len(self.q)} frames arrived during the {step} step."
+                return
+            data = RecordedStep(np.array(self.q), np.array(self.w), (self.t[0], self.t[-1]))
+            if step == "standing":
+                self.standing, self.pedalling = data, None
+            else:
+                self.pedalling = data
+            self._compute()
+        elif self.phase in STEPS:
+            self.status = f"{self.phase.capitalize()}: recording, {self.until - now:.0f} s left …"
+
+    def _compute(self) -> None:
+        assert self.standing is not None
+        q, w = self.standing.q, self.standing.omega
+        gyro = w if np.isfinite(w).any() else None
+        try:
+            if self.pedalling is not None:
+                qp, wp = self.pedalling.q, self.pedalling.omega
+                self.result = calibrate(q, gyro, q_pedalling=qp, omega_pedalling=wp)
+            else:
+                self.result = calibrate(q, gyro)
+        except UserError as exc:
+            self.result = None
+            self.status = f"✗ Failed: {exc}"
+            return
+        worst = max(
+            float(np.degrees(quat.angle_between(m, [1.0, 0.0, 0.0, 0.0])))
+            for m in self.result.mounting
+        )
+        self.status = (
+            f"✓ Passed: forward from {self.result.forward_from}; the straps sit up to {worst:.0f}° "
+            "off their segments. Press Apply."
+            + ("" if self.pedalling else " (Optional: the pedalling step refines the heading.)")
+        )
+        if self.result.heading_note:
+            self.status += f" Note: {self.result.heading_note}."
+        if self.result.warning:
+            self.status += f" ⚠ {self.result.warning}."
+
+    def apply(self, set_calibration: Callable[[dict[str, Any]], None], recording: bool) -> str:
+        """Hand the result to `set_calibration` (the pipeline's); `recording`: whether it goes
+        into a recording's calibrations."""
+        if self.result is None or self.standing is None:
+            raise UserError("calibration: nothing to apply (calibrate first)")
+        functional = self.pedalling.span_s if self.pedalling else None
+        set_calibration(self.result.to_mapping(self.standing.span_s, functional))
+        kept = (
+            "into the recording's calibrations" if recording else "to this run (record to keep it)"
+        )
+        self.status = f"Applied {kept}."
+        return self.status

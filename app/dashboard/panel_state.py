@@ -1,0 +1,85 @@
+"""What the panels read and which actions they call: the dashboard as its panels see it.
+
+`legcap.dashboard.view.Dashboard` is one; the panels (legcap.dashboard.panels) know only this,
+never the dashboard's scene, threads or clients.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from legcap.dashboard.context import DashboardContext
+from legcap.dashboard.guided_calibration import GuidedCalibration
+from legcap.dashboard.parameters import Parameters
+from legcap.dashboard.source_controls import SourceControls
+from legcap.dashboard.traces import TraceWindow
+from legcap.pipeline import PipelineFrame
+from legcap.statistics import RunningStatistics
+
+
+class PanelState(Protocol):
+    """The shown pipeline's state and the operator's actions on it (any thread)."""
+
+    @property
+    def ctx(self) -> DashboardContext: ...
+
+    @property
+    def rate_hz(self) -> float: ...
+
+    @property
+    def parameters(self) -> Parameters:
+        """Body lengths, noises, saving, tuning, whole-session scores."""
+        ...
+
+    @property
+    def sources(self) -> SourceControls:
+        """Replay, live-sensor and recording actions."""
+        ...
+
+    @property
+    def calibration(self) -> GuidedCalibration:
+        """The guided calibration (its `status`, `start`)."""
+        ...
+
+    @property
+    def traces(self) -> TraceWindow: ...
+
+    @property
+    def frame(self) -> PipelineFrame | None:
+        """The newest frame shown, None before the first."""
+        ...
+
+    @property
+    def messages(self) -> Sequence[str]:
+        """The last refused or clamped values."""
+        ...
+
+    @property
+    def rates(self) -> NDArray[np.float64]:
+        """Samples/s per sensor `(5,)` over the last second."""
+        ...
+
+    @property
+    def statistics(self) -> RunningStatistics:
+        """The pipeline's running statistics (no reference needed)."""
+        ...
+
+    def playhead_tick(self) -> int | None:
+        """The reference's tick at the newest frame (None without scores or frames)."""
+        ...
+
+    def apply_calibration(self) -> str:
+        """Hand the guided calibration's result to the pipeline."""
+        ...
+
+    def shown(self, part: str) -> bool:
+        """Whether a scene part ("axes", "raw") is visible."""
+        ...
+
+    def show(self, part: str, visible: bool) -> None:
+        """Show or hide a scene part ("axes", "raw") and draw the last frame again."""
+        ...

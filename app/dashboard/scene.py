@@ -1,0 +1,122 @@
+"""The 3-D scene every browser shares: the floor grid and the legs as viser scene nodes.
+
+Display frame (docs/conventions.md): gravity up, pelvis heading forward — frame-C positions
+rotated by the pelvis orientation without its heading, lifted so that a straight leg stands on
+the floor grid. Filtered skeleton solid, raw one faint, the reference (when the session has one)
+green.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import viser
+from numpy.typing import NDArray
+
+from legcap import quaternion as quat
+from legcap.config import SIDES, BodyModel
+
+Array = NDArray[np.float64]
+
+#: Bones as index pairs into [pelvis sensor origin, *JOINTS]: origin to both hips, thighs, shanks.
+BONES = ((0, 1), (0, 2), (1, 3), (3, 5), (2, 4), (4, 6))
+#: The parts a browser may show or hide.
+TOGGLES = ("axes", "raw")
+
+
+def display_rotation(q_pelvis: Array) -> Array:
+    """The pelvis orientation without its heading: frame C → display frame, `(4,)`."""
+    if not np.all(np.isfinite(q_pelvis)):
+        return np.array([1.0, 0.0, 0.0, 0.0])
+    x = quat.rotate(q_pelvis, [1.0, 0.0, 0.0])
+    heading = math.atan2(x[1], x[0])
+    yaw = quat.from_axis_angle([0.0, 0.0, 1.0], -heading)
+    return quat.multiply(yaw, q_pelvis)
+
+
+class Scene:
+    """The scene nodes of one viser server and the drawing of the skeletons into them."""
+
+    def __init__(self, server: viser.ViserServer, with_reference: bool) -> None:
+        self.server = server
+        sc = server.scene
+        sc.set_up_direction("+z")
+        sc.add_grid("/floor", width=3.0, height=3.0, cell_size=0.1, plane="xy")
+        zero = np.zeros((len(BONES), 2, 3))
+
+        def lines(
+            name: str, colour: tuple[int, int, int], px: float, visible: bool = True
+        ) -> viser.LineSegmentsHandle:
+            return sc.add_line_segments(
+                name, zero, colors=colour, thickness=px, thickness_units="screen", visible=visible
+            )
+
+        self.h_filtered = lines("/legs/filtered", (30, 90, 200), 6.0)
+        self.h_raw = lines("/legs/raw", (185, 185, 185), 2.0)
+        self.h_reference = lines("/legs/reference", (40, 170, 60), 3.0, with_reference)
+        self.h_joints = sc.add_point_cloud(
+            "/legs/joints", np.zeros((7, 3), np.float32), colors=(20, 40, 120), point_size=0.035,
+            point_shape="circle", precision="float32",
+        )  # fmt: skip
+        self.h_axes = sc.add_batched_axes(
+            "/legs/axes", np.tile([1.0, 0, 0, 0], (5, 1)), np.zeros((5, 3)),
+            axes_length=0.08, axes_radius=0.004, visible=False,
+        )  # fmt: skip
+        self._last_ok = np.zeros((3, 6, 3))  # the last finite positions, per drawn skeleton
+
+    def show_reference(self, visible: bool) -> None:
+        self.h_reference.visible = visible
+
+    def shown(self, part: str) -> bool:
+        """Whether one of TOGGLES is visible."""
+        return bool(self._toggle(part).visible)
+
+    def show(self, part: str, visible: bool) -> None:
+        """Show or hide one of TOGGLES (drawn with the next frame or `Dashboard.redraw`)."""
+        self._toggle(part).visible = visible
+
+    def _toggle(self, part: str) -> viser.BatchedAxesHandle | viser.LineSegmentsHandle:
+        if part not in TOGGLES:
+            raise ValueError(f"scene: expected one of {TOGGLES}, got {part!r}")
+        return self.h_axes if part == "axes" else self.h_raw
+
+    @staticmethod
+    def _lift(body: BodyModel) -> float:
+        return max(body.thigh_length_m[s] + body.shank_length_m[s] for s in SIDES) + 0.12
+
+    def _points(self, p: Array, which: int, lift: float) -> Array:
+        """[pelvis origin, *joints] `(7, 3)` from display positions `(6, 3)`; a missing (NaN)
+        joint keeps its last place rather than vanishing for a tick."""
+        ok = np.isfinite(p).all(axis=1)
+        self._last_ok[which][ok] = p[ok]
+        return np.vstack([[0.0, 0.0, lift], self._last_ok[which]])
+
+    def draw(
+        self,
+        p_filtered: Array,
+        p_raw: Array,
+        q_segments: Array,
+        ref: Array | None,
+        body: BodyModel,
+    ) -> None:
+        """Positions `(6, 3)` in frame C (m) (the reference's, or None), orientations `(5, 4)`;
+        `body` places the pelvis so that a straight leg stands on the floor."""
+        rot = display_rotation(q_segments[0])
+        height = self._lift(body)
+        lift = np.array([0.0, 0.0, height])
+        bones = np.array(BONES)
+        pts = self._points(quat.rotate(rot, p_filtered) + lift, 0, height)
+        with self.server.atomic():
+            self.h_filtered.points = pts[bones]
+            self.h_raw.points = self._points(quat.rotate(rot, p_raw) + lift, 1, height)[bones]
+            self.h_joints.points = pts.astype(np.float32)
+            if ref is not None:
+                p_ref = self._points(quat.rotate(rot, ref) + lift, 2, height)
+                self.h_reference.points = p_ref[bones]
+            if self.h_axes.visible:
+                ok = np.isfinite(q_segments).all(axis=1, keepdims=True)
+                q_disp = quat.multiply(rot, np.where(ok, q_segments, [1.0, 0, 0, 0]))
+                # viser sends float32 in any case; said here so that the types agree
+                self.h_axes.batched_wxyzs = q_disp.astype(np.float32)
+                self.h_axes.batched_positions = pts[[0, 1, 2, 3, 4]].astype(np.float32)

@@ -1,0 +1,214 @@
+"""What the operator's buttons do to the source and the recording: replay (play, speed, seek,
+loop, open another recording), live sensors (identify, scan, heading reset, reassign) and the
+session recorder (start, stop, markers).
+
+Browser callbacks run in viser's thread pool; the replay, the live sensors and the pipeline's
+recorder belong to the pipeline's event loop, so every change is handed to it
+(`call_soon_threadsafe`, `run_coroutine_threadsafe`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+from collections.abc import Callable
+from datetime import UTC, datetime
+from pathlib import Path
+
+import legcap.dashboard.controls as controls
+from legcap.ble.acquisition import scan
+from legcap.config import SEGMENTS, Config
+from legcap.dashboard.context import DashboardContext, LiveSensors
+from legcap.errors import UserError
+from legcap.pipeline import Pipeline
+from legcap.recorder import SessionRecorder
+
+
+class SourceControls:
+    """The replay, live and recording actions for the shown pipeline.
+
+    `say(message)` reports a clamped value, `changed()` runs after the sensor mapping changed,
+    `config()` is the configuration a recording starts with, `seeked()` runs after a seek (the
+    traces restart), `time_s()` is the shown frame's stream time (s, for markers).
+    """
+
+    def __init__(
+        self,
+        loop: asyncio.AbstractEventLoop,
+        *,
+        say: Callable[[str | None], None],
+        changed: Callable[[], None],
+        config: Callable[[], Config],
+        seeked: Callable[[], None],
+        time_s: Callable[[], float],
+    ) -> None:
+        self.loop = loop
+        self._say, self._changed, self._config = say, changed, config
+        self._seeked, self._time_s = seeked, time_s
+        self.recorder: SessionRecorder | None = None
+        self.open_request: Path | None = None  # a recording to open next (the runner does it)
+
+    def attach(self, pipeline: Pipeline, context: DashboardContext) -> None:
+        self.pipeline, self.ctx = pipeline, context
+        self.open_request = None
+
+    def close(self) -> None:
+        if self.recorder is not None:
+            self.stop_recording()
+
+    def _on_loop(self, fn: Callable[[], None]) -> None:
+        self.loop.call_soon_threadsafe(fn)
+
+    # -- replay ----------------------------------------------------------------------------------
+    def recordings_available(self) -> list[Path]:
+        """Session folders under the context's `recordings_dir` (sorted by name)."""
+        root = self.ctx.recordings_dir
+        if root is None or not root.is_dir():
+            return []
+        return sorted(p.parent for p in root.glob("*/session.yaml"))
+
+    def open_recording(self, name: object) -> str:
+        """Ask the runner to replay another recording (one of `recordings_available`)."""
+        by_name = {p.name: p for p in self.recordings_available()}
+        if not isinstance(name, str) or name not in by_name:
+            raise UserError(f"open: expected one of {', '.join(by_name) or 'no recordings'}")
+        if self.recorder is not None:
+            raise UserError("open: stop the recording first")
+        self.open_request = by_name[name]
+        self._on_loop(self.pipeline.stop)
+        return f"opening {name} …"
+
+    def replay_toggle(self) -> None:
+        r = self.ctx.replay
+        if r is not None:
+            self._on_loop(r.resume if r.paused else r.pause)
+
+    def replay_speed(self, value: object) -> None:
+        v, message = controls.SPEED.clamp(value)
+        self._say(message)
+        r = self.ctx.replay
+        if r is not None and v is not None:
+            self._on_loop(lambda: r.set_speed(v))
+
+    def replay_seek(self, value: object) -> None:
+        """To `value` seconds into the replay (clamped to its duration)."""
+        r = self.ctx.replay
+        if r is None:
+            return
+        v, message = controls.Limits("seek", 0.0, r.duration_s, "s").clamp(value)
+        self._say(message)
+        if v is not None:
+            self._seeked()
+            self._on_loop(lambda: r.seek(v))
+
+    def replay_loop(self, value: object) -> None:
+        r = self.ctx.replay
+        if r is not None and isinstance(value, bool):
+            r.loop = value
+
+    # -- recording -------------------------------------------------------------------------------
+    def start_recording(self, name: object, subject: dict[str, str]) -> str:
+        """Record to `record_root/name` (a time-stamped name when empty) with the shown
+        configuration; `subject`: the subject's pseudonym, affected side, notes."""
+        if self.recorder is not None:
+            raise UserError(f"already recording to {self.recorder.path}")
+        if not isinstance(name, str) or not name.strip():
+            name = datetime.now(UTC).strftime("session-%Y%m%d-%H%M%S")
+        safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in name.strip())
+        recorder = SessionRecorder(
+            self.ctx.record_root / safe, self._config(), source=f"dashboard: {self.ctx.title}",
+            subject={k: v.strip() for k, v in subject.items() if isinstance(v, str)},
+        ).open()  # fmt: skip
+        self.recorder = recorder
+        self._on_loop(lambda: self.pipeline.start_recording(recorder))
+        return str(recorder.path)
+
+    def stop_recording(self) -> str | None:
+        recorder = self.recorder
+        if recorder is None:
+            return None
+        self.recorder = None
+        done = threading.Event()
+
+        def detach() -> None:
+            self.pipeline.stop_recording()
+            done.set()
+
+        self._on_loop(detach)
+        done.wait(5.0)
+        recorder.close()  # here, in a pool thread: the fsyncs stay off the pipeline's loop
+        return str(recorder.path)
+
+    def add_marker(self, text: object) -> None:
+        """A marker event at the shown frame's time."""
+        recorder = self.recorder
+        if recorder is None:
+            raise UserError("marker: not recording")
+        label = text.strip() if isinstance(text, str) and text.strip() else "marker"
+        t = self._time_s()
+        self._on_loop(lambda: recorder.add_event({"t_s": round(t, 3), "marker": label}))
+
+    # -- live sensors ----------------------------------------------------------------------------
+    def _live(self, what: str) -> LiveSensors:
+        if self.ctx.live is None:
+            raise UserError(f"{what}: only for live sensors")
+        return self.ctx.live
+
+    def identify(self, segment: object) -> str:
+        live = self.ctx.live
+        if live is None or not isinstance(segment, str) or segment not in SEGMENTS:
+            raise UserError(f"identify: expected a live sensor's segment, got {segment!r}")
+        future = asyncio.run_coroutine_threadsafe(live.identify(segment), self.loop)
+        try:
+            future.result(10.0)
+        except UserError:
+            raise
+        except Exception as exc:
+            raise UserError(f"identify {segment}: {exc}") from None
+        return f"{segment}: the LED blinks"
+
+    def scan(self) -> str:
+        """DOTs advertising nearby now (connected ones do not advertise), one line each."""
+        live = self._live("scan")
+        found = asyncio.run_coroutine_threadsafe(scan(3.0, live.scanner), self.loop).result(15.0)
+        mapping = {a: seg for seg, a in live.mapping().items()}
+        if not found:
+            return "no other DOT is advertising nearby"
+        return "; ".join(
+            f"{d.address} ({d.rssi} dBm){' = ' + mapping[d.address] if d.address in mapping else ''}"
+            for d in found
+        )
+
+    def heading_reset(self) -> str:
+        """The DOTs' own heading reset on every connected sensor (before a calibration, so that
+        all share one heading)."""
+        live = self._live("heading reset")
+        asyncio.run_coroutine_threadsafe(live.heading_reset(), self.loop).result(15.0)
+        return "heading reset sent to every connected DOT (see the log for any that refused)"
+
+    def reassign(self, segment: object, address: object) -> str:
+        """Put the DOT at `address` on `segment` (the two sensors swap)."""
+        live = self.ctx.live
+        if (
+            live is None
+            or not isinstance(segment, str)
+            or segment not in SEGMENTS
+            or not isinstance(address, str)
+        ):
+            raise UserError(f"assign: expected a segment and a DOT address, got {segment!r}")
+        error: list[Exception] = []
+        finished = threading.Event()
+
+        def swap() -> None:
+            try:
+                live.reassign(segment, address)
+            except Exception as exc:
+                error.append(exc)
+            finished.set()
+
+        self._on_loop(swap)
+        finished.wait(5.0)
+        if error:
+            raise error[0] if isinstance(error[0], UserError) else UserError(str(error[0]))
+        self._changed()
+        return f"{segment} ← {address}"

@@ -16,7 +16,6 @@ from typing import Any
 
 import numpy as np
 import viser
-from numpy.typing import NDArray
 from viser.uplot import Series
 
 import legcap.dashboard.controls as controls
@@ -27,7 +26,6 @@ from legcap.errors import UserError
 from legcap.formats.session import REFERENCE_JOINTS
 from legcap.pedalling import ANGLES, pedalling_metrics
 
-Array = NDArray[np.float64]
 #: A browser's GUI event (viser's, for any kind of control).
 Event = viser.GuiEvent[Any]
 

@@ -71,6 +71,7 @@ class Dashboard:
         self.rates = np.full(len(SEGMENTS), np.nan)
         self._rate_state: tuple[float, Array] | None = None  # (time, counts) of the last call
         self.frame: PipelineFrame | None = None
+        self._redraw_lock = threading.Lock()
         self.parameters = Parameters(self._say, self._sync_controls, self.redraw)
         self.sources = SourceControls(
             loop, say=self._say, changed=self._sync_controls,
@@ -146,13 +147,16 @@ class Dashboard:
     # -- the scene ------------------------------------------------------------------------------
     def redraw(self) -> None:
         """Draw the last frame again with the current body model (e.g. while paused)."""
-        f, body = self.frame, self.parameters.body
-        if f is None:
-            return
-        p_f = joint_positions(f.q_filtered, body)
-        p_r = joint_positions(f.q_raw, body)
-        self.frame = replace(f, positions_filtered=p_f, positions_raw=p_r, body=body)
-        self.scene.draw(p_f, p_r, f.q_filtered, self._reference_at(f), body)
+        # Two browser changes may redraw at once (viser's pool): one at a time, each with the
+        # body model current when it starts, so that the last one drawn shows the last change.
+        with self._redraw_lock:
+            f, body = self.frame, self.parameters.body
+            if f is None:
+                return
+            p_f = joint_positions(f.q_filtered, body)
+            p_r = joint_positions(f.q_raw, body)
+            self.frame = replace(f, positions_filtered=p_f, positions_raw=p_r, body=body)
+            self.scene.draw(p_f, p_r, f.q_filtered, self._reference_at(f), body)
 
     def shown(self, part: str) -> bool:
         return self.scene.shown(part)

@@ -12,7 +12,6 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
-from numpy.typing import NDArray
 
 from legcap.alignment import common_clock_origin
 from legcap.config import JOINTS, SEGMENTS, Config
@@ -20,8 +19,8 @@ from legcap.evaluation import JOINT_SENSORS, reference_ticks
 from legcap.formats.dotcsv import SensorRecording
 from legcap.formats.session import REFERENCE_JOINTS, Reference
 from legcap.processing import ProcessedSession, process_session
+from legcap.types import Array
 
-Array = NDArray[np.float64]
 STAGES = ("before", "after")
 
 

@@ -17,13 +17,11 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
-from numpy.typing import NDArray
 
 from legcap import quaternion as quat
 from legcap.calibration import Calibration, calibrate
 from legcap.errors import UserError
-
-Array = NDArray[np.float64]
+from legcap.types import Array
 
 #: Seconds: the countdown before a step, the standing pose, the pedalling bout.
 COUNTDOWN_S, STANDING_S, PEDALLING_S = 3.0, 3.0, 10.0

@@ -9,9 +9,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Protocol
 
-import numpy as np
-from numpy.typing import NDArray
-
 from legcap.dashboard.context import DashboardContext
 from legcap.dashboard.guided_calibration import GuidedCalibration
 from legcap.dashboard.parameters import Parameters
@@ -19,6 +16,7 @@ from legcap.dashboard.source_controls import SourceControls
 from legcap.dashboard.traces import TraceWindow
 from legcap.pipeline import PipelineFrame
 from legcap.statistics import RunningStatistics
+from legcap.types import Array
 
 
 class PanelState(Protocol):
@@ -59,7 +57,7 @@ class PanelState(Protocol):
         ...
 
     @property
-    def rates(self) -> NDArray[np.float64]:
+    def rates(self) -> Array:
         """Samples/s per sensor `(5,)` over the last second."""
         ...
 

@@ -12,12 +12,10 @@ import math
 
 import numpy as np
 import viser
-from numpy.typing import NDArray
 
 from legcap import quaternion as quat
 from legcap.config import SIDES, BodyModel
-
-Array = NDArray[np.float64]
+from legcap.types import Array
 
 #: Bones as index pairs into [pelvis sensor origin, *JOINTS]: origin to both hips, thighs, shanks.
 BONES = ((0, 1), (0, 2), (1, 3), (3, 5), (2, 4), (4, 6))

@@ -8,8 +8,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from legcap.pipeline import PipelineFrame
-
-Array = NDArray[np.float64]
+from legcap.types import Array
 
 TRACE_CAPACITY_S = 60.0
 

@@ -25,7 +25,6 @@ from pathlib import Path
 
 import numpy as np
 import viser
-from numpy.typing import NDArray
 
 from legcap.config import SEGMENTS
 from legcap.dashboard.access import VIEWER, Tokens, upstream_role
@@ -45,8 +44,7 @@ from legcap.dashboard.traces import TRACE_CAPACITY_S, TraceWindow
 from legcap.kinematics import joint_positions
 from legcap.pipeline import BoundedHandover, Pipeline, PipelineFrame
 from legcap.statistics import RunningStatistics
-
-Array = NDArray[np.float64]
+from legcap.types import Array
 
 log = logging.getLogger("legcap.dashboard")
 

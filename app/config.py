@@ -60,7 +60,7 @@ class SensorConfig:
 
 @dataclass(frozen=True)
 class BodyModel:
-    """Limb lengths (m) and hip positions (m, in the pelvis sensor frame C), per side."""
+    """Limb lengths (m) and hip positions (m, in frame C: the pelvis segment's frame), per side."""
 
     thigh_length_m: dict[str, float] = field(default_factory=lambda: {"left": 0.45, "right": 0.45})
     shank_length_m: dict[str, float] = field(default_factory=lambda: {"left": 0.43, "right": 0.43})

@@ -1,6 +1,7 @@
 """Forward kinematics of both legs (the seed paper's eqs. 9–14) and joint angles.
 
-Frames (docs/conventions.md): C is the pelvis sensor frame; segment frames have x along the segment
+Frames (docs/conventions.md): C is the pelvis segment's frame (the pelvis sensor's own frame when
+its mounting is the identity and its heading 0); segment frames have x along the segment
 (distal), y to the subject's left, z = x × y (anterior when standing); the pelvis frame has x
 anterior, y left, z up. With R_s = R(q_s) (segment → navigation):
 

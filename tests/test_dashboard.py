@@ -480,3 +480,19 @@ def test_a_calibration_while_the_subject_moves_fails_with_the_reason():
         assert "moved during the standing pose" in d.calibration.status
         with pytest.raises(Exception, match="nothing to apply"):
             d.apply_calibration()
+
+
+def test_segment_axes_are_drawn_in_the_display_frame_whatever_the_subjects_heading():
+    """Regression: the axes overlay applied the pelvis orientation twice (display rotation ⊗
+    q_segment), so with the subject facing 40° off the navigation x-axis the drawn axes were 40°
+    off the skeleton. A subject standing straight is drawn facing +x, thighs and shanks down."""
+    from legcap import quaternion as quat
+    from legcap.calibration import standing_targets
+    from legcap.dashboard.scene import segments_in_display
+
+    facing = [math.cos(math.radians(40.0)), math.sin(math.radians(40.0)), 0.0]
+    drawn = segments_in_display(standing_targets(np.array(facing)))
+    np.testing.assert_allclose(quat.rotate(drawn[0], [1.0, 0, 0]), [1.0, 0, 0], atol=1e-12)
+    for leg in drawn[1:]:
+        np.testing.assert_allclose(quat.rotate(leg, [1.0, 0, 0]), [0, 0, -1.0], atol=1e-12)
+        np.testing.assert_allclose(quat.rotate(leg, [0, 1.0, 0]), [0, 1.0, 0], atol=1e-12)

@@ -23,14 +23,25 @@ BONES = ((0, 1), (0, 2), (1, 3), (3, 5), (2, 4), (4, 6))
 TOGGLES = ("axes", "raw")
 
 
-def display_rotation(q_pelvis: Array) -> Array:
-    """The pelvis orientation without its heading: frame C → display frame, `(4,)`."""
+def _heading_turn(q_pelvis: Array) -> Array:
+    """The turn about the vertical that takes the pelvis's heading to the display's +x, `(4,)`:
+    navigation frame → display frame."""
     if not np.all(np.isfinite(q_pelvis)):
         return np.array([1.0, 0.0, 0.0, 0.0])
     x = quat.rotate(q_pelvis, [1.0, 0.0, 0.0])
-    heading = math.atan2(x[1], x[0])
-    yaw = quat.from_axis_angle([0.0, 0.0, 1.0], -heading)
-    return quat.multiply(yaw, q_pelvis)
+    return quat.from_axis_angle([0.0, 0.0, 1.0], -math.atan2(x[1], x[0]))
+
+
+def display_rotation(q_pelvis: Array) -> Array:
+    """The pelvis orientation without its heading: frame C → display frame, `(4,)`."""
+    return quat.multiply(_heading_turn(q_pelvis), q_pelvis)
+
+
+def segments_in_display(q_segments: Array) -> Array:
+    """Segment orientations `(5, 4)` (segment → navigation frame) as drawn: segment → display
+    frame, the heading of the pelvis removed; a missing segment is drawn as the identity."""
+    ok = np.isfinite(q_segments).all(axis=1, keepdims=True)
+    return quat.multiply(_heading_turn(q_segments[0]), np.where(ok, q_segments, [1.0, 0, 0, 0]))
 
 
 class Scene:
@@ -113,8 +124,7 @@ class Scene:
                 p_ref = self._points(quat.rotate(rot, ref) + lift, 2, height)
                 self.h_reference.points = p_ref[bones]
             if self.h_axes.visible:
-                ok = np.isfinite(q_segments).all(axis=1, keepdims=True)
-                q_disp = quat.multiply(rot, np.where(ok, q_segments, [1.0, 0, 0, 0]))
+                q_disp = segments_in_display(q_segments)
                 # viser sends float32 in any case; said here so that the types agree
                 self.h_axes.batched_wxyzs = q_disp.astype(np.float32)
                 self.h_axes.batched_positions = pts[[0, 1, 2, 3, 4]].astype(np.float32)

@@ -30,7 +30,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import minimize_scalar
 from scipy.spatial.transform import Rotation
 
@@ -81,6 +81,42 @@ class Calibration:
                 "and calibrate again"
             )
         return None
+
+    def summary(self) -> str:
+        """Where the forward direction came from and, if any, how headings were turned."""
+        lines = [f"forward direction from {self.forward_from}"]
+        if self.heading_note:
+            lines.append(self.heading_note)
+        return "\n".join(lines)
+
+    def table(
+        self, true_mounting: ArrayLike | None = None, true_heading_deg: ArrayLike | None = None
+    ) -> str:
+        """Per segment: the mounting, the strap's turn from the segment (°), the heading turn
+        applied (°); against a simulator's truth (mounting `(5, 4)`, heading offsets `(5,)` °)
+        also the errors (°; headings relative to thigh_left's, as only differences count)."""
+        truth = None if true_mounting is None else np.asarray(true_mounting, float)
+        truth_deg = None if true_heading_deg is None else np.asarray(true_heading_deg, float)
+        lines = []
+        for j, seg in enumerate(SEGMENTS):
+            m = self.mounting[j]
+            strap = np.degrees(quat.angle_between(m, [1.0, 0, 0, 0]))
+            line = (
+                f"{seg:<12} mounting [{m[0]:+.4f}, {m[1]:+.4f}, {m[2]:+.4f}, {m[3]:+.4f}]"
+                f"  (strap {strap:.1f}° from the segment)"
+            )
+            if self.heading[j]:
+                line += f", heading turned {np.degrees(self.heading[j]):+.1f}°"
+            if truth is not None:
+                err = np.degrees(quat.angle_between(m, truth[j]))
+                line += f"; {err:.2f}° from the simulator's truth"
+            if truth_deg is not None and j != 1:
+                want = np.radians(truth_deg[1] - truth_deg[j])
+                got = self.heading[j] - self.heading[1]
+                err = np.degrees(abs(wrap_angle(got - want)))
+                line += f", heading {err:.2f}° off (relative to thigh_left)"
+            lines.append(line)
+        return "\n".join(lines)
 
     def to_mapping(
         self, standing_s: tuple[float, float], functional_s: tuple[float, float] | None

@@ -67,6 +67,31 @@ class Revolutions:
             out[f"{joint}_symmetry_index_percent"] = float(np.mean(self.symmetry_index(joint)))
         return out
 
+    def per_revolution(self, rate_hz: float) -> list[dict[str, float]]:
+        """Each revolution's start (s), cadence (rpm) and ROM per angle (°), as plain JSON."""
+        return [
+            {"start_s": float(a / rate_hz), "cadence_rpm": float(c)}
+            | {f"{n}_rom_deg": float(np.degrees(self.rom[n][i])) for n in self.rom}
+            for i, (a, c) in enumerate(zip(self.start, self.cadence_rpm, strict=True))
+        ]
+
+    def table(self) -> str:
+        """The session means as text: cadence, min / max / ROM per angle (°), symmetry (%)."""
+        m = self.summary()
+        lines = [
+            f"cadence {m['cadence_rpm']:.1f} rpm (mean of the revolutions)",
+            f"{'angle (°)':<20} {'min':>7} {'max':>7} {'ROM':>7}   (means per revolution)",
+        ]
+        for n in ANGLES:
+            lines.append(
+                f"{n:<20} {m[n + '_min_deg']:>7.1f} {m[n + '_max_deg']:>7.1f} {m[n + '_rom_deg']:>7.1f}"
+            )
+        lines.append(
+            f"symmetry index (R − L)/mean: knee ROM {m['knee_symmetry_index_percent']:+.1f} %, "
+            f"hip ROM {m['hip_symmetry_index_percent']:+.1f} %"
+        )
+        return "\n".join(lines)
+
 
 def _fill(x: Array) -> Array:
     """NaN gaps filled by linear interpolation (ends by the nearest value)."""

@@ -1,25 +1,32 @@
-"""A terminal sink for the pipeline: a status line a second, and a summary at the end."""
+"""The stream's terminal output: a status line a second while it runs, and at the end a summary
+of the pipeline's counters and (live) of each sensor's health."""
 
 from __future__ import annotations
 
 import sys
 import time
-from typing import TextIO
+from collections.abc import Iterable
+from typing import TYPE_CHECKING, TextIO
 
 import numpy as np
 
 from legcap.config import SEGMENTS
 
+if TYPE_CHECKING:  # bleak and the data path: only the types are needed here
+    from legcap.ble.acquisition import SensorHealth
+    from legcap.pipeline import Pipeline, PipelineFrame
+
 
 class TerminalStatus:
-    """Prints the playhead, knee/hip flexion and per-sensor loss (degrees on screen)."""
+    """A pipeline sink printing the playhead, knee/hip flexion and per-sensor loss (degrees on
+    screen) at most every `every_s` seconds, unless `quiet`."""
 
     def __init__(self, *, quiet: bool = False, stream: TextIO | None = None, every_s: float = 1.0):
         self.quiet, self.stream, self.every_s = quiet, stream or sys.stderr, every_s
         self._last = -np.inf
-        self.last_frame = None
+        self.last_frame: PipelineFrame | None = None
 
-    def __call__(self, frame) -> None:  # type: ignore[no-untyped-def]
+    def __call__(self, frame: PipelineFrame) -> None:
         self.last_frame = frame
         now = time.monotonic()
         if self.quiet or now - self._last < self.every_s:
@@ -38,7 +45,8 @@ class TerminalStatus:
             flush=True,
         )
 
-    def summary(self, pipeline) -> str:  # type: ignore[no-untyped-def]
+    def summary(self, pipeline: Pipeline) -> str:
+        """Frames and samples, each sensor's counters, dropped display frames, the recording."""
         lines = [
             f"{pipeline.frames} frames from {pipeline.samples} samples "
             f"({pipeline.frames / pipeline.config.rate_hz:.1f} s of stream)",
@@ -56,3 +64,17 @@ class TerminalStatus:
                 f"recorded {sum(pipeline.recorder.rows_written)} samples to {pipeline.recorder.path}"
             )
         return "\n".join(lines)
+
+
+def health_table(health: Iterable[SensorHealth]) -> str:
+    """One line per live sensor: address, connections, rejected notifications, battery, clock
+    and how its notifications arrive."""
+    lines = []
+    for h in health:
+        battery = "?" if h.battery_percent is None else h.battery_percent
+        lines.append(
+            f"{h.segment:<12} {h.address or 'not found':<18} connects {h.connects}, "
+            f"rejected notifications {h.rejected}, battery {battery} %, clock {h.clock}, "
+            f"notify {h.notify or '-'}"
+        )
+    return "\n".join(lines)

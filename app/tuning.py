@@ -63,7 +63,8 @@ g = 3(σ_ω T)²/16 (`white_noise_truth`).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -119,6 +120,37 @@ class TuneResult:
     correlated_fraction: float = 0.0
     correlation_time_s: float = 0.0
     horizon_s: float = 0.0
+
+    def to_json(self) -> dict[str, Any]:
+        """`legcap tune --json`: every field, g and r named G and R."""
+        fields = asdict(self)
+        return {"G": fields.pop("g"), "R": fields.pop("r")} | fields
+
+    def summary(self, tuned_noise: str) -> str:
+        """How G and R were chosen, the tuned noise (`tuned_noise`: G = g, R = r in the caller's
+        words), ℓ at the start → at the end, and a note for a value at the search range's edge."""
+        if self.criterion == "likelihood":
+            lines = [
+                "the measurement noise looks white: G and R maximise the innovation likelihood"
+            ]
+        else:
+            lines = [
+                f"the measurement noise is correlated ({100 * self.correlated_fraction:.0f} % of "
+                f"it, time constant {self.correlation_time_s:.2f} s): G/R minimises the segment "
+                f"axes' error predicted {self.horizon_s:.1f} s ahead, R maximises the likelihood "
+                "there"
+            ]
+        lines.append(f"tuned: {tuned_noise}")
+        lines.append(
+            f"innovation log-likelihood {self.start_log_likelihood:.1f} → {self.log_likelihood:.1f}"
+        )
+        for name, value, (lo, hi) in (("G", self.g, LOG10_G_RANGE), ("R", self.r, LOG10_R_RANGE)):
+            if min(abs(math.log10(value) - lo), abs(math.log10(value) - hi)) < 0.05:
+                lines.append(
+                    f"note: {name} is at the edge of the search range (1e{lo:g}–1e{hi:g}): "
+                    "not plausible"
+                )
+        return "\n".join(lines)
 
 
 @dataclass(frozen=True)

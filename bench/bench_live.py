@@ -298,10 +298,13 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         if args.emulate == "bluez":
             from legcap.emulation.bluez import EmulatorProcess
-            from legcap.emulation.private_bus import private_bus
+            from legcap.emulation.private_bus import private_bus, use_as_system_bus
 
-            with private_bus() as bus, EmulatorProcess(bus, 5) as emulator:
-                os.environ["DBUS_SYSTEM_BUS_ADDRESS"] = bus
+            with (
+                private_bus() as bus,
+                EmulatorProcess(bus, 5) as emulator,
+                use_as_system_bus(bus),
+            ):
                 r = asyncio.run(
                     run(
                         args.minutes,

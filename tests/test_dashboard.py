@@ -295,9 +295,9 @@ def test_opening_another_recording_from_the_dashboard_replaces_the_replay():
     import argparse
     import threading
 
-    from legcap.cli import _run_with_dashboard
     from legcap.dashboard.view import Dashboard, DashboardContext
     from legcap.pipeline import Pipeline
+    from legcap.runner import run_with_dashboard
     from legcap.sources.replay import ReplaySource
 
     def build(path):
@@ -327,7 +327,7 @@ def test_opening_another_recording_from_the_dashboard_replaces_the_replay():
 
     opener = threading.Thread(target=open_qmt)
     opener.start()
-    last = asyncio.run(_run_with_dashboard(first, context, args, keep_open=False, reopen=build))
+    last = asyncio.run(run_with_dashboard(first, context, args, keep_open=False, reopen=build))
     opener.join()
     assert last is not first and last.frames > 0
     assert last.source.duration_s != first.source.duration_s  # the qmt recording is playing

@@ -1,20 +1,19 @@
 """A replay + dashboard running on its own thread and event loop, for the tests, the benchmarks
-and the screenshot script (the CLI runs the same parts on the main thread)."""
+and the screenshot script (the command line runs the same `legcap.runner` on the main thread)."""
 
 from __future__ import annotations
 
 import asyncio
 import threading
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
+from legcap import runner
 from legcap.config import load_config
-from legcap.dashboard.server import ServedDashboard, serve_dashboard
-from legcap.dashboard.view import DashboardContext
+from legcap.dashboard import ServedDashboard
 from legcap.formats.session import read_session
-from legcap.pipeline import Pipeline
+from legcap.pipeline import Consumer, Pipeline
 from legcap.processing import read_recordings
-from legcap.recorder import SessionRecorder
 from legcap.sources.replay import ReplaySource
 
 
@@ -30,11 +29,11 @@ class BackgroundReplay:
         host: str = "127.0.0.1",
         token: str | None = None,
         duration_s: float | None = None,
-        extra_sinks: list[Any] | None = None,
+        extra_sinks: list[Consumer] | None = None,
     ) -> None:
         self.session = read_session(session_dir, load_config())
         self.recordings = read_recordings(self.session)
-        self.options = dict(loop=loop, record=record, host=host, token=token)
+        self.looping, self.record, self.host, self.token = loop, record, host, token
         self.duration_s = duration_s
         self.extra_sinks = extra_sinks or []
         self.served: ServedDashboard | None = None
@@ -61,7 +60,7 @@ class BackgroundReplay:
             self.loop.call_soon_threadsafe(self.pipeline.stop)
         self._thread.join(30)
 
-    def call(self, fn: Any) -> None:
+    def call(self, fn: Callable[[], object]) -> None:
         """Run `fn()` on the pipeline's loop (the replay controls live there)."""
         assert self.loop is not None
         self.loop.call_soon_threadsafe(fn)
@@ -74,28 +73,18 @@ class BackgroundReplay:
             self._ready.set()
 
     async def _run(self) -> None:
-        cfg = self.session.config
         self.loop = asyncio.get_running_loop()
-        self.source = ReplaySource(self.recordings, cfg, loop=bool(self.options["loop"]))
-        recorder = None
-        if self.options["record"] is not None:
-            recorder = SessionRecorder(self.options["record"], cfg, source="background").open()
-        self.pipeline = Pipeline(
-            self.source, cfg, recorder=recorder, lateness_s=self.source.lateness_s
-        )
-        for sink in self.extra_sinks:
-            self.pipeline.add_sink(sink, maxsize=100_000)
-        context = DashboardContext(
-            f"replay of {self.session.path.name}", replay=self.source,
-            recordings=self.recordings, reference=self.session.read_reference(),
+        wired = runner.replay(
+            self.session, self.recordings, title=f"replay of {self.session.path.name}",
+            recorded_by="background", loop=self.looping, record=self.record,
+            sinks=self.extra_sinks, sink_queue=100_000,
         )  # fmt: skip
-        self.served = serve_dashboard(
-            self.pipeline, context, self.loop, host=str(self.options["host"]), port=0,
-            token=self.options["token"],  # type: ignore[arg-type]
-        )  # fmt: skip
-        self._ready.set()
-        try:
-            await self.pipeline.run(self.duration_s)
-        finally:
-            self.finished.set()
-            await asyncio.to_thread(self.served.close)
+        self.source, self.pipeline = wired.source, wired.pipeline
+        async with runner.serving(
+            self.pipeline, wired.context, host=self.host, port=0, token=self.token
+        ) as self.served:
+            self._ready.set()
+            try:
+                await self.pipeline.run(self.duration_s)
+            finally:
+                self.finished.set()

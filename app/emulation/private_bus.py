@@ -26,7 +26,7 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
-__all__ = ["PrivateBusError", "bus_config", "private_bus"]
+__all__ = ["PrivateBusError", "bus_config", "private_bus", "use_as_system_bus"]
 
 DEFAULT_OWN_NAMES = ("org.bluez",)
 STARTUP_TIMEOUT_S = 10.0
@@ -137,3 +137,21 @@ def private_bus(
             stop_process(process)
     finally:
         shutil.rmtree(folder, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def use_as_system_bus(address: str) -> Iterator[None]:
+    """Point this process's system-bus clients at `address` for the duration of the block.
+
+    bleak's BlueZ backend finds the system bus only through the environment variable
+    `DBUS_SYSTEM_BUS_ADDRESS`; its previous value (or its absence) comes back on exit.
+    """
+    previous = os.environ.get("DBUS_SYSTEM_BUS_ADDRESS")
+    os.environ["DBUS_SYSTEM_BUS_ADDRESS"] = address
+    try:
+        yield
+    finally:
+        if previous is None:
+            os.environ.pop("DBUS_SYSTEM_BUS_ADDRESS", None)
+        else:
+            os.environ["DBUS_SYSTEM_BUS_ADDRESS"] = previous

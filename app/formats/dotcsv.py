@@ -39,6 +39,7 @@ from __future__ import annotations
 import io
 import math
 import re
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta, timezone
 from pathlib import Path
@@ -717,6 +718,21 @@ def summarize(rec: SensorRecording) -> dict[str, Any]:
         "gaps": gaps,
         "columns": list(rec.column_names),
     }
+
+
+def summary_table(summaries: Iterable[tuple[str, dict[str, Any]]]) -> str:
+    """`legcap inspect`'s table: one row per (name, `summarize` object)."""
+    lines = [
+        f"{'':<14} {'producer':<17} {'tag':<12} {'rate Hz':>7} {'rows':>7} {'missing':>7} "
+        f"{'gaps':>5} {'bad':>4} {'duration s':>10}"
+    ]
+    for name, r in summaries:
+        lines.append(
+            f"{name:<14} {r['producer']:<17} {str(r['device_tag'])[:12]:<12} {r['rate_hz']:>7.3g} "
+            f"{r['rows']:>7} {r['missing_samples']:>7} {len(r['gaps']):>5} {r['bad_lines']:>4} "
+            f"{r['duration_s']:>10.2f}"
+        )
+    return "\n".join(lines)
 
 
 def session_csv_header(

@@ -40,6 +40,7 @@ from legcap.formats.dotcsv import (
     format_session_rows,
     read_dot_csv,
     session_csv_header,
+    summarize,
 )
 from legcap.stream import WRAP_US
 
@@ -89,6 +90,15 @@ class Session:
         if not self.reference_file:
             return None
         return read_reference(self.path / self.reference_file)
+
+    def summary(self) -> dict[str, Any]:
+        """`legcap inspect --json` of the folder: its format, recording state, and each sensor
+        file's `summarize` object."""
+        return {
+            "format": FORMAT,
+            "recording": self.recording.get("state"),
+            "sensors": {seg: summarize(self.read_sensor(seg)) for seg in self.config.sensors},
+        }
 
 
 def read_session(path: Path, base: Config | None = None) -> Session:

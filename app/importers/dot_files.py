@@ -62,6 +62,13 @@ def resolve_mapping(files: list[Path], explicit: dict[str, str]) -> dict[str, Pa
     return mapping
 
 
+def describe_mapping(mapping: dict[str, Path]) -> str:
+    """The segment → file mapping as the user confirms it (file names only)."""
+    return "\n".join(
+        ["file → segment:"] + [f"  {f.name:<40} → {seg}" for seg, f in mapping.items()]
+    )
+
+
 def _start_time_s(rec: SensorRecording) -> float | None:
     """The StartTime header as POSIX seconds (the app writes `2021-08-20_20:21:13_829 GMT+8`)."""
     text = rec.metadata.get("StartTime", "").strip()

@@ -1,0 +1,256 @@
+"""The command line's options: `build_parser()`.
+
+One function per command adds its subparser; the options several commands share come from the
+parent parsers in `_Parents`. The commands are added in the order `legcap --help` lists them.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, NoReturn, TypeAlias
+
+from legcap import __version__
+from legcap.cli import analysis, files, serving
+from legcap.errors import UserError
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (its default prints the whole usage first)."""
+
+    def error(self, message: str) -> NoReturn:
+        raise UserError(f"{self.prog}: {message} (see {self.prog} --help)")
+
+
+if TYPE_CHECKING:  # argparse has no public name for what add_subparsers returns
+    _Subparsers: TypeAlias = argparse._SubParsersAction[_Parser]
+
+
+@dataclass(frozen=True)
+class _Parents:
+    common: _Parser  # --config, --quiet: every command
+    web: _Parser  # the dashboard's address, --no-dashboard, --duration
+    scored: _Parser  # SESSION, --G, --R, --json: a session with a chosen filter
+
+
+def _parents() -> _Parents:
+    common = _Parser(add_help=False)
+    common.add_argument(
+        "--config", metavar="FILE", help="configuration file (default: static_configs/default.yaml)"
+    )
+    common.add_argument("--quiet", action="store_true", help="no progress messages")
+
+    web = _Parser(add_help=False)
+    web.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="dashboard address (default loopback; any other needs a token)",
+    )
+    web.add_argument("--port", type=int, default=8080, help="dashboard port (default 8080)")
+    web.add_argument(
+        "--token", help="operator access token (default: generated when --host is not loopback)"
+    )
+    web.add_argument(
+        "--no-dashboard", action="store_true", help="terminal output only, no dashboard"
+    )
+    web.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+
+    scored = _Parser(add_help=False)
+    scored.add_argument("session", metavar="SESSION", help="session folder")
+    scored.add_argument("--G", metavar="g", help="process noise: a number or four comma-separated")
+    scored.add_argument(
+        "--R", metavar="r", help="measurement noise: a number or four comma-separated"
+    )
+    scored.add_argument("--json", action="store_true", help="print one JSON object")
+    return _Parents(common, web, scored)
+
+
+# -- streaming: demo, replay, live, scan -----------------------------------------------------------
+
+
+def _demo(sub: _Subparsers, parents: _Parents) -> None:
+    d = sub.add_parser(
+        "demo", parents=[parents.common, parents.web],
+        help="replay the bundled recording in the dashboard (--no-dashboard: print its Table 1)",
+    )  # fmt: skip
+    d.add_argument("--speed", type=float, default=1.0, help="playback speed, 0.25–8 (default 1)")
+    d.add_argument("--record", metavar="DIR", help="record the stream into a new session folder")
+    d.set_defaults(func=serving.cmd_demo)
+
+
+def _replay(sub: _Subparsers, parents: _Parents) -> None:
+    r = sub.add_parser(
+        "replay", parents=[parents.common, parents.web],
+        help="play a session through the live pipeline",
+    )  # fmt: skip
+    r.add_argument("session", metavar="SESSION", help="session folder")
+    r.add_argument("--speed", type=float, default=1.0, help="playback speed, 0.25–8 (default 1)")
+    r.add_argument("--loop", action="store_true", help="start again at the end")
+    r.add_argument("--record", metavar="DIR", help="record the stream into a new session folder")
+    r.set_defaults(func=serving.cmd_replay)
+
+
+def _scan(sub: _Subparsers, parents: _Parents) -> None:
+    sc = sub.add_parser("scan", parents=[parents.common], help="list nearby DOTs")
+    sc.add_argument("--timeout", type=float, default=5.0, help="scan time, s (default 5)")
+    sc.add_argument("--details", action="store_true", help="connect one at a time to read tags")
+    sc.set_defaults(func=serving.cmd_scan)
+
+
+def _live(sub: _Subparsers, parents: _Parents) -> None:
+    lv = sub.add_parser(
+        "live", parents=[parents.common, parents.web],
+        help="stream the configured DOTs through the pipeline",
+    )  # fmt: skip
+    lv.add_argument(
+        "--emulate", nargs="?", const="inprocess", choices=["inprocess", "bluez"],
+        help="five emulated DOTs instead of real ones: in process, or (=bluez) behind an emulated "
+        "BlueZ on a private D-Bus, through real bleak",
+    )  # fmt: skip
+    lv.add_argument("--sync", action="store_true", help="run the DOT sync procedure first (~15 s)")
+    lv.add_argument(
+        "--start-notify", action="store_true",
+        help="measurement notifications through BlueZ's StartNotify (one D-Bus signal each) "
+        "instead of AcquireNotify (a socket, less CPU): for DOTs or BlueZ versions that "
+        "misbehave with AcquireNotify (legcap falls back by itself when it is refused or silent)",
+    )  # fmt: skip
+    lv.add_argument("--record", metavar="DIR", help="record into a new session folder")
+    lv.set_defaults(func=serving.cmd_live)
+
+
+# -- session files: simulate, inspect, import -----------------------------------------------------
+
+
+def _simulate(sub: _Subparsers, parents: _Parents) -> None:
+    s = sub.add_parser(
+        "simulate", parents=[parents.common], help="write a simulated pedalling session"
+    )
+    s.add_argument("out_dir", metavar="OUT_DIR", help="session folder to create (must not exist)")
+    s.add_argument("--seconds", type=float, default=60.0, help="duration, s (default 60)")
+    s.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    s.add_argument("--loss", type=float, default=0.0, help="fraction of samples lost (default 0)")
+    s.add_argument("--standing", type=float, default=0.0, metavar="S", help="stand still S s first")
+    s.add_argument(
+        "--mounting-error", type=float, default=0.0, metavar="DEG",
+        help="strap each sensor rotated by DEG° (random axes; the truth goes into session.yaml)",
+    )  # fmt: skip
+    s.add_argument(
+        "--heading-offset", type=float, default=0.0, metavar="DEG",
+        help="each sensor's own heading off by up to ±DEG° (DOTs without a heading reset)",
+    )  # fmt: skip
+    s.add_argument("--white-noise", action="store_true", help="white noise only (known g, r)")
+    s.set_defaults(func=files.cmd_simulate)
+
+
+def _inspect(sub: _Subparsers, parents: _Parents) -> None:
+    i = sub.add_parser(
+        "inspect", parents=[parents.common], help="describe a DOT CSV file or a session folder"
+    )
+    i.add_argument("path", metavar="PATH", help="a CSV file or a session folder")
+    i.add_argument("--json", action="store_true", help="print one JSON object")
+    i.set_defaults(func=files.cmd_inspect)
+
+
+def _import(sub: _Subparsers, parents: _Parents) -> None:
+    m = sub.add_parser(
+        "import", parents=[parents.common], help="build a session from DOT CSV files or a qmt .mat"
+    )
+    m.add_argument("out_dir", metavar="OUT_DIR", help="session folder to create (must not exist)")
+    m.add_argument("files", metavar="FILE", nargs="*", help="five DOT CSV exports, one per segment")
+    m.add_argument(
+        "--map", action="append", metavar="FILE=SEGMENT", help="file → segment (repeatable)"
+    )
+    m.add_argument(
+        "--mounting",
+        action="append",
+        metavar="SEGMENT=w,x,y,z",
+        help="sensor mounting (repeatable)",
+    )
+    m.add_argument("--qmt", metavar="FILE.mat", help="import the qmt full-body recording instead")
+    m.add_argument("--yes", action="store_true", help="accept the guessed file → segment mapping")
+    m.set_defaults(func=files.cmd_import)
+
+
+# -- session analysis: evaluate, pedalling, calibrate, report, export, tune -----------------------
+
+
+def _evaluate(sub: _Subparsers, parents: _Parents) -> None:
+    e = sub.add_parser(
+        "evaluate", parents=[parents.common, parents.scored],
+        help="Table-1 errors of a session with a reference",
+    )  # fmt: skip
+    e.set_defaults(func=analysis.cmd_evaluate)
+
+
+def _pedalling(sub: _Subparsers, parents: _Parents) -> None:
+    pd = sub.add_parser(
+        "pedalling", parents=[parents.common, parents.scored],
+        help="cadence, range of motion and symmetry per revolution",
+    )  # fmt: skip
+    pd.set_defaults(func=analysis.cmd_pedalling)
+
+
+def _calibrate(sub: _Subparsers, parents: _Parents) -> None:
+    cb = sub.add_parser(
+        "calibrate", parents=[parents.common],
+        help="sensor mountings from a standing pose (and pedalling)",
+    )  # fmt: skip
+    cb.add_argument("session", metavar="SESSION", help="session folder (its calibrations grow)")
+    cb.add_argument("--standing", required=True, metavar="START,END", help="still standing, s")
+    cb.add_argument(
+        "--pedalling", metavar="START,END", help="a pedalling bout, s: the forward direction"
+    )
+    cb.set_defaults(func=analysis.cmd_calibrate)
+
+
+def _report(sub: _Subparsers, parents: _Parents) -> None:
+    rp = sub.add_parser("report", parents=[parents.common], help="one self-contained HTML report")
+    rp.add_argument("session", metavar="SESSION", help="session folder")
+    rp.add_argument(
+        "--out", metavar="FILE", help="file to write (default SESSION/exports/report.html)"
+    )
+    rp.add_argument("--force", action="store_true", help="replace an existing file")
+    rp.set_defaults(func=analysis.cmd_report)
+
+
+def _export(sub: _Subparsers, parents: _Parents) -> None:
+    ex = sub.add_parser(
+        "export", parents=[parents.common],
+        help="joint angles/positions (csv) or orientations (OpenSense sto)",
+    )  # fmt: skip
+    ex.add_argument("session", metavar="SESSION", help="session folder")
+    ex.add_argument("--to", required=True, choices=["csv", "sto"], help="what to write")
+    ex.add_argument("--out", metavar="PATH", help="file to write (default SESSION/exports/…)")
+    ex.add_argument("--force", action="store_true", help="replace an existing file")
+    ex.set_defaults(func=analysis.cmd_export)
+
+
+def _tune(sub: _Subparsers, parents: _Parents) -> None:
+    tu = sub.add_parser(
+        "tune", parents=[parents.common],
+        help="G and R tuned from the session itself (no truth needed)",
+    )  # fmt: skip
+    tu.add_argument("session", metavar="SESSION", help="session folder")
+    tu.add_argument("--json", action="store_true", help="print one JSON object")
+    tu.set_defaults(func=analysis.cmd_tune)
+
+
+#: In the order of `legcap --help`.
+_COMMANDS = (
+    _demo, _simulate, _evaluate, _pedalling, _calibrate, _report, _export, _tune, _replay,
+    _scan, _live, _inspect, _import,
+)  # fmt: skip
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """`legcap [--version] [--debug] COMMAND …`; each command's `func(args)` runs it."""
+    p = _Parser(
+        prog="legcap", description="Lower-limb posture capture with five Xsens DOT sensors."
+    )
+    p.add_argument("--version", action="version", version=f"legcap {__version__}")
+    p.add_argument("--debug", action="store_true", help="show tracebacks")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    parents = _parents()
+    for add in _COMMANDS:
+        add(sub, parents)
+    return p

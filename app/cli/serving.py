@@ -1,0 +1,132 @@
+"""The commands that stream: demo and replay (a recorded session), live (the DOTs), scan.
+
+They check their options, let `legcap.runner` wire the source into the pipeline and run it with
+the dashboard or in the terminal, then print the stream's summary.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from legcap.bundled import DEMO_SESSION
+from legcap.cli.common import base_config, check_duration, describe_noise, progress, warn
+from legcap.config import load_config
+
+if TYPE_CHECKING:
+    from legcap.dashboard import DashboardContext
+    from legcap.formats.session import Session
+    from legcap.pipeline import Pipeline
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from legcap.evaluation import evaluate
+    from legcap.formats.session import read_session
+
+    session = read_session(DEMO_SESSION, load_config())
+    if args.no_dashboard:
+        result = evaluate(session, progress=progress(args.quiet), warn=warn)
+        print(
+            f"legcap demo: the bundled simulated pedalling session ({DEMO_SESSION.name}, "
+            f"{result.samples} ticks at {session.config.rate_hz:g} Hz)\n"
+            f"filter: {describe_noise(session.config)}\n"
+        )
+        print(result.table(with_paper=True))
+        print(
+            "\nThe paper's numbers come from a real subject on a rehabilitation bicycle; ours from the"
+            "\nsimulator (recordings/README.md). Next: `legcap evaluate SESSION --G g --R r`."
+        )
+        return 0
+    return _replay(
+        args, session, loop=True, title=f"demo: {DEMO_SESSION.name} (simulated pedalling, looping)"
+    )
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from legcap.formats.session import read_session
+
+    session = read_session(Path(args.session), base_config(args))
+    return _replay(args, session, loop=args.loop, title=f"replay of {session.path}")
+
+
+def _replay(args: argparse.Namespace, session: Session, *, loop: bool, title: str) -> int:
+    from legcap import runner
+    from legcap.formats.session import read_session
+    from legcap.processing import read_recordings
+    from legcap.status import TerminalStatus
+
+    check_duration(args.duration)
+    say = progress(args.quiet)
+    status = TerminalStatus(quiet=args.quiet or not args.no_dashboard)
+
+    def wire(session: Session, record: str | None, title: str) -> runner.Replay:
+        replay = runner.replay(
+            session, read_recordings(session, say, warn), title=title,
+            recorded_by=f"legcap replay {session.path}", speed=args.speed, loop=loop,
+            record=Path(record) if record else None, sinks=[status], browse=True,
+        )  # fmt: skip
+        say(
+            f"replaying {session.path} ({replay.source.duration_s:.1f} s) at {args.speed:g}×"
+            + (", looping" if loop else "")
+            + (f", recording to {record}" if record else "")
+            + " — Ctrl-C stops"
+        )
+        return replay
+
+    def reopen(path: Path) -> tuple[Pipeline, DashboardContext]:
+        other = read_session(path, base_config(args))
+        replay = wire(other, None, f"replay of {other.path}")
+        return replay.pipeline, replay.context
+
+    first = wire(session, args.record, title)
+    last = runner.run(first.pipeline, first.context, args, keep_open=not loop, reopen=reopen)
+    print(status.summary(last))
+    return 0
+
+
+def cmd_live(args: argparse.Namespace) -> int:
+    from legcap import runner
+    from legcap.status import TerminalStatus, health_table
+
+    check_duration(args.duration)
+    say = progress(args.quiet)
+    status = TerminalStatus(quiet=args.quiet or not args.no_dashboard)
+    dots = runner.live_source(
+        base_config(args), emulate=args.emulate, sync=args.sync, start_notify=args.start_notify
+    )
+    with dots as (source, emulated):
+        if emulated:
+            say(emulated)
+        record = Path(args.record) if args.record else None
+        pipeline, context = runner.live(source, emulate=args.emulate, record=record, sinks=[status])
+        runner.run(pipeline, context, args)
+    print(status.summary(pipeline))
+    print(health_table(source.health))
+    return 0
+
+
+def cmd_scan(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from legcap.ble.acquisition import read_tag, scan
+
+    async def run() -> list[tuple[str, str, int | None, str]]:
+        found = await scan(args.timeout)
+        rows = []
+        for d in found:
+            tag = ""
+            if args.details:  # one connection at a time
+                try:
+                    tag = await read_tag(d.device)
+                except Exception as exc:
+                    tag = f"(no answer: {type(exc).__name__})"
+            rows.append((d.address, d.name or "", d.rssi, tag))
+        return rows
+
+    rows = asyncio.run(run())  # acquisition.scan turns a missing Bluetooth into a UserError
+    if not rows:
+        print("no Xsens/Movella DOT found")
+    for address, name, rssi, tag in rows:
+        print(f"{address}  {name:<12} {rssi if rssi is not None else '':>4} dBm  {tag}")
+    return 0

@@ -1,0 +1,263 @@
+"""Run a source through the pipeline into the dashboard or the terminal, until the duration or a
+signal.
+
+The one place where the stream's parts are put together:
+
+    source (a replay, or the DOTs) → Pipeline (→ SessionRecorder) → sinks (terminal, dashboard)
+
+`replay` and `live` wire a pipeline and say what the dashboard shows of it (`DashboardContext`);
+`run` plays it, in the terminal (`run_until_signal`) or with the dashboard (`run_with_dashboard`),
+and Ctrl-C or SIGTERM ends it cleanly (the recording is finalised). The command line (`legcap
+demo`, `replay`, `live`) and the tests' thread wrapper `legcap.devtools.background` use these.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import signal
+import time
+from collections.abc import AsyncIterator, Callable, Iterator, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Protocol
+
+from legcap.alignment import DEFAULT_LATENESS_S
+from legcap.ble.acquisition import DotSource
+from legcap.bundled import DEMO_SESSION
+from legcap.config import SEGMENTS, Config
+from legcap.dashboard import DashboardContext, ServedDashboard, serve_dashboard
+from legcap.formats.dotcsv import SensorRecording
+from legcap.formats.session import Session
+from legcap.pipeline import Consumer, Pipeline
+from legcap.recorder import SessionRecorder
+from legcap.sources.replay import ReplaySource
+
+#: The next pipeline and what the dashboard shows of it, for a recording opened from the dashboard.
+Reopen = Callable[[Path], tuple[Pipeline, DashboardContext]]
+
+
+class RunOptions(Protocol):
+    """How to run: the command line's --no-dashboard, --host, --port, --token and --duration (s;
+    None: until the source ends or a signal)."""
+
+    @property
+    def no_dashboard(self) -> bool: ...
+    @property
+    def host(self) -> str: ...
+    @property
+    def port(self) -> int: ...
+    @property
+    def token(self) -> str | None: ...
+    @property
+    def duration(self) -> float | None: ...
+
+
+@dataclass(frozen=True)
+class Replay:
+    """A session's replay wired into a pipeline, and what the dashboard shows of it."""
+
+    source: ReplaySource
+    pipeline: Pipeline
+    context: DashboardContext
+
+
+def _pipeline(
+    source: ReplaySource | DotSource,
+    *,
+    record: Path | None,
+    recorded_by: str,
+    sinks: Sequence[Consumer],
+    sink_queue: int,
+    lateness_s: float = DEFAULT_LATENESS_S,
+) -> Pipeline:
+    """The pipeline of `source`, recording into the new folder `record` when given."""
+    recorder = None
+    if record is not None:
+        time_base = source.time_base if isinstance(source, DotSource) else None
+        recorder = SessionRecorder(
+            record, source.config, source=recorded_by, time_base=time_base
+        ).open()
+    pipeline = Pipeline(source, source.config, recorder=recorder, lateness_s=lateness_s)
+    for sink in sinks:
+        pipeline.add_sink(sink, sink_queue)
+    return pipeline
+
+
+def replay(
+    session: Session,
+    recordings: dict[str, SensorRecording],
+    *,
+    title: str,
+    recorded_by: str,
+    speed: float = 1.0,
+    loop: bool = False,
+    record: Path | None = None,
+    sinks: Sequence[Consumer] = (),
+    sink_queue: int = 32,
+    browse: bool = False,
+) -> Replay:
+    """`recordings` of `session` played at `speed`× (looping) through a pipeline into `sinks`
+    (each behind a hand-over of `sink_queue` frames), recorded into `record` labelled
+    `recorded_by`. With `browse` the dashboard may open the bundled recordings instead."""
+    source = ReplaySource(recordings, session.config, speed=speed, loop=loop)
+    pipeline = _pipeline(
+        source, record=record, recorded_by=recorded_by, sinks=sinks, sink_queue=sink_queue,
+        lateness_s=source.lateness_s,
+    )  # fmt: skip
+    context = DashboardContext(
+        title=title, replay=source, recordings=recordings, reference=session.read_reference(),
+        session_path=session.path if browse else None,
+        recordings_dir=DEMO_SESSION.parent if browse else None,
+    )  # fmt: skip
+    return Replay(source, pipeline, context)
+
+
+@contextlib.contextmanager
+def live_source(
+    config: Config, *, emulate: str | None, sync: bool, start_notify: bool
+) -> Iterator[tuple[DotSource, str | None]]:
+    """The configured DOTs, or with `emulate` five emulated ones: "inprocess" (in this process)
+    or "bluez" (behind an emulated BlueZ on a private D-Bus, reached through real bleak, for the
+    duration of the block). Yields the source and what is emulated (None for real DOTs)."""
+    scanner = client = None
+    emulated = None
+    with contextlib.ExitStack() as stack:
+        if emulate == "inprocess":
+            from legcap.emulation.dots import EmulatedClient, EmulatedScanner, emulated_set
+
+            dots = emulated_set(rate_hz=int(config.rate_hz))
+            addresses = [dots[seg].address for seg in SEGMENTS]
+            scanner, client = EmulatedScanner, EmulatedClient
+            emulated = "five emulated DOTs (in process) streaming simulated pedalling"
+        elif emulate == "bluez":
+            from legcap.emulation.bluez import EmulatorProcess
+            from legcap.emulation.private_bus import private_bus, use_as_system_bus
+
+            bus = stack.enter_context(private_bus())
+            addresses = stack.enter_context(EmulatorProcess(bus, len(SEGMENTS))).addresses
+            stack.enter_context(use_as_system_bus(bus))
+            emulated = f"five emulated DOTs behind an emulated BlueZ on a private D-Bus ({bus})"
+        if emulated is not None:
+            sensors = {
+                seg: replace(config.sensors[seg], address=addresses[j])
+                for j, seg in enumerate(SEGMENTS)
+            }
+            config = replace(config, sensors=sensors)
+        source = DotSource(
+            config, scanner=scanner, client_factory=client, sync=sync, start_notify=start_notify
+        )
+        yield source, emulated
+
+
+def live(
+    source: DotSource,
+    *,
+    emulate: str | None,
+    record: Path | None,
+    sinks: Sequence[Consumer] = (),
+) -> tuple[Pipeline, DashboardContext]:
+    """The DOTs' pipeline into `sinks`, recorded into `record`; and the dashboard's context
+    (its title says which emulation `live_source` used, if any)."""
+    pipeline = _pipeline(
+        source, record=record, recorded_by="legcap live", sinks=sinks, sink_queue=32
+    )
+    title = "live: five DOTs" + (f" (emulated, {emulate})" if emulate else "")
+    return pipeline, DashboardContext(title=title, live=source)
+
+
+def run(
+    pipeline: Pipeline,
+    context: DashboardContext,
+    options: RunOptions,
+    *,
+    keep_open: bool = False,
+    reopen: Reopen | None = None,
+) -> Pipeline:
+    """Run until the source ends, --duration passes or a signal; returns the last pipeline (a
+    recording opened from the dashboard replaces the first one)."""
+    if options.no_dashboard:
+        asyncio.run(run_until_signal(pipeline, options.duration))
+        return pipeline
+    return asyncio.run(
+        run_with_dashboard(pipeline, context, options, keep_open=keep_open, reopen=reopen)
+    )
+
+
+async def run_until_signal(pipeline: Pipeline, duration_s: float | None) -> None:
+    """Run a pipeline; SIGINT/SIGTERM end it cleanly (the recording is finalised)."""
+    with _stopped_by_signals(pipeline.stop):
+        await pipeline.run(duration_s)
+
+
+@contextlib.contextmanager
+def _stopped_by_signals(stop: Callable[[], None]) -> Iterator[None]:
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop)
+    try:
+        yield
+    finally:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.remove_signal_handler(sig)
+
+
+@contextlib.asynccontextmanager
+async def serving(
+    pipeline: Pipeline, context: DashboardContext, *, host: str, port: int, token: str | None
+) -> AsyncIterator[ServedDashboard]:
+    """The dashboard of `pipeline`, served from the running loop for the duration of the block."""
+    served = serve_dashboard(
+        pipeline, context, asyncio.get_running_loop(), host=host, port=port, token=token
+    )
+    try:
+        yield served
+    finally:
+        await asyncio.to_thread(served.close)
+
+
+async def run_with_dashboard(
+    pipeline: Pipeline,
+    context: DashboardContext,
+    options: RunOptions,
+    *,
+    keep_open: bool,
+    reopen: Reopen | None = None,
+) -> Pipeline:
+    """Serve the dashboard while the pipeline runs; with `keep_open` (a replay that ends) it
+    stays up until Ctrl-C or --duration. A recording opened from the dashboard replaces the
+    pipeline (`reopen(path)` builds the next one). Returns the last pipeline."""
+    host, port, token = options.host, options.port, options.token
+    async with serving(pipeline, context, host=host, port=port, token=token) as served:
+        print(f"legcap dashboard: {served.url('operator')}", flush=True)
+        print(f"legcap dashboard, view only: {served.url('viewer')}", flush=True)
+        t0 = time.monotonic()
+        stopped = asyncio.Event()
+        current = pipeline
+
+        def left() -> float | None:
+            if options.duration is None:
+                return None
+            return max(0.0, options.duration - (time.monotonic() - t0))
+
+        def stop() -> None:
+            stopped.set()
+            current.stop()
+
+        with _stopped_by_signals(stop):
+            while True:
+                await current.run(left())
+                dashboard = served.dashboard
+                if keep_open and dashboard.open_request is None and not stopped.is_set():
+                    print(
+                        "legcap: the replay ended; the dashboard stays open (Ctrl-C quits)",
+                        flush=True,
+                    )
+                    while not stopped.is_set() and dashboard.open_request is None and left() != 0:
+                        with contextlib.suppress(TimeoutError):
+                            await asyncio.wait_for(stopped.wait(), min(0.2, left() or 0.2))
+                request = dashboard.open_request
+                if request is None or reopen is None or stopped.is_set() or left() == 0.0:
+                    return current
+                current, context = reopen(request)
+                dashboard.attach(current, context)

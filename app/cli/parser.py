@@ -11,7 +11,16 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, NoReturn, TypeAlias
 
 from legcap import __version__
-from legcap.cli import analysis, files, serving
+from legcap.cli.analysis import (
+    cmd_calibrate,
+    cmd_evaluate,
+    cmd_export,
+    cmd_pedalling,
+    cmd_report,
+    cmd_tune,
+)
+from legcap.cli.files import cmd_import, cmd_inspect, cmd_simulate
+from legcap.cli.serving import cmd_demo, cmd_live, cmd_replay, cmd_scan
 from legcap.errors import UserError
 
 
@@ -75,7 +84,7 @@ def _demo(sub: _Subparsers, parents: _Parents) -> None:
     )  # fmt: skip
     d.add_argument("--speed", type=float, default=1.0, help="playback speed, 0.25–8 (default 1)")
     d.add_argument("--record", metavar="DIR", help="record the stream into a new session folder")
-    d.set_defaults(func=serving.cmd_demo)
+    d.set_defaults(func=cmd_demo)
 
 
 def _replay(sub: _Subparsers, parents: _Parents) -> None:
@@ -87,14 +96,14 @@ def _replay(sub: _Subparsers, parents: _Parents) -> None:
     r.add_argument("--speed", type=float, default=1.0, help="playback speed, 0.25–8 (default 1)")
     r.add_argument("--loop", action="store_true", help="start again at the end")
     r.add_argument("--record", metavar="DIR", help="record the stream into a new session folder")
-    r.set_defaults(func=serving.cmd_replay)
+    r.set_defaults(func=cmd_replay)
 
 
 def _scan(sub: _Subparsers, parents: _Parents) -> None:
     sc = sub.add_parser("scan", parents=[parents.common], help="list nearby DOTs")
     sc.add_argument("--timeout", type=float, default=5.0, help="scan time, s (default 5)")
     sc.add_argument("--details", action="store_true", help="connect one at a time to read tags")
-    sc.set_defaults(func=serving.cmd_scan)
+    sc.set_defaults(func=cmd_scan)
 
 
 def _live(sub: _Subparsers, parents: _Parents) -> None:
@@ -115,7 +124,7 @@ def _live(sub: _Subparsers, parents: _Parents) -> None:
         "misbehave with AcquireNotify (legcap falls back by itself when it is refused or silent)",
     )  # fmt: skip
     lv.add_argument("--record", metavar="DIR", help="record into a new session folder")
-    lv.set_defaults(func=serving.cmd_live)
+    lv.set_defaults(func=cmd_live)
 
 
 # -- session files: simulate, inspect, import -----------------------------------------------------
@@ -139,7 +148,7 @@ def _simulate(sub: _Subparsers, parents: _Parents) -> None:
         help="each sensor's own heading off by up to ±DEG° (DOTs without a heading reset)",
     )  # fmt: skip
     s.add_argument("--white-noise", action="store_true", help="white noise only (known g, r)")
-    s.set_defaults(func=files.cmd_simulate)
+    s.set_defaults(func=cmd_simulate)
 
 
 def _inspect(sub: _Subparsers, parents: _Parents) -> None:
@@ -148,7 +157,7 @@ def _inspect(sub: _Subparsers, parents: _Parents) -> None:
     )
     i.add_argument("path", metavar="PATH", help="a CSV file or a session folder")
     i.add_argument("--json", action="store_true", help="print one JSON object")
-    i.set_defaults(func=files.cmd_inspect)
+    i.set_defaults(func=cmd_inspect)
 
 
 def _import(sub: _Subparsers, parents: _Parents) -> None:
@@ -168,7 +177,7 @@ def _import(sub: _Subparsers, parents: _Parents) -> None:
     )
     m.add_argument("--qmt", metavar="FILE.mat", help="import the qmt full-body recording instead")
     m.add_argument("--yes", action="store_true", help="accept the guessed file → segment mapping")
-    m.set_defaults(func=files.cmd_import)
+    m.set_defaults(func=cmd_import)
 
 
 # -- session analysis: evaluate, pedalling, calibrate, report, export, tune -----------------------
@@ -179,7 +188,7 @@ def _evaluate(sub: _Subparsers, parents: _Parents) -> None:
         "evaluate", parents=[parents.common, parents.scored],
         help="Table-1 errors of a session with a reference",
     )  # fmt: skip
-    e.set_defaults(func=analysis.cmd_evaluate)
+    e.set_defaults(func=cmd_evaluate)
 
 
 def _pedalling(sub: _Subparsers, parents: _Parents) -> None:
@@ -187,7 +196,7 @@ def _pedalling(sub: _Subparsers, parents: _Parents) -> None:
         "pedalling", parents=[parents.common, parents.scored],
         help="cadence, range of motion and symmetry per revolution",
     )  # fmt: skip
-    pd.set_defaults(func=analysis.cmd_pedalling)
+    pd.set_defaults(func=cmd_pedalling)
 
 
 def _calibrate(sub: _Subparsers, parents: _Parents) -> None:
@@ -200,7 +209,7 @@ def _calibrate(sub: _Subparsers, parents: _Parents) -> None:
     cb.add_argument(
         "--pedalling", metavar="START,END", help="a pedalling bout, s: the forward direction"
     )
-    cb.set_defaults(func=analysis.cmd_calibrate)
+    cb.set_defaults(func=cmd_calibrate)
 
 
 def _report(sub: _Subparsers, parents: _Parents) -> None:
@@ -210,7 +219,7 @@ def _report(sub: _Subparsers, parents: _Parents) -> None:
         "--out", metavar="FILE", help="file to write (default SESSION/exports/report.html)"
     )
     rp.add_argument("--force", action="store_true", help="replace an existing file")
-    rp.set_defaults(func=analysis.cmd_report)
+    rp.set_defaults(func=cmd_report)
 
 
 def _export(sub: _Subparsers, parents: _Parents) -> None:
@@ -222,7 +231,7 @@ def _export(sub: _Subparsers, parents: _Parents) -> None:
     ex.add_argument("--to", required=True, choices=["csv", "sto"], help="what to write")
     ex.add_argument("--out", metavar="PATH", help="file to write (default SESSION/exports/…)")
     ex.add_argument("--force", action="store_true", help="replace an existing file")
-    ex.set_defaults(func=analysis.cmd_export)
+    ex.set_defaults(func=cmd_export)
 
 
 def _tune(sub: _Subparsers, parents: _Parents) -> None:
@@ -232,14 +241,25 @@ def _tune(sub: _Subparsers, parents: _Parents) -> None:
     )  # fmt: skip
     tu.add_argument("session", metavar="SESSION", help="session folder")
     tu.add_argument("--json", action="store_true", help="print one JSON object")
-    tu.set_defaults(func=analysis.cmd_tune)
+    tu.set_defaults(func=cmd_tune)
 
 
 #: In the order of `legcap --help`.
 _COMMANDS = (
-    _demo, _simulate, _evaluate, _pedalling, _calibrate, _report, _export, _tune, _replay,
-    _scan, _live, _inspect, _import,
-)  # fmt: skip
+    _demo,
+    _simulate,
+    _evaluate,
+    _pedalling,
+    _calibrate,
+    _report,
+    _export,
+    _tune,
+    _replay,
+    _scan,
+    _live,
+    _inspect,
+    _import,
+)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -69,12 +69,13 @@ def _pipeline(
     recorded_by: str,
     sinks: Sequence[Consumer],
     sink_queue: int,
+    time_base: str | None = None,
     lateness_s: float = DEFAULT_LATENESS_S,
 ) -> Pipeline:
-    """The pipeline of `source`, recording into the new folder `record` when given."""
+    """The pipeline of `source`, recording into the new folder `record` when given (its
+    session.yaml names the recorder `recorded_by` and the samples' `time_base`)."""
     recorder = None
     if record is not None:
-        time_base = source.time_base if isinstance(source, DotSource) else None
         recorder = SessionRecorder(
             record, source.config, source=recorded_by, time_base=time_base
         ).open()
@@ -160,8 +161,9 @@ def live(
     """The DOTs' pipeline into `sinks`, recorded into `record`; and the dashboard's context
     (its title says which emulation `live_source` used, if any)."""
     pipeline = _pipeline(
-        source, record=record, recorded_by="legcap live", sinks=sinks, sink_queue=32
-    )
+        source, record=record, recorded_by="legcap live", sinks=sinks, sink_queue=32,
+        time_base=source.time_base,
+    )  # fmt: skip
     title = "live: five DOTs" + (f" (emulated, {emulate})" if emulate else "")
     return pipeline, DashboardContext(title=title, live=source)
 

@@ -16,14 +16,19 @@ import argparse
 import asyncio
 import json
 import time
+from collections.abc import AsyncIterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from legcap.config import Config
+from legcap.formats.dotcsv import SensorRecording
 from legcap.formats.session import read_session
 from legcap.pipeline import Pipeline
 from legcap.processing import read_recordings
 from legcap.sources.replay import ReplaySource
+from legcap.stream import Discontinuity, Sample
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -31,18 +36,20 @@ ROOT = Path(__file__).resolve().parent.parent
 class TimedReplay(ReplaySource):
     """The replay, noting each sample's arrival against its recorded time."""
 
-    def __init__(self, *args, **kwargs):  # type: ignore[no-untyped-def]
-        super().__init__(*args, **kwargs)
+    def __init__(
+        self, recordings: dict[str, SensorRecording], config: Config, *, speed: float, loop: bool
+    ) -> None:
+        super().__init__(recordings, config, speed=speed, loop=loop)
         self.arrivals: list[tuple[float, int]] = []
 
-    async def samples(self):  # type: ignore[no-untyped-def, override]
+    async def samples(self) -> AsyncIterator[Sample | Discontinuity]:
         async for item in super().samples():
-            if hasattr(item, "time_us"):
+            if isinstance(item, Sample):
                 self.arrivals.append((time.monotonic(), item.time_us))
             yield item
 
 
-async def run(session_path: Path, minutes: float, speed: float) -> dict:
+async def run(session_path: Path, minutes: float, speed: float) -> dict[str, Any]:
     session = read_session(session_path)
     recordings = read_recordings(session)
     source = TimedReplay(recordings, session.config, speed=speed, loop=True)

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from conftest import ROOT
-from legcap.ble import protocol as dot
+from legcap.ble import gatt
 from legcap.ble.acquisition import FIRST_SAMPLE_TIMEOUT_S, DotSource
 from legcap.clock import VirtualClock
 from legcap.config import SEGMENTS, load_config
@@ -278,7 +278,7 @@ def bluez_like():
     BlueZLikeClient.acquire = "accept"
 
 
-def _methods(log, address, uuid=dot.MEDIUM_PAYLOAD):
+def _methods(log, address, uuid=gatt.MEDIUM_PAYLOAD):
     return [m for a, u, m in log if a == address and u == uuid]
 
 
@@ -291,7 +291,7 @@ def test_measurements_are_subscribed_with_acquire_notify_and_the_battery_with_st
         address = dots[seg].address
         # once per connection, also after the reconnect
         assert _methods(bluez_like.log, address) == ["acquire"] * h.connects
-        assert _methods(bluez_like.log, address, dot.BATTERY) == ["start"] * h.connects
+        assert _methods(bluez_like.log, address, gatt.BATTERY) == ["start"] * h.connects
         assert h.notify == "acquire"
     assert source.health[SEGMENTS.index("thigh_left")].connects == 2
 

@@ -33,11 +33,13 @@ import logging
 from collections import deque
 from collections.abc import AsyncIterator, Awaitable, Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
-from legcap.ble import protocol as dot
+from legcap.ble import configuration, gatt, measurement, messages
+from legcap.ble.configuration import STREAMING_RATES_HZ
+from legcap.ble.transport import BlueZNotifyArgs, Client, ClientFactory, Device, Scanner
 from legcap.clock import Clock, MonotonicClock, first_of
 from legcap.config import SEGMENTS, Config
 from legcap.errors import UserError
@@ -61,8 +63,10 @@ ACQUIRE_NOTIFY_TIMEOUT_S = 5.0
 #: and answers StartNotify with NotPermitted ("Notify acquired"): retry this often, this far apart.
 START_NOTIFY_RETRIES, START_NOTIFY_RETRY_S = 20, 0.05
 #: bleak's BlueZ arguments for start_notify: AcquireNotify (a socket), StartNotify (D-Bus signals).
-ACQUIRE_NOTIFY = {"use_start_notify": False}
-START_NOTIFY = {"use_start_notify": True}
+ACQUIRE_NOTIFY: BlueZNotifyArgs = {"use_start_notify": False}
+START_NOTIFY: BlueZNotifyArgs = {"use_start_notify": True}
+
+T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -72,7 +76,7 @@ class Discovered:
     address: str
     name: str | None
     rssi: int | None
-    device: Any
+    device: Device
 
 
 @dataclass
@@ -96,13 +100,15 @@ class SensorHealth:
     notify: str | None = None
 
 
-def _offers_acquire_notify(client: Any, uuid: str) -> bool | None:
+def _offers_acquire_notify(client: Client, uuid: str) -> bool | None:
     """Whether BlueZ offers AcquireNotify on a characteristic (it exports `NotifyAcquired`),
     from the properties bleak's BlueZ backend keeps as the characteristic's `obj` (path,
     properties); None where the client does not tell (another backend, the in-process
     emulation): then AcquireNotify is asked for and the backend decides."""
     try:
-        obj = client.services.get_characteristic(uuid).obj
+        # `services` is bleak's alone: the emulation has none (None here, caught below).
+        services: Any = getattr(client, "services", None)
+        obj = services.get_characteristic(uuid).obj
     except Exception:
         return None
     if isinstance(obj, tuple) and len(obj) == 2 and isinstance(obj[1], dict):
@@ -110,10 +116,12 @@ def _offers_acquire_notify(client: Any, uuid: str) -> bool | None:
     return None
 
 
-async def scan(timeout_s: float = 5.0, scanner: Any = None) -> list[Discovered]:
+async def scan(timeout_s: float = 5.0, scanner: Scanner | None = None) -> list[Discovered]:
     """DOTs from advertisements alone (name "Xsens DOT"/"Movella DOT" or manufacturer id 2182)."""
     if scanner is None:
-        from bleak import BleakScanner as scanner
+        from bleak import BleakScanner
+
+        scanner = BleakScanner
     try:
         found = await scanner.discover(timeout=timeout_s, return_adv=True)
     except (OSError, EOFError) as exc:  # no system D-Bus socket, BlueZ not running
@@ -127,8 +135,8 @@ async def scan(timeout_s: float = 5.0, scanner: Any = None) -> list[Discovered]:
         raise
     out = []
     for device, adv in found.values():
-        name = adv.local_name or getattr(device, "name", None)
-        if dot.is_dot_advertisement(name, adv.manufacturer_data.keys()):
+        name = adv.local_name or device.name
+        if gatt.is_dot_advertisement(name, adv.manufacturer_data.keys()):
             out.append(Discovered(device.address, name, adv.rssi, device))
     return sorted(out, key=lambda d: d.address)
 
@@ -164,25 +172,25 @@ class DotLink:
         self,
         index: int,
         segment: str,
-        device: Any,
+        device: Device,
         *,
         rate_hz: int,
         emit: Callable[[Sample], None],
         connect_lock: asyncio.Lock,
         clock: Clock,
-        client_factory: Any,
+        client_factory: ClientFactory,
         synced_clock: HostClockMapping | None = None,
         acquire_notify: bool = True,
     ) -> None:
         self.index, self.segment, self.device = index, segment, device
         self.rate_hz, self.emit, self.lock, self.clock = rate_hz, emit, connect_lock, clock
         self.client_factory = client_factory
-        self.health = SensorHealth(segment, address=getattr(device, "address", None))
+        self.health = SensorHealth(segment, address=device.address)
         self._unwrap = ClockUnwrapper(1e6 / rate_hz)
         self._map = HostClockMapping()  # this sensor's own clock → host time
         self._synced_clock = synced_clock  # shared by the sensors a DOT sync succeeded on
         self._disconnected = asyncio.Event()
-        self._client: Any = None  # the connected client while streaming
+        self._client: Client | None = None  # the connected client while streaming
         self._closing = False
         # AcquireNotify for the measurement characteristic until it fails once on this sensor:
         # then StartNotify for the rest of the session (a misbehaving DOT or BlueZ stays so).
@@ -228,36 +236,38 @@ class DotLink:
         """Zero this sensor's heading (while measuring); a reset already applied is reverted
         first, as the DOT requires."""
         client = self._client
-        if client is None or not getattr(client, "is_connected", False):
+        if client is None or not client.is_connected:
             raise ConnectionError(f"{self.segment}: not connected")
-        state = dot.parse_orientation_reset_control(
-            bytes(await client.read_gatt_char(dot.ORIENTATION_RESET_CONTROL))
+        state = measurement.parse_orientation_reset_control(
+            bytes(await client.read_gatt_char(gatt.ORIENTATION_RESET_CONTROL))
         )
-        if state == dot.HeadingStatus.HEADING:
+        if state == measurement.HeadingStatus.HEADING:
             await client.write_gatt_char(
-                dot.ORIENTATION_RESET_CONTROL, dot.heading_revert(), response=True
+                gatt.ORIENTATION_RESET_CONTROL, measurement.heading_revert(), response=True
             )
         await client.write_gatt_char(
-            dot.ORIENTATION_RESET_CONTROL, dot.heading_reset(), response=True
+            gatt.ORIENTATION_RESET_CONTROL, measurement.heading_reset(), response=True
         )
         log.info("%s: heading reset", self.segment)
 
     async def identify(self) -> None:
         """Make the sensor blink its LED (Device Control, read-modify-write)."""
         client = self._client
-        if client is None or not getattr(client, "is_connected", False):
+        if client is None or not client.is_connected:
             raise ConnectionError(f"{self.segment}: not connected")
-        current = bytes(await client.read_gatt_char(dot.DEVICE_CONTROL))
+        current = bytes(await client.read_gatt_char(gatt.DEVICE_CONTROL))
         await client.write_gatt_char(
-            dot.DEVICE_CONTROL, dot.device_control_write(current, identify=True), response=True
+            gatt.DEVICE_CONTROL,
+            configuration.device_control_write(current, identify=True),
+            response=True,
         )
         log.info("%s: identify (LED blinks)", self.segment)
 
-    async def _connect(self, client: Any) -> None:
+    async def _connect(self, client: Client) -> None:
         """`client.connect()`, given up after CONNECT_TIMEOUT_S on the pipeline's clock."""
         await self._within(client.connect(), CONNECT_TIMEOUT_S, "connect")
 
-    async def _within(self, aw: Awaitable[Any], seconds: float, what: str) -> Any:
+    async def _within(self, aw: Awaitable[T], seconds: float, what: str) -> T:
         """The result of `aw`, given up (cancelled, TimeoutError) after `seconds` (s) on the
         pipeline's clock."""
         task = asyncio.ensure_future(aw)
@@ -270,27 +280,27 @@ class DotLink:
             raise TimeoutError(f"no answer to {what} within {seconds:g} s")
         return task.result()
 
-    async def _start(self, client: Any) -> None:
-        info = dot.parse_device_info(bytes(await client.read_gatt_char(dot.DEVICE_INFO)))
+    async def _start(self, client: Client) -> None:
+        info = configuration.parse_device_info(bytes(await client.read_gatt_char(gatt.DEVICE_INFO)))
         self.health.firmware = info.firmware
         if self._synced_clock is not None and self.health.clock == "host":
-            await self._check_sync(client)
-        control = bytes(await client.read_gatt_char(dot.DEVICE_CONTROL))
-        write = dot.device_control_write(control, output_rate_hz=self.rate_hz)
-        await client.write_gatt_char(dot.DEVICE_CONTROL, write, response=True)
-        self._battery(None, await client.read_gatt_char(dot.BATTERY))
+            await self._check_sync(client, self._synced_clock)
+        control = bytes(await client.read_gatt_char(gatt.DEVICE_CONTROL))
+        write = configuration.device_control_write(control, output_rate_hz=self.rate_hz)
+        await client.write_gatt_char(gatt.DEVICE_CONTROL, write, response=True)
+        self._battery(None, await client.read_gatt_char(gatt.BATTERY))
         # A few notifications an hour: the D-Bus signal costs nothing worth a socket.
-        await client.start_notify(dot.BATTERY, self._battery, bluez=START_NOTIFY)
+        await client.start_notify(gatt.BATTERY, self._battery, bluez=START_NOTIFY)
         # Subscribe first, then start: the order the spec asks for.
         await self._subscribe_measurement(client)
-        start = dot.start_measurement(dot.PayloadMode.CUSTOM_MODE_3)
-        await client.write_gatt_char(dot.MEASUREMENT_CONTROL, start, response=True)
+        start = measurement.start_measurement(measurement.PayloadMode.CUSTOM_MODE_3)
+        await client.write_gatt_char(gatt.MEASUREMENT_CONTROL, start, response=True)
 
-    async def _subscribe_measurement(self, client: Any) -> None:
+    async def _subscribe_measurement(self, client: Client) -> None:
         """Measurement notifications on, once on this connection: AcquireNotify while this sensor
         takes it, else (or when it is not offered or fails) StartNotify."""
         self._notifications_before = self.health.samples + self.health.rejected
-        if self._acquire_notify and _offers_acquire_notify(client, dot.MEDIUM_PAYLOAD) is False:
+        if self._acquire_notify and _offers_acquire_notify(client, gatt.MEDIUM_PAYLOAD) is False:
             # bleak would quietly use StartNotify; say so, and record what is really used.
             log.info(
                 "%s: BlueZ offers no AcquireNotify for the measurement characteristic; "
@@ -302,13 +312,13 @@ class DotLink:
             try:
                 await self._within(
                     client.start_notify(
-                        dot.MEDIUM_PAYLOAD, self._on_measurement, bluez=ACQUIRE_NOTIFY
+                        gatt.MEDIUM_PAYLOAD, self._on_measurement, bluez=ACQUIRE_NOTIFY
                     ),
                     ACQUIRE_NOTIFY_TIMEOUT_S,
                     "AcquireNotify",
                 )
             except Exception as exc:
-                if not getattr(client, "is_connected", False):
+                if not client.is_connected:
                     raise  # the link is gone, not AcquireNotify: reconnect as usual
                 log.warning(
                     "%s: AcquireNotify failed (%s: %s); using StartNotify from now on",
@@ -322,13 +332,13 @@ class DotLink:
                 return
         await self._start_notify_measurement(client)
 
-    async def _start_notify_measurement(self, client: Any) -> None:
+    async def _start_notify_measurement(self, client: Client) -> None:
         """StartNotify on the measurement characteristic; a NotPermitted answer (BlueZ has not
         yet seen our acquired socket close) is retried for up to ≈ 1 s."""
         for attempt in range(START_NOTIFY_RETRIES):
             try:
                 await client.start_notify(
-                    dot.MEDIUM_PAYLOAD, self._on_measurement, bluez=START_NOTIFY
+                    gatt.MEDIUM_PAYLOAD, self._on_measurement, bluez=START_NOTIFY
                 )
                 break
             except Exception as exc:
@@ -338,7 +348,7 @@ class DotLink:
                 await self.clock.sleep(START_NOTIFY_RETRY_S)
         self.health.notify = "start"
 
-    async def _fall_back_if_silent(self, client: Any) -> None:
+    async def _fall_back_if_silent(self, client: Client) -> None:
         """Runs while connected with AcquireNotify: when no measurement notification (good or
         malformed) arrives within FIRST_SAMPLE_TIMEOUT_S of the start command, the socket is
         given back and StartNotify armed instead — still one subscription at a time."""
@@ -353,7 +363,7 @@ class DotLink:
         )
         self._acquire_notify = False
         try:
-            await client.stop_notify(dot.MEDIUM_PAYLOAD)  # closes the socket
+            await client.stop_notify(gatt.MEDIUM_PAYLOAD)  # closes the socket
             await self._start_notify_measurement(client)
         except Exception as exc:
             # Without notifications the link is useless: reconnect (with StartNotify).
@@ -365,31 +375,31 @@ class DotLink:
             )
             self._disconnected.set()
 
-    async def _check_sync(self, client: Any) -> None:
+    async def _check_sync(self, client: Client, synced_clock: HostClockMapping) -> None:
         """After a DOT sync: read its acknowledgement; on success this sensor's clock is the
         shared one (one host mapping for all synced sensors keeps their µs timing)."""
         try:
-            reply = dot.parse_sync_reply(bytes(await client.read_gatt_char(dot.MESSAGE_ACK)))
+            reply = messages.parse_sync_reply(bytes(await client.read_gatt_char(gatt.MESSAGE_ACK)))
         except Exception as exc:
             self.health.clock = f"host (sync not confirmed: {exc})"
             log.warning("%s: sync not confirmed (%s); using host receive times", self.segment, exc)
             return
-        if reply.rid == dot.SyncId.ACK and reply.code == dot.SyncResult.SUCCESS:
+        if reply.rid == messages.SyncId.ACK and reply.code == messages.SyncResult.SUCCESS:
             self.health.clock = "synced"
-            self._map = self._synced_clock  # type: ignore[assignment]
+            self._map = synced_clock
         else:
             self.health.clock = f"host (sync failed: code {reply.code:#04x})"
             log.warning(
                 "%s: sync failed (code %#04x); using host receive times", self.segment, reply.code
             )
 
-    async def _close(self, client: Any, *, stopping: bool) -> None:
+    async def _close(self, client: Client, *, stopping: bool) -> None:
         self._closing = stopping
         try:
-            if stopping and getattr(client, "is_connected", False):
-                stop = dot.stop_measurement(dot.PayloadMode.CUSTOM_MODE_3)
-                await client.write_gatt_char(dot.MEASUREMENT_CONTROL, stop, response=True)
-                await client.stop_notify(dot.MEDIUM_PAYLOAD)
+            if stopping and client.is_connected:
+                stop = measurement.stop_measurement(measurement.PayloadMode.CUSTOM_MODE_3)
+                await client.write_gatt_char(gatt.MEASUREMENT_CONTROL, stop, response=True)
+                await client.stop_notify(gatt.MEDIUM_PAYLOAD)
         except Exception as exc:
             log.debug("%s: while stopping: %s", self.segment, exc)
         try:
@@ -398,24 +408,24 @@ class DotLink:
         except Exception as exc:
             log.debug("%s: while disconnecting: %s", self.segment, exc)
 
-    def _on_lost(self, _client: Any) -> None:
+    def _on_lost(self, _client: object) -> None:
         if not self._closing:  # our own disconnect at the end is no news
             log.warning("%s (%s): disconnected", self.segment, self.health.address)
         self._disconnected.set()
 
-    def _battery(self, _char: Any, data: bytes | bytearray) -> None:
+    def _battery(self, _char: object, data: bytes | bytearray) -> None:
         try:
-            b = dot.parse_battery(bytes(data))
-        except dot.PayloadError as exc:
+            b = configuration.parse_battery(bytes(data))
+        except gatt.PayloadError as exc:
             log.warning("%s: battery value rejected: %s", self.segment, exc)
             return
         self.health.battery_percent, self.health.charging = b.level_percent, b.charging
 
-    def _on_measurement(self, _char: Any, data: bytes | bytearray) -> None:
+    def _on_measurement(self, _char: object, data: bytes | bytearray) -> None:
         now = self.clock.now()
         try:
-            m = dot.parse_measurement(dot.PayloadMode.CUSTOM_MODE_3, bytes(data))
-        except dot.PayloadError as exc:
+            m = measurement.parse_measurement(measurement.PayloadMode.CUSTOM_MODE_3, bytes(data))
+        except gatt.PayloadError as exc:
             self.health.rejected += 1
             log.warning(
                 "%s: notification rejected (%d so far): %s", self.segment, self.health.rejected, exc
@@ -455,17 +465,16 @@ class DotSource:
         self,
         config: Config,
         *,
-        scanner: Any = None,
-        client_factory: Any = None,
+        scanner: Scanner | None = None,
+        client_factory: ClientFactory | None = None,
         clock: Clock | None = None,
         scan_timeout_s: float = 5.0,
         sync: bool = False,
         start_notify: bool = False,
     ) -> None:
-        if config.rate_hz not in (1, 4, 10, 12, 15, 20, 30, 60):
-            raise UserError(
-                f"rate_hz: a DOT streams at 1–60 Hz (1, 4, 10, 12, 15, 20, 30, 60), got {config.rate_hz:g}"
-            )
+        if config.rate_hz not in STREAMING_RATES_HZ:
+            rates = ", ".join(str(r) for r in sorted(STREAMING_RATES_HZ))
+            raise UserError(f"rate_hz: a DOT streams at 1–60 Hz ({rates}), got {config.rate_hz:g}")
         self.config = config
         self.scanner, self.client_factory = scanner, client_factory
         self.clock = clock or MonotonicClock()
@@ -524,9 +533,7 @@ class DotSource:
         matched = await self._match()
         self._queue: asyncio.Queue[Sample | Discontinuity] = asyncio.Queue()
         lock, self._stop = asyncio.Lock(), asyncio.Event()
-        factory = self.client_factory
-        if factory is None:
-            from bleak import BleakClient as factory
+        factory = _or_bleak_client(self.client_factory)
         synced_clock = None
         if self.sync:
             await self._synchronize(matched, factory)
@@ -547,8 +554,8 @@ class DotSource:
         finally:
             await self.drain()
 
-    async def _synchronize(self, matched: dict[str, Discovered], factory: Any) -> None:
-        """The DOT sync procedure (xsens_dot_ble_and_csv.md §3.5): one sensor at a time, stop an
+    async def _synchronize(self, matched: dict[str, Discovered], factory: ClientFactory) -> None:
+        """The DOT sync procedure (docs/dot_protocol.md §3.5): one sensor at a time, stop an
         old sync, set the output rate (fixed once synced), send StartSync with the root's MAC (the
         first sensor), disconnect so that all hear the root; after SYNC_WAIT_S the links connect
         and read each sensor's acknowledgement (`DotLink._check_sync`)."""
@@ -559,20 +566,24 @@ class DotSource:
             client = factory(matched[seg].device)
             try:
                 await client.connect()
-                info = dot.parse_device_info(bytes(await client.read_gatt_char(dot.DEVICE_INFO)))
+                info = configuration.parse_device_info(
+                    bytes(await client.read_gatt_char(gatt.DEVICE_INFO))
+                )
                 root_mac = root_mac or info.mac
                 await client.write_gatt_char(
-                    dot.MESSAGE_CONTROL, dot.get_sync_status(), response=True
+                    gatt.MESSAGE_CONTROL, messages.get_sync_status(), response=True
                 )
-                if dot.parse_sync_status(bytes(await client.read_gatt_char(dot.MESSAGE_ACK))):
+                if messages.parse_sync_status(bytes(await client.read_gatt_char(gatt.MESSAGE_ACK))):
                     await client.write_gatt_char(
-                        dot.MESSAGE_CONTROL, dot.stop_sync(), response=True
+                        gatt.MESSAGE_CONTROL, messages.stop_sync(), response=True
                     )
-                control = bytes(await client.read_gatt_char(dot.DEVICE_CONTROL))
-                rate = dot.device_control_write(control, output_rate_hz=int(self.config.rate_hz))
-                await client.write_gatt_char(dot.DEVICE_CONTROL, rate, response=True)
+                control = bytes(await client.read_gatt_char(gatt.DEVICE_CONTROL))
+                rate = configuration.device_control_write(
+                    control, output_rate_hz=int(self.config.rate_hz)
+                )
+                await client.write_gatt_char(gatt.DEVICE_CONTROL, rate, response=True)
                 await client.write_gatt_char(
-                    dot.MESSAGE_CONTROL, dot.start_sync(root_mac), response=True
+                    gatt.MESSAGE_CONTROL, messages.start_sync(root_mac), response=True
                 )
                 await self.clock.sleep(0.8)
                 log.info("%s: sync started (root %s)", seg, root_mac)
@@ -637,13 +648,22 @@ class DotSource:
         return rest
 
 
-async def read_tag(device: Any, client_factory: Any = None) -> str:
+async def read_tag(device: Device, client_factory: ClientFactory | None = None) -> str:
     """Connect, read the Device Control tag, disconnect (used one DOT at a time)."""
-    if client_factory is None:
-        from bleak import BleakClient as client_factory
-    client = client_factory(device)
+    client = _or_bleak_client(client_factory)(device)
     await client.connect()
     try:
-        return dot.parse_device_control(bytes(await client.read_gatt_char(dot.DEVICE_CONTROL))).tag
+        return configuration.parse_device_control(
+            bytes(await client.read_gatt_char(gatt.DEVICE_CONTROL))
+        ).tag
     finally:
         await client.disconnect()
+
+
+def _or_bleak_client(factory: ClientFactory | None) -> ClientFactory:
+    """`factory`, or bleak's `BleakClient` (imported only then: the emulation needs no bleak)."""
+    if factory is not None:
+        return factory
+    from bleak import BleakClient
+
+    return BleakClient

@@ -50,7 +50,7 @@ process.
 
 The motion is a smooth synthetic rotation per device (`SyntheticMotion`); any callable
 `t -> (quaternion, gyroscope deg/s)` can replace it (`Motion`). Payloads are built with
-legcap.ble.protocol, the same module the acquisition parses them with.
+legcap.ble.measurement and .configuration, the modules the acquisition parses them with.
 """
 
 from __future__ import annotations
@@ -77,8 +77,9 @@ from dbus_fast import Message, MessageFlag, MessageType, Variant
 from dbus_fast.aio import MessageBus
 from dbus_fast.constants import NameFlag, RequestNameReply
 
-from legcap.ble import protocol
-from legcap.ble.protocol import dot_uuid, encode_custom_mode_3
+from legcap.ble import configuration
+from legcap.ble.gatt import PayloadError, dot_uuid
+from legcap.ble.measurement import encode_custom_mode_3
 from legcap.emulation.dots import DotSync
 from legcap.emulation.private_bus import stop_process
 
@@ -569,11 +570,13 @@ class EmulatedDot:
 
     def device_info(self) -> bytes:
         """Device Info 0x1001 (34 bytes), made-up but well-formed values."""
-        return protocol.encode_device_info(self.address, firmware="2.4.0", serial_number=self.index)
+        return configuration.encode_device_info(
+            self.address, firmware="2.4.0", serial_number=self.index
+        )
 
     def device_control(self) -> bytes:
         """Device Control 0x1002 (32 bytes) as read back."""
-        return protocol.encode_device_control(
+        return configuration.encode_device_control(
             tag=self.tag, output_rate_hz=self.rate_hz, filter_profile=self.filter_profile
         )
 
@@ -1143,7 +1146,7 @@ class BlueZEmulator:
         """The message service's sync commands (reference §3.5)."""
         try:
             dot.sync.command(data, self.now())
-        except protocol.PayloadError:
+        except PayloadError:
             raise att_error(0x0D) from None  # a bad frame or checksum: invalid value
 
     def _finish_sync(self, dot: EmulatedDot) -> None:

@@ -1,6 +1,6 @@
 """Emulated Xsens DOTs, in process, behind the same interface as bleak.
 
-A device model streams byte-exact Custom mode 3 notifications (legcap.ble.protocol) from a motion
+A device model streams byte-exact Custom mode 3 notifications (legcap.ble.measurement) from a motion
 source at the configured rate, with injectable faults: packet loss, disconnect/reconnect windows,
 wrong-length packets, delayed or reordered delivery, a draining battery, a reboot (the sample
 clock back to 0), a sensor that never answers. `EmulatedScanner` and `EmulatedClient` offer the
@@ -15,12 +15,12 @@ import asyncio
 import random
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from types import SimpleNamespace
 from typing import Any, ClassVar
 
 import numpy as np
 
-from legcap.ble import protocol as dot
+from legcap.ble import configuration, gatt, measurement, messages
+from legcap.ble.transport import NotifyCallback
 from legcap.clock import Clock, MonotonicClock
 from legcap.config import SEGMENTS
 
@@ -55,16 +55,16 @@ class DotSync:
 
     def command(self, data: bytes, now: float) -> None:
         """A write to the message control characteristic 0x7001 (other messages are ignored)."""
-        m = dot.parse_message(data)
-        if m.mid != dot.MID_SYNC:
+        m = messages.parse_message(data)
+        if m.mid != messages.MID_SYNC:
             return
-        if m.rid == dot.SyncId.GET_SYNC_STATUS:
-            self.ack = dot.encode_sync_status(self.synced)
-        elif m.rid == dot.SyncId.STOP_SYNC:
+        if m.rid == messages.SyncId.GET_SYNC_STATUS:
+            self.ack = messages.encode_sync_status(self.synced)
+        elif m.rid == messages.SyncId.STOP_SYNC:
             self.synced, self.root = False, None
-            self.ack = dot.encode_stop_sync_result(True)
-        elif m.rid == dot.SyncId.START_SYNC:
-            self.root, self.started_at = dot.parse_start_sync(data), now
+            self.ack = messages.encode_stop_sync_result(True)
+        elif m.rid == messages.SyncId.START_SYNC:
+            self.root, self.started_at = messages.parse_start_sync(data), now
 
     def on_connect(self, now: float, root_clock_start_us: int | None) -> bool:
         """The connect after a StartSync: synced if the sensors were left alone for
@@ -74,14 +74,14 @@ class DotSync:
             return False
         ok = root_clock_start_us is not None and now - self.started_at >= SYNC_SETTLE_S
         self.synced = self.synced or ok
-        self.ack = dot.encode_sync_ack(
-            dot.SyncResult.SUCCESS if ok else dot.SyncResult.START_TIMING_ERROR
+        self.ack = messages.encode_sync_ack(
+            messages.SyncResult.SUCCESS if ok else messages.SyncResult.START_TIMING_ERROR
         )
         self.root = self.started_at = None
         return ok
 
 
-class EmulatedDot:
+class InProcessDot:
     """One DOT: its identity, its motion (quaternion + gyroscope per sample) and its faults."""
 
     def __init__(
@@ -104,7 +104,7 @@ class EmulatedDot:
         self.faults = faults or Faults()
         self.clock_start_us = clock_start_us
         self.battery = 87.0
-        self.heading = dot.HeadingStatus.NONE
+        self.heading = measurement.HeadingStatus.NONE
         self.heading_resets = 0
         self.sync = DotSync()
         self.rng = random.Random(seed)
@@ -131,7 +131,7 @@ class EmulatedDot:
         clock_us = self.clock_start_us + round(k * 1e6 / self.rate_hz)
         if reboot is not None and t >= reboot:
             clock_us = round((t - reboot) * 1e6)
-        data = dot.encode_custom_mode_3(clock_us, self.quat[i], self.gyr_deg_s[i])
+        data = measurement.encode_custom_mode_3(clock_us, self.quat[i], self.gyr_deg_s[i])
         n = self.faults.malformed_every
         if n and k % n == n - 1:
             data = data[:17]
@@ -139,27 +139,32 @@ class EmulatedDot:
 
 
 class EmulatedClient:
-    """The subset of `bleak.BleakClient` used by legcap.ble.acquisition, on an `EmulatedDot`."""
+    """The subset of `bleak.BleakClient` used by legcap.ble.acquisition, on an `InProcessDot`."""
 
     #: address → device, filled by `emulated_set` (the emulated radio neighbourhood)
-    registry: ClassVar[dict[str, EmulatedDot]] = {}
+    registry: ClassVar[dict[str, InProcessDot]] = {}
 
-    def __init__(self, device: Any, disconnected_callback: Callable | None = None, **_: Any):
+    def __init__(
+        self,
+        device: str | Advertised,
+        disconnected_callback: Callable[[EmulatedClient], None] | None = None,
+        **_: Any,
+    ) -> None:
         address = device if isinstance(device, str) else device.address
         self.dot = self.registry[address]
         self.address = address
         self._on_disconnect = disconnected_callback
         self._connected = False
-        self._callbacks: dict[str, list[Callable]] = {}
-        self._task: asyncio.Task | None = None
-        self._late: set[asyncio.Task] = set()  # delayed deliveries in flight
+        self._callbacks: dict[str, list[NotifyCallback]] = {}
+        self._task: asyncio.Task[None] | None = None
+        self._late: set[asyncio.Task[None]] = set()  # delayed deliveries in flight
         self.clock = self.dot.clock
 
     @property
     def is_connected(self) -> bool:
         return self._connected
 
-    async def connect(self, **_: Any) -> bool:
+    async def connect(self, **_: Any) -> None:
         d = self.dot
         if d.faults.unreachable:
             await self.clock.sleep(3600.0)  # the caller's timeout ends this
@@ -170,51 +175,51 @@ class EmulatedClient:
         root = next((o for o in self.registry.values() if o.address == d.sync.root), None)
         if d.sync.on_connect(self._now(), None if root is None else root.clock_start_us):
             d.clock_start_us = root.clock_start_us  # type: ignore[union-attr]
-        return True
 
-    async def disconnect(self) -> bool:
+    async def disconnect(self) -> None:
         self._drop(notify=False)
-        return True
 
     async def read_gatt_char(self, uuid: str) -> bytearray:
         d = self.dot
-        if uuid == dot.DEVICE_INFO:
-            return bytearray(dot.encode_device_info(address=d.address, firmware="2.4.0"))
-        if uuid == dot.DEVICE_CONTROL:
-            return bytearray(dot.encode_device_control(tag=d.tag, output_rate_hz=d.rate_hz))
-        if uuid == dot.BATTERY:
-            return bytearray(dot.encode_battery(int(d.battery), charging=False))
-        if uuid == dot.ORIENTATION_RESET_CONTROL:
-            return bytearray(dot.encode_orientation_reset_control(d.heading))
-        if uuid == dot.MESSAGE_ACK:
+        if uuid == gatt.DEVICE_INFO:
+            return bytearray(configuration.encode_device_info(address=d.address, firmware="2.4.0"))
+        if uuid == gatt.DEVICE_CONTROL:
+            return bytearray(
+                configuration.encode_device_control(tag=d.tag, output_rate_hz=d.rate_hz)
+            )
+        if uuid == gatt.BATTERY:
+            return bytearray(configuration.encode_battery(int(d.battery), charging=False))
+        if uuid == gatt.ORIENTATION_RESET_CONTROL:
+            return bytearray(measurement.encode_orientation_reset_control(d.heading))
+        if uuid == gatt.MESSAGE_ACK:
             return bytearray(d.sync.ack)
         raise KeyError(uuid)
 
     async def write_gatt_char(self, uuid: str, data: bytes, response: bool | None = None) -> None:
-        if uuid == dot.MEASUREMENT_CONTROL:
-            if data == dot.start_measurement(dot.PayloadMode.CUSTOM_MODE_3):
+        if uuid == gatt.MEASUREMENT_CONTROL:
+            if data == measurement.start_measurement(measurement.PayloadMode.CUSTOM_MODE_3):
                 if self._task is None:
                     self._task = asyncio.create_task(self._stream())
             elif data[:2] == b"\x01\x00" and self._task is not None:
                 self._task.cancel()
                 self._task = None
-        elif uuid == dot.MESSAGE_CONTROL:
+        elif uuid == gatt.MESSAGE_CONTROL:
             self.dot.sync.command(bytes(data), self._now())
-        elif uuid == dot.ORIENTATION_RESET_CONTROL:
-            command = dot.parse_orientation_reset_control(bytes(data))
+        elif uuid == gatt.ORIENTATION_RESET_CONTROL:
+            command = measurement.parse_orientation_reset_control(bytes(data))
             if (
-                command == dot.HeadingStatus.HEADING
-                and self.dot.heading == dot.HeadingStatus.HEADING
+                command == measurement.HeadingStatus.HEADING
+                and self.dot.heading == measurement.HeadingStatus.HEADING
             ):
                 return  # the DOT ignores a second reset until it is reverted
             self.dot.heading = command
-            self.dot.heading_resets += command == dot.HeadingStatus.HEADING
-        elif uuid == dot.DEVICE_CONTROL:
-            control = dot.parse_device_control(bytes(data))
+            self.dot.heading_resets += command == measurement.HeadingStatus.HEADING
+        elif uuid == gatt.DEVICE_CONTROL:
+            control = configuration.parse_device_control(bytes(data))
             self.dot.rate_hz = control.output_rate_hz or self.dot.rate_hz
             self.dot.identified += control.identify
 
-    async def start_notify(self, uuid: str, callback: Callable, **_: Any) -> None:
+    async def start_notify(self, uuid: str, callback: NotifyCallback, **_: Any) -> None:
         # bleak's backend arguments (bluez={"use_start_notify": …}) change nothing here: the
         # in-process DOTs call back directly, there is no BlueZ to choose a transport.
         self._callbacks.setdefault(uuid, []).append(callback)
@@ -241,7 +246,7 @@ class EmulatedClient:
     async def _deliver_later(self, delay: float, data: bytes) -> None:
         await self.clock.sleep(delay)
         if self._connected:
-            self._deliver(dot.MEDIUM_PAYLOAD, data)
+            self._deliver(gatt.MEDIUM_PAYLOAD, data)
             self.dot.delivered += 1
         else:
             self.dot.lost += 1  # still in the air when the link went down
@@ -268,7 +273,7 @@ class EmulatedClient:
                 delay = d.rng.uniform(0, d.faults.max_delay_s)
                 self._late.add(asyncio.create_task(self._deliver_later(delay, data)))
             else:
-                self._deliver(dot.MEDIUM_PAYLOAD, data)
+                self._deliver(gatt.MEDIUM_PAYLOAD, data)
                 d.delivered += 1
             if d.faults.battery_drain_per_min:
                 d.battery = max(0.0, d.battery - d.faults.battery_drain_per_min * period / 60)
@@ -276,20 +281,33 @@ class EmulatedClient:
             await self.clock.sleep(start + (k - k0) * period - self._now())
 
 
+@dataclass(frozen=True)
+class Advertised:
+    """A device as `EmulatedScanner` finds it (in place of bleak's `BLEDevice`)."""
+
+    address: str
+    name: str | None
+
+
+@dataclass(frozen=True)
+class Advertisement:
+    """What it advertised (in place of bleak's `AdvertisementData`)."""
+
+    local_name: str | None
+    rssi: int
+    manufacturer_data: dict[int, bytes]
+
+
 class EmulatedScanner:
     """`BleakScanner.discover(return_adv=True)` over the registered emulated DOTs."""
 
     @staticmethod
-    async def discover(timeout: float = 5.0, *, return_adv: bool = False, **_: Any) -> dict:
+    async def discover(
+        timeout: float = 5.0, *, return_adv: bool = False, **_: Any
+    ) -> dict[str, tuple[Advertised, Advertisement]]:
         await asyncio.sleep(0)
-        out = {}
-        for address in EmulatedClient.registry:
-            device = SimpleNamespace(address=address, name="Xsens DOT")
-            adv = SimpleNamespace(
-                local_name="Xsens DOT", rssi=-60, manufacturer_data={dot.MANUFACTURER_ID: b"\x00"}
-            )
-            out[address] = (device, adv)
-        return out
+        adv = Advertisement("Xsens DOT", -60, {gatt.MANUFACTURER_ID: b"\x00"})
+        return {a: (Advertised(a, "Xsens DOT"), adv) for a in EmulatedClient.registry}
 
 
 def emulated_set(
@@ -299,7 +317,7 @@ def emulated_set(
     rate_hz: int = 60,
     faults: dict[str, Faults] | None = None,
     clock: Clock | None = None,
-) -> dict[str, EmulatedDot]:
+) -> dict[str, InProcessDot]:
     """Five emulated DOTs (addresses D4:22:CD:00:00:01…05, tags = segment names) streaming a
     simulated pedalling session, registered for `EmulatedClient` / `EmulatedScanner`."""
     from legcap.sources.simulator import SimulationSettings, simulate
@@ -309,7 +327,7 @@ def emulated_set(
     dots = {}
     for j, seg in enumerate(SEGMENTS):
         address = f"D4:22:CD:00:00:{j + 1:02X}"
-        d = EmulatedDot(
+        d = InProcessDot(
             address, seg, sim.q_meas[:, j], sim.gyr_meas[:, j], rate_hz=rate_hz,
             faults=(faults or {}).get(seg), seed=seed + j,
             clock_start_us=int(sim.time_us[0]) + 1_234_567 * j,  # unsynced: clocks differ

@@ -238,7 +238,7 @@ async def run(
     if bus is None:
         sent = {s: dots[s].delivered for s in SEGMENTS}
     else:
-        from legcap.emulation.bluez import EmulatorControl
+        from legcap.emulation.bluez_control import EmulatorControl
 
         async with EmulatorControl(bus) as control:
             counts = await control.sent_counts()

@@ -31,17 +31,14 @@ from collections.abc import Awaitable, Callable, Iterator
 from dataclasses import dataclass, field
 
 import pytest
+from dot_codec import CUSTOM_MODE_3_PAYLOAD
 
 from conftest import require_executable
-from legcap.emulation.bluez import (
-    CUSTOM_MODE_3_PAYLOAD,
-    EmulatedDot,
-    EmulatorControl,
-    EmulatorProcess,
-    SyntheticMotion,
-    dot_uuid,
-    encode_custom_mode_3,
-)
+from legcap.ble.gatt import dot_uuid
+from legcap.ble.measurement import encode_custom_mode_3
+from legcap.emulation.bluez import EmulatorProcess
+from legcap.emulation.bluez_control import EmulatorControl
+from legcap.emulation.bluez_dot import BluezDot, SyntheticMotion
 from legcap.emulation.private_bus import private_bus
 
 DEVICE_INFO = dot_uuid(0x1001)
@@ -92,7 +89,7 @@ def test_synthetic_motion_gyroscope_matches_quaternion_rate() -> None:
 
 def test_device_info_layout() -> None:
     """Reference §3.1: 34 bytes, MAC little-endian first, product code at 28."""
-    dot = EmulatedDot(3)
+    dot = BluezDot(3)
     info = dot.device_info()
     assert len(info) == 34
     assert info[:6] == bytes.fromhex(dot.address.replace(":", ""))[::-1]

@@ -25,8 +25,6 @@ JOINTS: tuple[str, ...] = (
     "hip_left", "hip_right", "knee_left", "knee_right", "ankle_left", "ankle_right",
 )  # fmt: skip
 
-#: Output rates a DOT accepts (Hz); 120 Hz is recording-only.
-DOT_RATES_HZ: tuple[int, ...] = (1, 4, 10, 12, 15, 20, 30, 60, 120)
 
 #: The installed default configuration (package data; the repository's static_configs/default.yaml).
 DEFAULT_CONFIG_PATH = default_config_path()
@@ -267,7 +265,7 @@ def parse_config_mapping(
     cfg = base
     if "rate_hz" in data:
         # Any rate is accepted for recordings (imported data may be 100 Hz); live acquisition
-        # checks for DOT_RATES_HZ itself.
+        # checks for the DOT's rates itself (legcap.ble.configuration.STREAMING_RATES_HZ).
         what = "a rate in Hz, > 0 and at most 1000"
         rate = _number(data["rate_hz"], at / "rate_hz", positive=True, what=what)
         if rate > 1000:

@@ -473,7 +473,7 @@ class DotSource:
         start_notify: bool = False,
     ) -> None:
         if config.rate_hz not in STREAMING_RATES_HZ:
-            rates = ", ".join(str(r) for r in sorted(STREAMING_RATES_HZ))
+            rates = ", ".join(str(r) for r in STREAMING_RATES_HZ)
             raise UserError(f"rate_hz: a DOT streams at 1–60 Hz ({rates}), got {config.rate_hz:g}")
         self.config = config
         self.scanner, self.client_factory = scanner, client_factory

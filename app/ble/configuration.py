@@ -119,8 +119,8 @@ class FilterProfile(IntEnum):
 
 
 #: Output rates the DOT accepts (Hz); 120 Hz only for on-sensor recording, not for streaming.
-OUTPUT_RATES_HZ = frozenset({1, 4, 10, 12, 15, 20, 30, 60, 120})
-STREAMING_RATES_HZ = OUTPUT_RATES_HZ - {120}
+OUTPUT_RATES_HZ: tuple[int, ...] = (1, 4, 10, 12, 15, 20, 30, 60, 120)  # ascending
+STREAMING_RATES_HZ: tuple[int, ...] = tuple(r for r in OUTPUT_RATES_HZ if r != 120)
 TAG_MAX_LENGTH = 16
 _TAG_FORBIDDEN = set("/\\:,")  # they break the file names and CSV headers the tag ends up in
 _DEVICE_CONTROL = struct.Struct("<8B16sHB5s")  # 32 bytes
@@ -199,12 +199,12 @@ def _check_output_rate(rate: int, recording: bool) -> int:
         valid = False
     if not valid:
         raise ValueError(
-            f"output rate {rate!r} Hz is not one of the DOT's rates {sorted(OUTPUT_RATES_HZ)}"
+            f"output rate {rate!r} Hz is not one of the DOT's rates {list(OUTPUT_RATES_HZ)}"
         )
     if rate == 120 and not recording:
         raise ValueError(
             "output rate 120 Hz is only for on-sensor recording; real-time streaming supports "
-            f"{sorted(STREAMING_RATES_HZ)} Hz"
+            f"{list(STREAMING_RATES_HZ)} Hz"
         )
     return int(rate)
 

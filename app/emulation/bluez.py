@@ -106,7 +106,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--bus", required=True, help="D-Bus address to serve on (unix:path=…)")
     parser.add_argument("--devices", type=int, default=5, help="number of DOTs (default 5)")
     parser.add_argument(
-        "--rate", type=int, default=60, choices=sorted(OUTPUT_RATES_HZ), help="output rate, Hz"
+        "--rate", type=int, default=60, choices=OUTPUT_RATES_HZ, help="output rate, Hz"
     )
     parser.add_argument("--loss", type=float, default=0.0, help="fraction of notifications lost")
     parser.add_argument("--seed", type=int, default=0, help="seed of loss, RSSI and clock starts")

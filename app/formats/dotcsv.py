@@ -49,7 +49,7 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from legcap import __version__
-from legcap.config import DOT_RATES_HZ  # a rate inferred from the samples snaps to these
+from legcap.ble.configuration import OUTPUT_RATES_HZ  # an inferred rate snaps to these
 from legcap.errors import UserError
 from legcap.stream import WRAP_US
 
@@ -274,7 +274,7 @@ def _typical_step_us(steps: NDArray[np.int64], around: float | None) -> float | 
 
 def _snap_rate(rate_hz: float) -> float:
     """The nearest DOT output rate when within 2 % (PC SDK ticks make 60 Hz read 59.9–60.2)."""
-    best = min(DOT_RATES_HZ, key=lambda r: abs(r - rate_hz))
+    best = min(OUTPUT_RATES_HZ, key=lambda r: abs(r - rate_hz))
     return best if abs(best - rate_hz) <= 0.02 * best else rate_hz
 
 

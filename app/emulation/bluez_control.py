@@ -16,7 +16,7 @@ from typing import Any
 from dbus_fast import Message, MessageType, Variant
 from dbus_fast.aio import MessageBus
 
-from legcap.emulation.bluez_dot import ACQUIRE_NOTIFY_MODES, BluezDot
+from legcap.emulation.bluez_dot import ACQUIRE_NOTIFY_MODES, BluezDot, DropConnection
 from legcap.emulation.dbus_objects import (
     BLUEZ_SERVICE,
     CONTROL_INTERFACE,
@@ -42,7 +42,7 @@ class ControlInterface:
         dots: Mapping[str, BluezDot],
         *,
         notify: Callable[[BluezDot, int, bytes], bool],
-        drop_connection: Callable[[BluezDot, str, str], None],
+        drop_connection: DropConnection,
         stopped: asyncio.Event,
     ) -> None:
         self.dots = dots

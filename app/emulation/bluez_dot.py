@@ -10,7 +10,7 @@ import asyncio
 import math
 import random
 import socket
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -232,3 +232,7 @@ class BluezDot:
     def orientation_reset_status(self) -> bytes:
         """Orientation reset status 0x2007 (1 byte): whether the last heading command worked."""
         return measurement.encode_orientation_reset_status(self.heading_reset_ok)
+
+
+#: Ends a device's link: (device, BlueZ's reason, message), as bluetoothd signals it.
+DropConnection = Callable[[BluezDot, str, str], None]

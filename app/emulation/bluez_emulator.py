@@ -63,6 +63,7 @@ DISCOVERY_FILTER_KEYS = (
     "Discoverable",
     "Pattern",
 )
+
 # No response from an absent device: BlueZ gives up on an LE connection after a while.
 UNREACHABLE_CONNECT_S = 2.0
 

@@ -30,7 +30,14 @@ from legcap.ble.configuration import (
 )
 from legcap.ble.gatt import PayloadError, dot_uuid
 from legcap.ble.measurement import HeadingStatus, PayloadMode, encode_custom_mode_3
-from legcap.emulation.bluez_dot import ATT_MTU, GATT_TABLE, BluezDot, CharSpec, heading_cancel
+from legcap.emulation.bluez_dot import (
+    ATT_MTU,
+    GATT_TABLE,
+    BluezDot,
+    CharSpec,
+    DropConnection,
+    heading_cancel,
+)
 from legcap.emulation.bluez_notify import Notifications
 from legcap.emulation.dbus_objects import (
     CHARACTERISTIC_INTERFACE,
@@ -50,9 +57,6 @@ from legcap.emulation.dbus_objects import (
 log = logging.getLogger("legcap.bluez_emulator")
 
 CCCD_UUID = "00002902-0000-1000-8000-00805f9b34fb"
-
-#: Drops a device's link: (device, BlueZ's reason, message).
-DropConnection = Callable[[BluezDot, str, str], None]
 
 
 class GattServer:

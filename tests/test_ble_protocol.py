@@ -10,10 +10,10 @@ from __future__ import annotations
 import math
 import struct
 
-import dot_codec
 import numpy as np
 import pytest
 
+import dot_codec
 from legcap.ble import configuration, gatt, measurement, messages
 from legcap.ble.gatt import PayloadError
 from legcap.ble.measurement import PayloadMode

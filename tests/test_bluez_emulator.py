@@ -31,9 +31,9 @@ from collections.abc import Awaitable, Callable, Iterator
 from dataclasses import dataclass, field
 
 import pytest
-from dot_codec import CUSTOM_MODE_3_PAYLOAD
 
 from conftest import require_executable
+from dot_codec import CUSTOM_MODE_3_PAYLOAD
 from legcap.ble.gatt import dot_uuid
 from legcap.ble.measurement import encode_custom_mode_3
 from legcap.emulation.bluez import EmulatorProcess

@@ -168,7 +168,7 @@ def test_a_busy_port_or_a_short_token_is_one_clear_line(session):
         port = s.getsockname()[1]
         out = legcap("replay", str(session), "--port", str(port), "--duration", "1")
     assert out.returncode == 2 and "already in use" in out.stderr and "Traceback" not in out.stderr
-    out = legcap("replay", str(session), "--token", "short", "--duration", "1")
+    out = legcap("replay", str(session), "--token", "short", "--port", "0", "--duration", "1")
     assert out.returncode == 2 and "--token" in out.stderr
 
 

@@ -147,7 +147,7 @@ def test_a_sensor_configured_by_tag_is_found_by_asking_each_dot_in_turn():
 
 
 def test_legcap_live_emulate_runs_the_whole_live_path():
-    out = subprocess.run([sys.executable, "-m", "legcap", "live", "--emulate", "--duration", "3", "--quiet"],
+    out = subprocess.run([sys.executable, "-m", "legcap", "live", "--emulate", "--duration", "3", "--port", "0", "--quiet"],
                          cwd=ROOT, capture_output=True, text=True, timeout=120)  # fmt: skip
     assert out.returncode == 0, out.stderr
     assert "frames from" in out.stdout and "pelvis" in out.stdout
@@ -340,7 +340,7 @@ def test_start_notify_can_be_forced_for_the_measurements(bluez_like):
 
 
 def test_legcap_live_start_notify_reports_the_method_per_sensor():
-    command = [sys.executable, "-m", "legcap", "live", "--emulate", "--start-notify", "--duration", "2", "--quiet"]  # fmt: skip
+    command = [sys.executable, "-m", "legcap", "live", "--emulate", "--start-notify", "--duration", "2", "--port", "0", "--quiet"]  # fmt: skip
     out = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.count("notify start") == 5

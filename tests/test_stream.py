@@ -337,7 +337,7 @@ def test_after_sigkill_the_recording_reads_back_with_at_most_a_second_lost(sessi
     out = tmp_path / "killed"
     log = open(tmp_path / "stderr.txt", "w")
     proc = subprocess.Popen(
-        [sys.executable, "-m", "legcap", "replay", str(session), "--record", str(out), "--quiet", "--loop"],
+        [sys.executable, "-m", "legcap", "replay", str(session), "--record", str(out), "--port", "0", "--quiet", "--loop"],
         cwd=ROOT, stdout=subprocess.DEVNULL, stderr=log,
     )  # fmt: skip
     try:

@@ -6,7 +6,9 @@ correct but slow. `cache=True` keeps the compiled code between runs.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import contextlib
+import threading
+from collections.abc import Callable, Iterator
 from typing import TYPE_CHECKING, Any, TypeVar, overload
 
 _F = TypeVar("_F", bound=Callable[..., Any])
@@ -38,4 +40,30 @@ else:
         njit = _uncompiled
 
 
-__all__ = ["njit"]
+#: What the terminal says while numba compiles the kernels (the first run after an install).
+COMPILING = "compiling the filter once, a few seconds (numba keeps it for the next runs)"
+
+
+@contextlib.contextmanager
+def announced_if_slow(
+    notice: Callable[[str], None] | None, message: str = COMPILING, after_s: float = 0.5
+) -> Iterator[None]:
+    """Say `message` through `notice` if the block is still running after `after_s` (s).
+
+    Loading cached kernels takes milliseconds and says nothing; compiling them after an install
+    takes seconds, and the user is told why the start is slow while it happens. numba gives no
+    public way to ask whether a call will hit its cache, so the time decides.
+    """
+    if notice is None:
+        yield
+        return
+    timer = threading.Timer(after_s, notice, args=(message,))
+    timer.daemon = True
+    timer.start()
+    try:
+        yield
+    finally:
+        timer.cancel()
+
+
+__all__ = ["COMPILING", "announced_if_slow", "njit"]

@@ -24,6 +24,7 @@ import numpy as np
 from legcap import quaternion as quat
 from legcap.alignment import DEFAULT_LATENESS_S, StreamAligner
 from legcap.clock import Clock, MonotonicClock
+from legcap.compiled import announced_if_slow
 from legcap.config import JOINTS, SEGMENTS, BodyModel, Config, Noise
 from legcap.errors import UserError
 from legcap.kinematics import FRAME_ANGLES, frame_kinematics
@@ -119,14 +120,7 @@ class Pipeline:
         self._pending: dict[str, Any] = {}
         self._stop = asyncio.Event()
         self._reset()
-        # Load the compiled kernels now: loading one at the first frame holds the loop ~10 ms.
-        warm_up()
-        frame_kinematics(
-            np.tile([1.0, 0.0, 0.0, 0.0], (2, len(SEGMENTS), 1)),
-            self._mounting,
-            config.body,
-            self._heading,
-        )
+        self._prepared = False
 
     def _reset(self) -> None:
         cfg = self.config
@@ -177,7 +171,27 @@ class Pipeline:
         return recorder
 
     # -- running -------------------------------------------------------------------------------
+    async def prepare(self, notice: Callable[[str], None] | None = None) -> None:
+        """Load the compiled kernels (the filter's and the live kinematics') off the event loop,
+        so that a dashboard already serving stays responsive; the first run after an install
+        compiles them, and `notice` hears when that takes a while. `run` calls it if needed."""
+        if not self._prepared:
+            await asyncio.to_thread(self._load_kernels, notice)
+            self._prepared = True
+
+    def _load_kernels(self, notice: Callable[[str], None] | None) -> None:
+        # Loading a kernel at the first frame would hold the loop ~10 ms, compiling it seconds.
+        with announced_if_slow(notice):
+            warm_up(self.bank.settings)
+            frame_kinematics(
+                np.tile([1.0, 0.0, 0.0, 0.0], (2, len(SEGMENTS), 1)),
+                self._mounting,
+                self.config.body,
+                self._heading,
+            )
+
     async def run(self, duration_s: float | None = None) -> None:
+        await self.prepare()
         # Everything loaded so far (numpy, scipy, numba, the recordings) lives for the whole run:
         # keep it out of the garbage collector's full passes, which otherwise stall the loop for
         # tens of ms every few seconds.

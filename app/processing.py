@@ -20,7 +20,7 @@ from legcap.config import SEGMENTS, Config
 from legcap.formats.dotcsv import SensorRecording
 from legcap.formats.session import Session
 from legcap.kinematics import joint_positions, segment_orientations
-from legcap.qkf import FilterResult, FilterSettings, accepted_samples, run_batch
+from legcap.qkf import FilterResult, FilterSettings, accepted_samples, run_batch, warm_up
 from legcap.types import Array, BoolArray
 
 #: Receives one line of progress or warning text.
@@ -58,6 +58,7 @@ def process_session(
     aligned = align(recordings, config)
     say(f"aligned {aligned.n_ticks} ticks at {config.rate_hz:g} Hz")
     settings = filter_settings(config)
+    warm_up(settings, notice=progress)  # says so when it compiles (the first run after an install)
     t = time.perf_counter()
     filtered = run_batch(aligned.Z, aligned.omega, aligned.valid, aligned.T, settings)
     say(

@@ -26,12 +26,13 @@ formulation we found (README, "Dependencies"). Without numba the same code runs 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from legcap.compiled import njit
+from legcap.compiled import announced_if_slow, njit
 from legcap.types import Array, BoolArray, IntArray
 
 #: Gaps are compared with this slack so that 30 nominal ticks of 1/60 s are "0.5 s", not 0.5000001 s.
@@ -472,7 +473,18 @@ def _advance_full(
             _state_outputs(out_Q, out_P, t, j, Q, P, not (ok or fresh))
 
 
-def warm_up() -> None:
-    """Compile (or load from numba's cache) both kernels now, not at the first live tick."""
-    for G in (1e-6, (1e-6, 1e-6, 2e-6, 2e-6)):
-        FilterBank(1, FilterSettings(G=G)).step([[1.0, 0, 0, 0]], [[0.0, 0, 0]], [True], 1 / 60)
+def warm_up(
+    settings: FilterSettings | None = None, notice: Callable[[str], None] | None = None
+) -> None:
+    """Compile (the first run after an install) or load from numba's cache the kernel that
+    `settings` need — the scalar recursion for isotropic noise, the 4×4 one otherwise — so that a
+    first tick does not wait for it; `notice` hears when that takes a while (compiling).
+
+    Only one kernel: compiling both doubled the first start. A diagonal G or R set while running
+    compiles the 4×4 kernel then (the dashboard's noise controls are isotropic).
+    """
+    settings = settings or FilterSettings()
+    n = max(len(a) if a.ndim == 2 else 1 for a in (np.asarray(settings.G), np.asarray(settings.R)))
+    bank = FilterBank(n, settings)
+    with announced_if_slow(notice):
+        bank.step(np.tile([1.0, 0, 0, 0], (n, 1)), np.zeros((n, 3)), np.ones(n, bool), 1 / 60)

@@ -189,7 +189,12 @@ def run(
 async def run_until_signal(pipeline: Pipeline, duration_s: float | None) -> None:
     """Run a pipeline; SIGINT/SIGTERM end it cleanly (the recording is finalised)."""
     with _stopped_by_signals(pipeline.stop):
+        await pipeline.prepare(notice=_say)
         await pipeline.run(duration_s)
+
+
+def _say(message: str) -> None:
+    print(f"legcap: {message}", flush=True)
 
 
 @contextlib.contextmanager
@@ -233,6 +238,8 @@ async def run_with_dashboard(
     async with serving(pipeline, context, host=host, port=port, token=token) as served:
         print(f"legcap dashboard: {served.url('operator')}", flush=True)
         print(f"legcap dashboard, view only: {served.url('viewer')}", flush=True)
+        # The page answers while the kernels load (or, after an install, compile).
+        await pipeline.prepare(notice=_say)
         t0 = time.monotonic()
         stopped = asyncio.Event()
         current = pipeline

@@ -98,11 +98,13 @@ def test_docstrings_point_only_at_files_in_the_repository():
     pointer = re.compile(
         r"\b((?:docs|app|tests|bench|static_configs|recordings)/[\w./-]+\.(?:md|py|yaml))"
     )
+    # a bare reference file name from outside the repository (the project's shared notes)
+    outside = re.compile(r"\b(\w+_notes\.md|xsens_dot_ble_and_csv\.md|seed_paper\w*\.txt)\b")
     dangling = []
     for path in sorted((ROOT / "app").rglob("*.py")):
         text = path.read_text()
-        if "../shared" in text:
-            dangling.append(f"{path.relative_to(ROOT)}: points outside the repository (../shared)")
+        if "../shared" in text or outside.search(text):
+            dangling.append(f"{path.relative_to(ROOT)}: points outside the repository")
         for m in pointer.finditer(text):
             if not (ROOT / m.group(1)).exists():
                 dangling.append(f"{path.relative_to(ROOT)}: {m.group(1)} does not exist")
@@ -113,3 +115,16 @@ def test_the_package_data_list_names_existing_files():
     data = _pyproject()["tool"]["setuptools"]["package-data"]["legcap.recordings"]
     for pattern in data:
         assert list(Path(ROOT / "recordings").glob(pattern)), f"{pattern} matches nothing"
+
+
+def test_the_live_path_never_imports_the_emulation():
+    """The emulated DOTs are a try-it-without-hardware feature, not part of the real live path."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, legcap.ble.acquisition, legcap.pipeline, legcap.runner;"
+        "print(sorted(m for m in sys.modules if m.startswith('legcap.emulation')))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"

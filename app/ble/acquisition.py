@@ -1,6 +1,6 @@
 """Live acquisition from Xsens DOT sensors with bleak, as a source for the pipeline.
 
-What field tools get wrong (field_notes.md) and how this module avoids it:
+What field tools get wrong (users of other DOT tools report these) and how this module avoids it:
 
 - several connects at once make BlueZ answer "Operation already in progress": scan once, keep the
   `BLEDevice` objects, and connect one sensor at a time under one lock; stream in parallel after;

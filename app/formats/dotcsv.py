@@ -1,6 +1,6 @@
 """Xsens/Movella DOT CSV files: the reader for DOT exports and the writer of our session files.
 
-Layout (xsens_dot_ble_and_csv.md §5): optional `sep=,` and `Key:,value` header lines (or the PC SDK's
+Layout (docs/dot_protocol.md §5): optional `sep=,` and `Key:,value` header lines (or the PC SDK's
 single `Key: value,Key: value` line, or none), then the column row — the first line starting with
 `PacketCounter` or `SampleTimeFine` — then one sample per line. Our session files use the app's
 real-time export layout ("Variant A") with `Measurement Mode:,Custom Mode 3` and the columns
@@ -55,7 +55,7 @@ from legcap.quaternion import from_rotation
 from legcap.stream import WRAP_US
 from legcap.types import Array, BoolArray, IntArray
 
-#: PC SDK logs count SampleTimeFine in 100 µs ticks (xsens_dot_ble_and_csv.md §5.4, §7.3).
+#: PC SDK logs count SampleTimeFine in 100 µs ticks (docs/dot_protocol.md §5.4, §7.3).
 PC_SDK_TICK_US = 100
 #: A backward clock step longer than this (µs) is a reboot, shorter ones are lines out of order.
 #: One second is 60 samples at 60 Hz: far more than any reordering, far less than a boot takes.

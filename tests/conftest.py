@@ -1,4 +1,6 @@
-"""Shared test helpers: where ../shared is, and the skip-or-fail rule for optional parts.
+"""Shared test helpers: where ../shared is, the skip-or-fail rule for optional parts, one
+simulated session for the modules that only read it, and the order the two workers take the
+modules in.
 
 A test that needs an optional part (a browser, dbus-daemon, opensim, the ../shared data) skips
 with the reason where it is absent — and fails instead when LEGCAP_REQUIRE_ALL=1 (CI sets it).
@@ -6,15 +8,43 @@ with the reason where it is absent — and fails instead when LEGCAP_REQUIRE_ALL
 
 from __future__ import annotations
 
+import hashlib
 import os
 import shutil
+from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
+
+from legcap.sources.simulator import SimulationSettings, simulate, write_simulation
 
 ROOT = Path(__file__).resolve().parent.parent
 SHARED = ROOT.parent / "shared"
 REQUIRE_ALL = os.environ.get("LEGCAP_REQUIRE_ALL") == "1"
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Compile numba's kernels once, before the xdist workers start. On a fresh checkout (no
+    cache yet) each worker and each `legcap` subprocess started meanwhile would otherwise compile
+    them itself (~17 s each), all at once on two cores; afterwards every process loads the cache.
+    """
+    if hasattr(config, "workerinput"):  # an xdist worker: the controller compiled already
+        return
+    from legcap.config import Config
+    from legcap.kinematics import frame_kinematics
+    from legcap.qkf import warm_up
+
+    warm_up()  # both filter kernels, as Pipeline() does
+    cfg = Config()
+    frame_kinematics(np.tile([1.0, 0, 0, 0], (2, 5, 1)), cfg.mountings(), cfg.body, cfg.headings())
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Modules with a test marked `slow` first: `--dist loadfile` hands the modules out in this
+    order, and a long module started last would leave one worker running it alone."""
+    slow = {item.path for item in items if item.get_closest_marker("slow")}
+    items.sort(key=lambda item: item.path not in slow)  # stable: otherwise as collected
 
 
 def require(condition: bool, reason: str) -> None:
@@ -38,3 +68,37 @@ def require_executable(name: str, package: str) -> str:
     found = shutil.which(name)
     require(found is not None, f"{name} not found (install the Debian package {package})")
     return found  # type: ignore[return-value]
+
+
+# The shared simulated session: 4 s standing still, then pedalling, 3 % of the samples lost,
+# with reference truth: 20 s at 60 Hz, 1200 ticks. A module that needs other simulator
+# settings for the behaviour it tests (white noise, crooked straps, a loss rate or cadence it
+# asserts on) simulates its own.
+SIMULATED = SimulationSettings(seconds=20.0, seed=2, loss=0.03, standing_s=4.0)
+
+
+def _digest(folder: Path) -> str:
+    h = hashlib.sha256()
+    for f in sorted(folder.rglob("*")):
+        h.update(str(f.relative_to(folder)).encode())
+        if f.is_file():
+            h.update(f.read_bytes())
+    return h.hexdigest()
+
+
+@pytest.fixture(scope="session")
+def simulated_session(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+    """The folder of the shared simulated session (SIMULATED), written once per test process.
+
+    Read only: a test that writes into its session (calibrate, export, …) takes
+    `simulated_session_copy`; a change is reported when the session ends."""
+    path = write_simulation(tmp_path_factory.mktemp("shared") / "simulated", simulate(SIMULATED))
+    before = _digest(path)
+    yield path
+    assert _digest(path) == before, f"a test wrote into the shared session {path}"
+
+
+@pytest.fixture
+def simulated_session_copy(simulated_session: Path, tmp_path: Path) -> Path:
+    """A private copy of the shared simulated session, for a test that writes into it."""
+    return Path(shutil.copytree(simulated_session, tmp_path / "simulated"))

@@ -546,6 +546,7 @@ def _config_for(addresses: list[str]):  # type: ignore[no-untyped-def]
 
 
 @pytest.mark.bluez
+@pytest.mark.slow
 def test_the_project_acquisition_streams_five_dots_through_real_bleak(
     five_dots: Bus, tmp_path
 ) -> None:
@@ -599,6 +600,7 @@ def test_the_project_acquisition_streams_five_dots_through_real_bleak(
 
 
 @pytest.mark.bluez
+@pytest.mark.slow
 def test_the_dot_sync_runs_through_real_bleak_and_puts_all_sensors_on_the_root_clock(
     five_dots: Bus, tmp_path
 ) -> None:

@@ -8,7 +8,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from conftest import ROOT
+from conftest import ROOT, SIMULATED
+from legcap.config import SEGMENTS
 
 
 def legcap(*args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess:
@@ -21,12 +22,17 @@ def legcap(*args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess:
     )
 
 
-@pytest.fixture(scope="module")
-def session(tmp_path_factory) -> Path:
-    path = tmp_path_factory.mktemp("cli") / "s"
-    out = legcap("simulate", str(path), "--seconds", "20", "--seed", "2", "--loss", "0.05")
+def test_simulate_writes_the_simulators_session(simulated_session, tmp_path):
+    s = SIMULATED
+    settings = ("--seconds", f"{s.seconds:g}", "--seed", str(s.seed), "--loss", f"{s.loss:g}")
+    out = legcap("simulate", str(tmp_path / "s"), *settings, "--standing", f"{s.standing_s:g}")
     assert out.returncode == 0, out.stderr
-    return path
+
+    def strip(p):  # everything but the write time
+        return [ln for ln in p.read_text().splitlines() if not ln.startswith("StartTime")]
+
+    for name in [f"{seg}.csv" for seg in SEGMENTS] + ["reference.csv"]:
+        assert strip(tmp_path / "s" / name) == strip(simulated_session / name), name
 
 
 def test_demo_without_the_dashboard_prints_the_papers_table_for_the_bundled_recording():
@@ -37,8 +43,8 @@ def test_demo_without_the_dashboard_prints_the_papers_table_for_the_bundled_reco
     assert "Knee flexion RMSE" in out.stdout
 
 
-def test_simulate_then_evaluate_gives_the_json_of_the_issue(session):
-    out = legcap("evaluate", str(session), "--json")
+def test_simulate_then_evaluate_gives_the_json_of_the_issue(simulated_session):
+    out = legcap("evaluate", str(simulated_session), "--json")
     assert out.returncode == 0, out.stderr
     data = json.loads(out.stdout)
     assert data["samples"] == 1200 and data["G"] == 1e-6 and data["R"] == 4e-4
@@ -50,18 +56,26 @@ def test_simulate_then_evaluate_gives_the_json_of_the_issue(session):
     )
 
 
-def test_command_line_noise_wins_over_the_session_which_wins_over_the_config(session, tmp_path):
+def test_command_line_noise_wins_over_the_session_which_wins_over_the_config(
+    simulated_session, tmp_path
+):
     cfg = yaml.safe_load((ROOT / "static_configs" / "default.yaml").read_text())
     cfg["filter"]["R"] = 1.0e-2
     cfg_path = tmp_path / "cfg.yaml"
     cfg_path.write_text(yaml.safe_dump(cfg))
     by_session = json.loads(
-        legcap("evaluate", str(session), "--json", "--config", str(cfg_path)).stdout
+        legcap("evaluate", str(simulated_session), "--json", "--config", str(cfg_path)).stdout
     )
     assert by_session["R"] == 4e-4  # session.yaml says 4e-4
     by_option = json.loads(
         legcap(
-            "evaluate", str(session), "--json", "--R", "1e-3", "--G", "1e-6,1e-6,2e-6,2e-6"
+            "evaluate",
+            str(simulated_session),
+            "--json",
+            "--R",
+            "1e-3",
+            "--G",
+            "1e-6,1e-6,2e-6,2e-6",
         ).stdout
     )
     assert by_option["R"] == 1e-3 and by_option["G"] == [1e-6, 1e-6, 2e-6, 2e-6]
@@ -80,8 +94,10 @@ def test_command_line_noise_wins_over_the_session_which_wins_over_the_config(ses
         (("frobnicate",), "invalid choice: 'frobnicate'"),
     ],
 )
-def test_bad_input_is_one_line_exit_2_and_writes_nothing(session, tmp_path, args, message):
-    args = [a.format(tmp=tmp_path, session=session) for a in args]
+def test_bad_input_is_one_line_exit_2_and_writes_nothing(
+    simulated_session, tmp_path, args, message
+):
+    args = [a.format(tmp=tmp_path, session=simulated_session) for a in args]
     out = legcap(*args)
     assert out.returncode == 2
     lines = out.stderr.strip().splitlines()
@@ -92,18 +108,18 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(session, tmp_path, args
     assert not (tmp_path / "new").exists()
 
 
-def test_simulate_refuses_an_existing_folder_and_keeps_it(session):
-    before = (session / "pelvis.csv").read_bytes()
-    out = legcap("simulate", str(session))
+def test_simulate_refuses_an_existing_folder_and_keeps_it(simulated_session):
+    before = (simulated_session / "pelvis.csv").read_bytes()
+    out = legcap("simulate", str(simulated_session))
     assert out.returncode == 2 and "already exists" in out.stderr
-    assert (session / "pelvis.csv").read_bytes() == before
+    assert (simulated_session / "pelvis.csv").read_bytes() == before
 
 
-def test_a_session_without_reference_cannot_be_scored(session, tmp_path):
+def test_a_session_without_reference_cannot_be_scored(simulated_session, tmp_path):
     import shutil
 
     copy = tmp_path / "noref"
-    shutil.copytree(session, copy)
+    shutil.copytree(simulated_session, copy)
     text = (copy / "session.yaml").read_text().replace("reference: reference.csv\n", "")
     (copy / "session.yaml").write_text(text)
     out = legcap("evaluate", str(copy))
@@ -115,11 +131,11 @@ def test_python_dash_m_app_shows_help():
     assert out.returncode == 0 and "simulate" in out.stdout and "evaluate" in out.stdout
 
 
-def test_a_bad_line_in_a_sensor_file_is_skipped_and_reported(session, tmp_path):
+def test_a_bad_line_in_a_sensor_file_is_skipped_and_reported(simulated_session, tmp_path):
     import shutil
 
     copy = tmp_path / "badline"
-    shutil.copytree(session, copy)
+    shutil.copytree(simulated_session, copy)
     lines = (copy / "thigh_left.csv").read_text().splitlines(keepends=True)
     lines[40] = "41,12345,not-a-number,0,0,0,0,0,0\n"
     (copy / "thigh_left.csv").write_text("".join(lines))
@@ -132,11 +148,11 @@ def test_a_bad_line_in_a_sensor_file_is_skipped_and_reported(session, tmp_path):
     assert json.loads(out.stdout)["frames_scored"]["knee_left"] > 0
 
 
-def test_a_sensor_file_that_is_not_a_dot_export_is_one_clear_error(session, tmp_path):
+def test_a_sensor_file_that_is_not_a_dot_export_is_one_clear_error(simulated_session, tmp_path):
     import shutil
 
     copy = tmp_path / "garbage"
-    shutil.copytree(session, copy)
+    shutil.copytree(simulated_session, copy)
     (copy / "pelvis.csv").write_text("hello,world\n1,2\n")
     out = legcap("evaluate", str(copy))
     assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1
@@ -151,24 +167,34 @@ def test_demo_serves_the_dashboard_on_loopback_and_prints_both_links():
     assert "view only" in viewer and "?token=" in viewer
 
 
-def test_a_non_loopback_dashboard_prints_a_token_link(session):
+def test_a_non_loopback_dashboard_prints_a_token_link(simulated_session):
     out = legcap(
-        "replay", str(session), "--host", "0.0.0.0", "--port", "0", "--duration", "1", "--quiet"
+        "replay",
+        str(simulated_session),
+        "--host",
+        "0.0.0.0",
+        "--port",
+        "0",
+        "--duration",
+        "1",
+        "--quiet",
     )
     assert out.returncode == 0, out.stderr
     assert "legcap dashboard: http://0.0.0.0:" in out.stdout and "?token=" in out.stdout
 
 
-def test_a_busy_port_or_a_short_token_is_one_clear_line(session):
+def test_a_busy_port_or_a_short_token_is_one_clear_line(simulated_session):
     import socket
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         s.listen()
         port = s.getsockname()[1]
-        out = legcap("replay", str(session), "--port", str(port), "--duration", "1")
+        out = legcap("replay", str(simulated_session), "--port", str(port), "--duration", "1")
     assert out.returncode == 2 and "already in use" in out.stderr and "Traceback" not in out.stderr
-    out = legcap("replay", str(session), "--token", "short", "--port", "0", "--duration", "1")
+    out = legcap(
+        "replay", str(simulated_session), "--token", "short", "--port", "0", "--duration", "1"
+    )
     assert out.returncode == 2 and "--token" in out.stderr
 
 

@@ -424,6 +424,7 @@ def test_the_pedalling_line_reports_cadence_from_the_trace_window_and_says_when_
     assert "cadence **50.0 rpm**" in text and "knee L 80° R 80°" in text
 
 
+@pytest.mark.slow
 def test_the_guided_calibration_counts_down_records_passes_and_applies(tmp_path):
     """Crooked straps on DOTs that never had a common heading reset."""
     from legcap import quaternion as quat

@@ -50,6 +50,7 @@ def _wait_for(predicate, timeout: float = 15.0) -> None:
     raise AssertionError("condition not reached in time")
 
 
+@pytest.mark.slow
 def test_demo_page_renders_with_labelled_sliders_and_live_parameters(browser, tmp_path):
     from PIL import Image
 
@@ -108,6 +109,7 @@ def test_demo_page_renders_with_labelled_sliders_and_live_parameters(browser, tm
         assert back.read_sensor(seg).rows == bg.pipeline.aligner.counters[j].received
 
 
+@pytest.mark.slow
 def test_a_browser_without_the_token_is_rejected_and_a_viewer_cannot_move_a_slider(browser):
     with BackgroundReplay(DEMO_SESSION, token="browser-test-operator-token") as bg:
         served = bg.served

@@ -12,16 +12,11 @@ from legcap.errors import UserError
 from legcap.export import OPENSENSE_LABELS, export, joints_csv, opensense_sto
 from legcap.formats.session import read_session
 from legcap.processing import process_session, read_recordings
-from legcap.sources.simulator import SimulationSettings, simulate, write_simulation
 
 
 @pytest.fixture(scope="module")
-def run(tmp_path_factory):
-    path = write_simulation(
-        tmp_path_factory.mktemp("exp") / "s",
-        simulate(SimulationSettings(seconds=10, seed=3, loss=0.05, standing_s=3.0)),
-    )
-    session = read_session(path)
+def run(simulated_session):
+    session = read_session(simulated_session)
     return session, process_session(read_recordings(session), session.config)
 
 
@@ -62,10 +57,10 @@ def test_an_existing_export_is_never_replaced_without_force(run, tmp_path):
     assert out.read_text().startswith("time_s")
 
 
-def test_legcap_export_writes_beside_the_session_and_says_where(run):
-    session, _ = run
+def test_legcap_export_writes_beside_the_session_and_says_where(simulated_session_copy):
+    session = simulated_session_copy  # the export goes into the session folder
     out = subprocess.run(
-        [sys.executable, "-m", "legcap", "export", str(session.path), "--to", "sto", "--quiet"],
+        [sys.executable, "-m", "legcap", "export", str(session), "--to", "sto", "--quiet"],
         capture_output=True, text=True, cwd=ROOT,
     )  # fmt: skip
     assert out.returncode == 0, out.stderr

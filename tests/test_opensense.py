@@ -15,7 +15,7 @@ from legcap.kinematics import joint_angles
 from legcap.processing import process_session, read_recordings
 from legcap.sources.simulator import SimulationSettings, simulate, write_simulation
 
-pytestmark = pytest.mark.opensim
+pytestmark = [pytest.mark.opensim, pytest.mark.slow]
 
 
 @pytest.mark.parametrize("heading_offset_deg", [0.0, 90.0])  # 90: DOTs without a heading reset

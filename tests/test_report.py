@@ -4,7 +4,6 @@ import subprocess
 import sys
 
 from conftest import ROOT
-from legcap.sources.simulator import SimulationSettings, simulate, write_simulation
 
 
 def legcap(*args):
@@ -13,10 +12,10 @@ def legcap(*args):
     )
 
 
-def test_the_report_is_one_offline_html_file_with_the_sessions_results(tmp_path):
-    path = write_simulation(
-        tmp_path / "s", simulate(SimulationSettings(seconds=20, seed=4, standing_s=4.0))
-    )
+def test_the_report_is_one_offline_html_file_with_the_sessions_results(
+    simulated_session_copy, tmp_path
+):
+    path = simulated_session_copy  # calibrate appends to its session.yaml
     assert legcap("calibrate", str(path), "--standing", "0.5,3.5", "--quiet").returncode == 0
     out = tmp_path / "r.html"
     run = legcap("report", str(path), "--out", str(out), "--quiet")

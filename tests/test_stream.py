@@ -9,7 +9,6 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,7 +22,6 @@ from legcap.pipeline import Pipeline
 from legcap.processing import process_session, read_recordings
 from legcap.recorder import SessionRecorder
 from legcap.sources.replay import ReplaySource
-from legcap.sources.simulator import SimulationSettings, simulate, write_simulation
 from legcap.stream import WRAP_US, ClockUnwrapper, Discontinuity, Sample
 
 P = 1e6 / 60
@@ -33,12 +31,6 @@ W0 = np.zeros(3)
 
 def s(sensor: int, tick: int, jitter_us: float = 0.0) -> Sample:
     return Sample(sensor, round(1_000_000 + tick * P + jitter_us), Q1, W0)
-
-
-@pytest.fixture(scope="module")
-def session(tmp_path_factory) -> Path:
-    path = tmp_path_factory.mktemp("stream") / "sim"
-    return write_simulation(path, simulate(SimulationSettings(seconds=10, seed=6, loss=0.03)))
 
 
 # -- StreamAligner -----------------------------------------------------------------------------
@@ -135,8 +127,8 @@ async def collect(source: ReplaySource, limit: int | None = None) -> list:
     return items
 
 
-def test_replay_plays_every_sample_in_time_order_at_the_requested_speed(session):
-    sess = read_session(session)
+def test_replay_plays_every_sample_in_time_order_at_the_requested_speed(simulated_session):
+    sess = read_session(simulated_session)
     recs = read_recordings(sess)
     clock = VirtualClock()
     src = ReplaySource(recs, sess.config, speed=4.0, clock=clock)
@@ -147,8 +139,8 @@ def test_replay_plays_every_sample_in_time_order_at_the_requested_speed(session)
     assert clock.now() == pytest.approx(src.duration_s / 4.0, abs=0.05)
 
 
-def test_a_looping_replay_continues_the_clock(session):
-    sess = read_session(session)
+def test_a_looping_replay_continues_the_clock(simulated_session):
+    sess = read_session(simulated_session)
     recs = read_recordings(sess)
     n = sum(r.rows for r in recs.values())
     src = ReplaySource(recs, sess.config, loop=True, clock=VirtualClock())
@@ -157,8 +149,8 @@ def test_a_looping_replay_continues_the_clock(session):
     assert t == sorted(t) and t[n] - t[0] == pytest.approx(src.duration_s * 1e6, abs=1)
 
 
-def test_seek_and_pause_control_the_playhead(session):
-    sess = read_session(session)
+def test_seek_and_pause_control_the_playhead(simulated_session):
+    sess = read_session(simulated_session)
     recs = read_recordings(sess)
     clock = VirtualClock()
     src = ReplaySource(recs, sess.config, clock=clock)
@@ -190,8 +182,8 @@ def test_seek_and_pause_control_the_playhead(session):
 
 
 @pytest.mark.parametrize("lateness", ["live default", "replay: half a period"])
-def test_the_streamed_filter_equals_the_batch_pass_on_the_same_session(session, lateness):
-    sess = read_session(session)
+def test_the_streamed_filter_equals_the_batch_pass_on_the_same_session(simulated_session, lateness):
+    sess = read_session(simulated_session)
     recs = read_recordings(sess)
     frames = []
     src = ReplaySource(recs, sess.config, speed=8, clock=VirtualClock())
@@ -209,29 +201,39 @@ def test_the_streamed_filter_equals_the_batch_pass_on_the_same_session(session, 
     assert missing == list(np.sum(~batch.aligned.valid, axis=0))
 
 
-def test_a_slow_sink_never_stalls_the_pipeline(session):
-    sess = read_session(session)
+def test_a_slow_sink_never_stalls_the_pipeline(simulated_session):
+    sess = read_session(simulated_session)
     recs = read_recordings(sess)
     fast, slow = [], []
-
-    async def sluggish(frame):
-        await asyncio.sleep(0.05)  # real time: far slower than the stream
-        slow.append(frame)
-
     pipe = Pipeline(ReplaySource(recs, sess.config, speed=8, clock=VirtualClock()), sess.config)
-    pipe.add_sink(fast.append, maxsize=100_000)
-    h = pipe.add_sink(sluggish, maxsize=2)
-    t = time.monotonic()
-    asyncio.run(pipe.run())
-    assert len(fast) == pipe.frames == 600
-    assert h.dropped > 0 and len(slow) + h.dropped == 600
-    assert time.monotonic() - t < 0.05 * 20  # it did not wait 600 × 50 ms
+
+    async def run():
+        everything_delivered = asyncio.Event()
+
+        def quick(frame):
+            fast.append(frame)
+            if len(fast) == 1200:  # 20 s at 60 Hz
+                everything_delivered.set()
+
+        async def stuck(frame):
+            await everything_delivered.wait()  # held until the stream has passed it by
+            slow.append(frame)
+
+        pipe.add_sink(quick, maxsize=100_000)
+        h = pipe.add_sink(stuck, maxsize=2)
+        # A hang guard, not a timing claim: a pipeline that waited for `stuck` would never end.
+        await asyncio.wait_for(pipe.run(), 60.0)
+        return h
+
+    h = asyncio.run(run())
+    assert len(fast) == pipe.frames == 1200
+    assert h.dropped > 0 and len(slow) + h.dropped == 1200
 
 
-def test_stop_ends_a_paused_replay_and_finalises_its_recording(session, tmp_path):
+def test_stop_ends_a_paused_replay_and_finalises_its_recording(simulated_session, tmp_path):
     """Regression: stop() used to be seen only with the next sample, so Ctrl-C hung a paused
     replay (and the dashboard's shutdown waited for ever)."""
-    sess = read_session(session)
+    sess = read_session(simulated_session)
     clock = VirtualClock()
     src = ReplaySource(read_recordings(sess), sess.config, clock=clock)
     recorder = SessionRecorder(tmp_path / "rec", sess.config, source="test").open()
@@ -252,8 +254,8 @@ def test_stop_ends_a_paused_replay_and_finalises_its_recording(session, tmp_path
     assert sum(back.read_sensor(s).rows for s in SEGMENTS) == pipe.samples
 
 
-def test_parameter_changes_apply_at_the_next_frame_and_are_recorded(session, tmp_path):
-    sess = read_session(session)
+def test_parameter_changes_apply_at_the_next_frame_and_are_recorded(simulated_session, tmp_path):
+    sess = read_session(simulated_session)
     recs = read_recordings(sess)
     rec = SessionRecorder(tmp_path / "rec", sess.config, source="test").open()
     pipe = Pipeline(
@@ -284,8 +286,8 @@ def test_parameter_changes_apply_at_the_next_frame_and_are_recorded(session, tmp
 # -- Recorder ----------------------------------------------------------------------------------
 
 
-def test_the_recorder_keeps_every_sample_even_late_ones(session, tmp_path):
-    sess = read_session(session)
+def test_the_recorder_keeps_every_sample_even_late_ones(simulated_session, tmp_path):
+    sess = read_session(simulated_session)
     recs = read_recordings(sess)
 
     class WithStraggler:
@@ -325,7 +327,7 @@ def test_the_recorder_keeps_every_sample_even_late_ones(session, tmp_path):
         np.testing.assert_array_equal(r.time_us % WRAP_US, recs[seg].time_us % WRAP_US)
 
 
-def test_recording_into_an_existing_folder_is_refused(session, tmp_path):
+def test_recording_into_an_existing_folder_is_refused(tmp_path):
     (tmp_path / "taken").mkdir()
     (tmp_path / "taken" / "keep.txt").write_text("precious")
     with pytest.raises(Exception, match="already exists"):
@@ -333,11 +335,13 @@ def test_recording_into_an_existing_folder_is_refused(session, tmp_path):
     assert (tmp_path / "taken" / "keep.txt").read_text() == "precious"
 
 
-def test_after_sigkill_the_recording_reads_back_with_at_most_a_second_lost(session, tmp_path):
+def test_after_sigkill_the_recording_reads_back_with_at_most_a_second_lost(
+    simulated_session, tmp_path
+):
     out = tmp_path / "killed"
     log = open(tmp_path / "stderr.txt", "w")
     proc = subprocess.Popen(
-        [sys.executable, "-m", "legcap", "replay", str(session), "--record", str(out), "--port", "0", "--quiet", "--loop"],
+        [sys.executable, "-m", "legcap", "replay", str(simulated_session), "--record", str(out), "--port", "0", "--quiet", "--loop"],
         cwd=ROOT, stdout=subprocess.DEVNULL, stderr=log,
     )  # fmt: skip
     try:

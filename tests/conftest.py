@@ -33,9 +33,10 @@ def pytest_configure(config: pytest.Config) -> None:
         return
     from legcap.config import Config
     from legcap.kinematics import frame_kinematics
-    from legcap.qkf import warm_up
+    from legcap.qkf import FilterSettings, warm_up
 
-    warm_up()  # both filter kernels, as Pipeline() does
+    for G in (1e-6, (1e-6, 1e-6, 2e-6, 2e-6)):  # both filter kernels: isotropic and 4×4 noise
+        warm_up(FilterSettings(G=G))
     cfg = Config()
     frame_kinematics(np.tile([1.0, 0, 0, 0], (2, 5, 1)), cfg.mountings(), cfg.body, cfg.headings())
 

@@ -115,11 +115,8 @@ def test_simulate_refuses_an_existing_folder_and_keeps_it(simulated_session):
     assert (simulated_session / "pelvis.csv").read_bytes() == before
 
 
-def test_a_session_without_reference_cannot_be_scored(simulated_session, tmp_path):
-    import shutil
-
-    copy = tmp_path / "noref"
-    shutil.copytree(simulated_session, copy)
+def test_a_session_without_reference_cannot_be_scored(simulated_session_copy):
+    copy = simulated_session_copy
     text = (copy / "session.yaml").read_text().replace("reference: reference.csv\n", "")
     (copy / "session.yaml").write_text(text)
     out = legcap("evaluate", str(copy))
@@ -131,11 +128,8 @@ def test_python_dash_m_app_shows_help():
     assert out.returncode == 0 and "simulate" in out.stdout and "evaluate" in out.stdout
 
 
-def test_a_bad_line_in_a_sensor_file_is_skipped_and_reported(simulated_session, tmp_path):
-    import shutil
-
-    copy = tmp_path / "badline"
-    shutil.copytree(simulated_session, copy)
+def test_a_bad_line_in_a_sensor_file_is_skipped_and_reported(simulated_session_copy):
+    copy = simulated_session_copy
     lines = (copy / "thigh_left.csv").read_text().splitlines(keepends=True)
     lines[40] = "41,12345,not-a-number,0,0,0,0,0,0\n"
     (copy / "thigh_left.csv").write_text("".join(lines))
@@ -148,11 +142,8 @@ def test_a_bad_line_in_a_sensor_file_is_skipped_and_reported(simulated_session, 
     assert json.loads(out.stdout)["frames_scored"]["knee_left"] > 0
 
 
-def test_a_sensor_file_that_is_not_a_dot_export_is_one_clear_error(simulated_session, tmp_path):
-    import shutil
-
-    copy = tmp_path / "garbage"
-    shutil.copytree(simulated_session, copy)
+def test_a_sensor_file_that_is_not_a_dot_export_is_one_clear_error(simulated_session_copy):
+    copy = simulated_session_copy
     (copy / "pelvis.csv").write_text("hello,world\n1,2\n")
     out = legcap("evaluate", str(copy))
     assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1

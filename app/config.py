@@ -365,3 +365,10 @@ def config_to_mapping(cfg: Config, *, in_session: bool = False) -> dict[str, Any
             "max_gap_s": float(cfg.filter.max_gap_s),
         },
     }
+
+
+def isotropic(noise: float | tuple[float, ...]) -> float:
+    """One number for a slider: the value itself, or the geometric mean of a diagonal."""
+    if isinstance(noise, tuple):
+        return float(math.exp(sum(math.log(v) for v in noise) / len(noise)))
+    return float(noise)

@@ -27,12 +27,12 @@ import numpy as np
 
 from legcap.bundled import DEMO_SESSION
 from legcap.config import load_config
-from legcap.dashboard.analysis import score_session
 from legcap.devtools.background import BackgroundReplay
 from legcap.evaluation import evaluate
 from legcap.formats.session import read_session
 from legcap.pipeline import Pipeline
 from legcap.processing import read_recordings
+from legcap.session_scores import score_session
 from legcap.sources.replay import ReplaySource
 from legcap.sources.simulator import SimulationSettings, simulate, write_simulation
 

@@ -18,12 +18,12 @@ from legcap.bundled import DEMO_SESSION
 from legcap.config import load_config
 from legcap.dashboard import controls
 from legcap.dashboard.access import OPERATOR, VIEWER, Tokens, forwarded, is_loopback
-from legcap.dashboard.analysis import score_session
 from legcap.devtools.background import BackgroundReplay
 from legcap.devtools.probe import ProbeClient, encode, gui_update
 from legcap.evaluation import evaluate
 from legcap.formats.session import read_session
 from legcap.processing import read_recordings
+from legcap.session_scores import score_session
 
 # -- controls -------------------------------------------------------------------------------------
 

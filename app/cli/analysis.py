@@ -108,7 +108,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
 def cmd_tune(args: argparse.Namespace) -> int:
     from legcap.alignment import align
-    from legcap.dashboard.controls import isotropic
+    from legcap.config import isotropic
     from legcap.formats.session import read_session
     from legcap.processing import read_recordings
     from legcap.tuning import tune
@@ -133,7 +133,6 @@ def cmd_tune(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from legcap.dashboard.analysis import score_session
     from legcap.evaluation import evaluate
     from legcap.export import write_new
     from legcap.formats.session import read_session
@@ -141,6 +140,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     from legcap.pedalling import pedalling_metrics
     from legcap.processing import process_session, read_recordings
     from legcap.report import build_report
+    from legcap.session_scores import score_session
 
     session = read_session(Path(args.session), base_config(args))
     cfg = session.config

@@ -83,10 +83,3 @@ def time_constant_s(g: float, r: float, rate_hz: float) -> float:
     """How long the filter takes to follow 63 % of a step in the measurements (s)."""
     k = steady_gain(g, r)
     return -1.0 / (rate_hz * math.log1p(-k)) if k < 1.0 else 0.0
-
-
-def isotropic(noise: float | tuple[float, ...]) -> float:
-    """One number for a slider: the value itself, or the geometric mean of a diagonal."""
-    if isinstance(noise, tuple):
-        return float(math.exp(sum(math.log(v) for v in noise) / len(noise)))
-    return float(noise)

@@ -19,11 +19,11 @@ import yaml
 
 import legcap.dashboard.controls as controls
 from legcap.alignment import align
-from legcap.config import SIDES, BodyModel, Config, config_to_mapping
-from legcap.dashboard.analysis import SessionScores, score_session
+from legcap.config import SIDES, BodyModel, Config, config_to_mapping, isotropic
 from legcap.dashboard.context import DashboardContext
 from legcap.errors import UserError
 from legcap.pipeline import Pipeline
+from legcap.session_scores import SessionScores, score_session
 from legcap.tuning import tune
 
 
@@ -52,8 +52,8 @@ class Parameters:
         self.pipeline, self.ctx = pipeline, context
         cfg = pipeline.config
         self.body: BodyModel = cfg.body
-        self.g = controls.isotropic(cfg.filter.G)
-        self.r = controls.isotropic(cfg.filter.R)
+        self.g = isotropic(cfg.filter.G)
+        self.r = isotropic(cfg.filter.R)
         self.scores = None
         self._version += 1  # a queued rescoring of the previous pipeline is skipped
         self._rescore()

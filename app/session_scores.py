@@ -1,4 +1,7 @@
-"""Whole-session error statistics for the dashboard (pure numerics over a batch run).
+"""Whole-session error statistics of a replay with a reference (pure numerics over a batch run).
+
+The dashboard shows them (Table 1 so far and over the last window, the error CDF) and the
+report prints them.
 
 A replay with a reference is scored from the batch data path (`process_session`, which equals the
 live per-tick filter to 1e-9): per tick and joint the position error before and after filtering,

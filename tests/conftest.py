@@ -11,6 +11,8 @@ from __future__ import annotations
 import hashlib
 import os
 import shutil
+import subprocess
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -28,17 +30,24 @@ def pytest_configure(config: pytest.Config) -> None:
     """Compile numba's kernels once, before the xdist workers start. On a fresh checkout (no
     cache yet) each worker and each `legcap` subprocess started meanwhile would otherwise compile
     them itself (~17 s each), all at once on two cores; afterwards every process loads the cache.
+    The two filter kernels (isotropic and 4×4 noise) compile at the same time in a process each,
+    the live kinematics here meanwhile: numba compiles on one core.
     """
     if hasattr(config, "workerinput"):  # an xdist worker: the controller compiled already
         return
     from legcap.config import Config
     from legcap.kinematics import frame_kinematics
-    from legcap.qkf import FilterSettings, warm_up
 
-    for G in (1e-6, (1e-6, 1e-6, 2e-6, 2e-6)):  # both filter kernels: isotropic and 4×4 noise
-        warm_up(FilterSettings(G=G))
+    code = "from legcap.qkf import FilterSettings, warm_up; warm_up(FilterSettings(G={!r}))"
+    kernels = [
+        subprocess.Popen([sys.executable, "-c", code.format(G)])
+        for G in (1e-6, (1e-6, 1e-6, 2e-6, 2e-6))
+    ]
     cfg = Config()
     frame_kinematics(np.tile([1.0, 0, 0, 0], (2, 5, 1)), cfg.mountings(), cfg.body, cfg.headings())
+    for process in kernels:
+        if process.wait() != 0:
+            raise pytest.UsageError("compiling the filter kernels failed (see above)")
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:

@@ -484,7 +484,11 @@ def warm_up(
     compiles the 4×4 kernel then (the dashboard's noise controls are isotropic).
     """
     settings = settings or FilterSettings()
-    n = max(len(a) if a.ndim == 2 else 1 for a in (np.asarray(settings.G), np.asarray(settings.R)))
-    bank = FilterBank(n, settings)
+    rows = [np.atleast_2d(np.asarray(v, float)) for v in (settings.G, settings.R)]
+    full = not all(np.all(a == a[:, :1]) for a in rows)  # as FilterBank decides
+    kernel = _advance_full if full else _advance_isotropic
+    if getattr(kernel, "signatures", None):  # already loaded in this process: nothing to do
+        return
+    probe = FilterSettings(G=(1e-6, 1e-6, 1e-6, 2e-6) if full else 1e-6)
     with announced_if_slow(notice):
-        bank.step(np.tile([1.0, 0, 0, 0], (n, 1)), np.zeros((n, 3)), np.ones(n, bool), 1 / 60)
+        FilterBank(1, probe).step([[1.0, 0, 0, 0]], [[0.0, 0, 0]], [True], 1 / 60)

@@ -18,6 +18,7 @@ from legcap.bundled import DEMO_SESSION
 from legcap.config import load_config
 from legcap.dashboard import controls
 from legcap.dashboard.access import OPERATOR, VIEWER, Tokens, forwarded, is_loopback
+from legcap.dashboard.upstream_gate import KEY_HEADER, ROLE_HEADER, upstream_headers
 from legcap.devtools.background import BackgroundReplay
 from legcap.devtools.probe import ProbeClient, encode, gui_update
 from legcap.evaluation import evaluate
@@ -193,15 +194,15 @@ def test_a_viewer_cannot_change_a_value_an_operator_can(protected):
 
 def test_a_connection_straight_to_viser_cannot_claim_the_operator_role(protected):
     direct = f"ws://127.0.0.1:{protected.served.viser.get_port()}/?role=operator&key=guess"
+    guessed = {KEY_HEADER: "guess", ROLE_HEADER: OPERATOR}
 
     async def connect() -> None:
-        async with ProbeClient(direct) as c:
-            await c.receive_for(0.5)
-            panels = protected.served.dashboard.panels
-            newest = panels[max(panels)]
-            assert newest.role == VIEWER and newest.handles["thigh_left"].disabled
+        async with ProbeClient(direct, headers=guessed):
+            pass
 
-    asyncio.run(connect())
+    with pytest.raises(websockets.exceptions.InvalidStatus) as info:
+        asyncio.run(connect())
+    assert info.value.response.status_code == 403  # tests/test_hostile_sidedoor.py: the rest
 
 
 def test_tune_from_this_session_sets_the_maximum_likelihood_noise(protected):
@@ -222,21 +223,23 @@ def test_no_message_can_make_viser_open_its_share_tunnel(protected, monkeypatch,
     monkeypatch.setattr(viser.ViserServer, "request_share_url", lambda *a, **k: calls.append(a))
     served = protected.served
     request = encode(viser._messages.ShareUrlRequest())
-    direct = f"ws://127.0.0.1:{served.viser.get_port()}/"  # bypassing the proxy
+    direct = f"ws://127.0.0.1:{served.viser.get_port()}/"  # bypassing the proxy, with its key
+    key = upstream_headers(served.tokens.upstream, OPERATOR)
     proxied = f"ws://127.0.0.1:{served.proxy.port}/?token={served.tokens.operator}"
 
-    async def ask(url: str) -> None:
-        async with ProbeClient(url) as c:
+    async def ask(url: str, headers: dict[str, str] | None = None) -> None:
+        async with ProbeClient(url, headers) as c:
             await c.receive_for(0.3)
             await c.send(request)
             await c.receive_for(0.7)
 
     with caplog.at_level(logging.WARNING, logger="legcap.dashboard"):
         asyncio.run(ask(proxied))
-        asyncio.run(ask(direct))
+        asyncio.run(ask(direct, key))
     assert calls == []  # viser's handler never ran (it would call request_share_url)
     assert served.proxy.counters.dropped.get("ShareUrlRequest", 0) >= 1
-    assert sum("share link" in r.getMessage() for r in caplog.records) >= 2
+    assert any("share link" in r.getMessage() for r in caplog.records)
+    assert any("dropped a message" in r.getMessage() for r in caplog.records)  # at viser's port
 
 
 # -- clients coming and going ---------------------------------------------------------------------

@@ -36,6 +36,7 @@ from websockets.datastructures import Headers
 from websockets.http11 import Request, Response
 
 from legcap.clock import first_of
+from legcap.dashboard.upstream_gate import KEY_HEADER, upstream_headers
 
 log = logging.getLogger("legcap.dashboard")
 
@@ -221,6 +222,7 @@ class AccessProxy:
             accept = request.headers.get("Accept-Encoding", "identity")
             writer.write(
                 f"GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nAccept-Encoding: {accept}\r\n"
+                f"{KEY_HEADER}: {self.tokens.upstream}\r\n"
                 "Connection: close\r\n\r\n".encode()
             )
             await writer.drain()
@@ -248,7 +250,8 @@ class AccessProxy:
         self.counters.websockets_total += 1
         try:
             async with connect(
-                f"ws://127.0.0.1:{self.upstream_port}/?role={role}&key={self.tokens.upstream}",
+                f"ws://127.0.0.1:{self.upstream_port}/",
+                additional_headers=upstream_headers(self.tokens.upstream, role),
                 subprotocols=[browser.subprotocol] if browser.subprotocol else None,
                 compression=None,
                 max_size=None,

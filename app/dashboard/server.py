@@ -3,7 +3,8 @@
     viser (127.0.0.1, a free port)  ←  AccessProxy (--host/--port, tokens)  ←  browsers
 
 viser's share-tunnel handlers are removed, so no message, from the proxy or from anything else on
-this host, can make the server open a public tunnel.
+this host, can make the server open a public tunnel; and viser's port answers only the proxy
+(legcap.dashboard.upstream_gate: the run's secret in a header, a viewer's messages dropped).
 """
 
 from __future__ import annotations
@@ -18,8 +19,9 @@ from dataclasses import dataclass
 import viser
 from viser import _messages as viser_messages
 
-from legcap.dashboard.access import AccessProxy, Tokens
+from legcap.dashboard.access import AccessProxy, Tokens, forwarded, message_type
 from legcap.dashboard.context import DashboardContext
+from legcap.dashboard.upstream_gate import install_gate
 from legcap.dashboard.view import Dashboard
 from legcap.errors import UserError
 from legcap.pipeline import Pipeline
@@ -72,6 +74,12 @@ def _log_refusal(_client_id: object, _message: object) -> None:
     log.warning("dashboard: refused a request to open a public share link")
 
 
+def _proxy_admits(role: str, message: bytes | str) -> bool:
+    """What viser handles of a browser's messages: what the proxy forwards for that role (a
+    second check, for a message that reached viser some other way)."""
+    return forwarded(role, message_type(message))
+
+
 def serve_dashboard(
     pipeline: Pipeline,
     context: DashboardContext,
@@ -90,6 +98,7 @@ def serve_dashboard(
     with contextlib.redirect_stdout(io.StringIO()):  # viser prints its own (internal) URL
         server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     refuse_share_tunnel(server)
+    install_gate(server, tokens.upstream, _proxy_admits)
     proxy = AccessProxy(host, port, server.get_port(), tokens)
     try:
         proxy.start()

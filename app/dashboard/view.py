@@ -27,7 +27,7 @@ import numpy as np
 import viser
 
 from legcap.config import SEGMENTS
-from legcap.dashboard.access import VIEWER, Tokens, upstream_role
+from legcap.dashboard.access import OPERATOR, VIEWER, Tokens
 from legcap.dashboard.context import DashboardContext
 from legcap.dashboard.guided_calibration import GuidedCalibration
 from legcap.dashboard.panels import (
@@ -41,6 +41,7 @@ from legcap.dashboard.parameters import Parameters
 from legcap.dashboard.scene import Scene
 from legcap.dashboard.source_controls import SourceControls
 from legcap.dashboard.traces import TRACE_CAPACITY_S, TraceWindow
+from legcap.dashboard.upstream_gate import claimed_role
 from legcap.kinematics import joint_positions
 from legcap.pipeline import BoundedHandover, Pipeline, PipelineFrame
 from legcap.statistics import RunningStatistics
@@ -175,11 +176,12 @@ class Dashboard:
 
     # -- clients --------------------------------------------------------------------------------
     def _role_of(self, client: viser.ClientHandle) -> str:
-        """The role the access proxy put in the websocket URL; a connection that did not come
-        through the proxy is a viewer."""
-        conn = self.server._websock_server._live_connections.get(client.client_id)  # viser 1.1
-        path = getattr(getattr(conn, "request", None), "path", "") or ""
-        return VIEWER if self.tokens is None else upstream_role(path, self.tokens)
+        """The role the access proxy said with its key (legcap.dashboard.upstream_gate); any
+        other connection is a viewer."""
+        if self.tokens is None:
+            return VIEWER
+        role = claimed_role(self.server, client.client_id, self.tokens.upstream)
+        return OPERATOR if role == OPERATOR else VIEWER
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
         panel = ClientPanel(client, self._role_of(client))

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 from legcap import qkf
 from legcap.config import SIDES, BodyModel
+from legcap.escaping import excerpt
 
 
 @dataclass(frozen=True)
@@ -29,7 +30,7 @@ class Limits:
         """(accepted value or None, message or None). Non-numbers and NaN are refused; numbers
         outside the range are clamped and said so."""
         if isinstance(value, bool) or not isinstance(value, int | float):
-            return None, f"{self.label}: expected a number, got {value!r}; value kept"
+            return None, f"{self.label}: expected a number, got {excerpt(value)}; value kept"
         v = float(value)
         if not math.isfinite(v):
             return None, f"{self.label}: expected a finite number, got {v}; value kept"

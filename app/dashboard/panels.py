@@ -19,8 +19,9 @@ import viser
 from viser.uplot import Series
 
 import legcap.dashboard.controls as controls
+from legcap import escaping
 from legcap.config import JOINTS, SEGMENTS, SIDES
-from legcap.dashboard.access import VIEWER
+from legcap.dashboard.access import OPERATOR, VIEWER
 from legcap.dashboard.panel_state import PanelState
 from legcap.errors import UserError
 from legcap.formats.session import REFERENCE_JOINTS
@@ -57,7 +58,7 @@ def build_panel(d: PanelState, p: ClientPanel) -> None:
     viewer = p.role == VIEWER
     gui.configure_theme(control_width="large", show_share_button=False, dark_mode=False)
     h["banner"] = gui.add_markdown(
-        f"**legcap** — {d.ctx.title}"
+        f"**legcap** — {escaping.markdown(d.ctx.title)}"
         + ("  \n*View only: this link cannot change anything.*" if viewer else "")
     )
     tabs = gui.add_tab_group()
@@ -99,21 +100,21 @@ def _parameters(d: PanelState, p: ClientPanel, viewer: bool) -> None:
                 round(100 * lengths[side], 1), disabled=viewer,
                 hint=f"{'hip to knee' if kind == 'thigh' else 'knee to ankle'}, {side} leg, cm",
             )  # fmt: skip
-            s.on_update(_from_browser(functools.partial(params.set_length, kind, side)))
+            s.on_update(_from_browser(p, functools.partial(params.set_length, kind, side)))
             h[f"{kind}_{side}"] = s
     lock = gui.add_checkbox("Same lengths for both legs", params.same_both_legs, disabled=viewer)
 
     def set_lock(value: bool) -> None:
         params.same_both_legs = value
 
-    lock.on_update(_flag_from_browser(set_lock))
+    lock.on_update(_flag_from_browser(p, set_lock))
     h["lock"] = lock
     height = gui.add_number(
         "Body height (m)", 1.75, min=controls.HEIGHT.low, max=controls.HEIGHT.high, step=0.01,
         disabled=viewer, hint="fills thigh/shank lengths and hip spacing from Winter (2009), Fig. 4.1",
     )  # fmt: skip
     fill = gui.add_button("Fill lengths from height", disabled=viewer)
-    fill.on_click(_from_browser(lambda _v: params.set_height(height.value)))
+    fill.on_click(_from_browser(p, lambda _v: params.set_height(height.value)))
     h["height"] = height
     g = gui.add_slider(
         "log10 G (process noise)", math.log10(controls.G_LIMITS.low), math.log10(controls.G_LIMITS.high),
@@ -123,14 +124,14 @@ def _parameters(d: PanelState, p: ClientPanel, viewer: bool) -> None:
         "log10 R (measurement noise)", math.log10(controls.R_LIMITS.low), math.log10(controls.R_LIMITS.high),
         0.05, round(math.log10(params.r), 2), disabled=viewer, hint="per-tick variance of each quaternion component",
     )  # fmt: skip
-    g.on_update(_from_browser(functools.partial(params.set_noise, "G")))
-    r.on_update(_from_browser(functools.partial(params.set_noise, "R")))
+    g.on_update(_from_browser(p, functools.partial(params.set_noise, "G")))
+    r.on_update(_from_browser(p, functools.partial(params.set_noise, "R")))
     h["G"], h["R"] = g, r
     h["gain"] = gui.add_markdown(_gain_text(d))
     if d.ctx.recordings is not None:
         tune = gui.add_button("Tune G and R from this session", disabled=viewer,
                               hint="maximises the likelihood of the filter's innovations")  # fmt: skip
-        tune.on_click(_notifying("Tuned", params.tune_noise))
+        tune.on_click(_notifying(p, "Tuned", params.tune_noise))
     path = gui.add_text("Save to", "legcap-config.yaml", disabled=viewer)
     save = gui.add_button("Save current values", disabled=viewer)
 
@@ -143,7 +144,7 @@ def _parameters(d: PanelState, p: ClientPanel, viewer: bool) -> None:
         except UserError as exc:
             e.client.add_notification("Not saved", str(exc), color="red", auto_close_seconds=6.0)
 
-    save.on_click(do_save)
+    save.on_click(_acting(p, do_save))
 
 
 def _session(d: PanelState, p: ClientPanel, viewer: bool) -> None:
@@ -153,13 +154,13 @@ def _session(d: PanelState, p: ClientPanel, viewer: bool) -> None:
     r = d.ctx.replay
     if r is not None:
         play = gui.add_button("Play / pause", disabled=viewer)
-        play.on_click(_from_browser(lambda _v: src.replay_toggle()))
+        play.on_click(_from_browser(p, lambda _v: src.replay_toggle()))
         speed = gui.add_slider("Speed (×)", 0.25, 8.0, 0.25, r.speed, disabled=viewer)
-        speed.on_update(_from_browser(src.replay_speed))
+        speed.on_update(_from_browser(p, src.replay_speed))
         seek = gui.add_slider("Seek (s)", 0.0, round(r.duration_s, 1), 0.5, 0.0, disabled=viewer)
-        seek.on_update(_from_browser(src.replay_seek))
+        seek.on_update(_from_browser(p, src.replay_seek))
         loop = gui.add_checkbox("Loop", r.loop, disabled=viewer)
-        loop.on_update(_flag_from_browser(src.replay_loop))
+        loop.on_update(_flag_from_browser(p, src.replay_loop))
         h["speed"], h["seek"] = speed, seek
     available = src.recordings_available()
     if available:
@@ -170,22 +171,22 @@ def _session(d: PanelState, p: ClientPanel, viewer: bool) -> None:
             disabled=viewer,
         )  # fmt: skip
         open_button = gui.add_button("Open this recording", disabled=viewer)
-        open_button.on_click(_notifying("Open", lambda: src.open_recording(pick.value)))
+        open_button.on_click(_notifying(p, "Open", lambda: src.open_recording(pick.value)))
     with gui.add_folder("Calibration"):
-        h["calibration"] = gui.add_markdown(d.calibration.status)
+        h["calibration"] = gui.add_markdown(escaping.markdown(d.calibration.status))
         for label, step in (
             ("1. Stand still (3 s)", "standing"),
             ("2. Pedal (10 s, optional)", "pedalling"),
         ):
             b = gui.add_button(label, disabled=viewer)
-            b.on_click(_notifying("Calibration", functools.partial(d.calibration.start, step)))
+            b.on_click(_notifying(p, "Calibration", functools.partial(d.calibration.start, step)))
         apply = gui.add_button("Apply calibration", disabled=viewer)
-        apply.on_click(_notifying("Calibration", d.apply_calibration))
+        apply.on_click(_notifying(p, "Calibration", d.apply_calibration))
     with gui.add_folder("Display"):
         axes = gui.add_checkbox("Segment axes", d.shown("axes"), disabled=viewer)
         raw = gui.add_checkbox("Raw skeleton (faint)", d.shown("raw"), disabled=viewer)
-        axes.on_update(_flag_from_browser(functools.partial(d.show, "axes")))
-        raw.on_update(_flag_from_browser(functools.partial(d.show, "raw")))
+        axes.on_update(_flag_from_browser(p, functools.partial(d.show, "axes")))
+        raw.on_update(_flag_from_browser(p, functools.partial(d.show, "raw")))
     _recording(d, p, viewer)
     if d.ctx.live is not None:
         _sensors(d, p, viewer, d.ctx.live.mapping())
@@ -212,9 +213,9 @@ def _recording(d: PanelState, p: ClientPanel, viewer: bool) -> None:
             src.add_marker(marker_text.value)
             return marker_text.value or "marker"
 
-        start.on_click(_notifying("Recording", record))
-        stop.on_click(_notifying("Recording stopped", src.stop_recording))
-        marker.on_click(_notifying("Marker", mark))
+        start.on_click(_notifying(p, "Recording", record))
+        stop.on_click(_notifying(p, "Recording stopped", src.stop_recording))
+        marker.on_click(_notifying(p, "Marker", mark))
 
 
 def _sensors(d: PanelState, p: ClientPanel, viewer: bool, mapping: dict[str, str]) -> None:
@@ -236,15 +237,15 @@ def _sensors(d: PanelState, p: ClientPanel, viewer: bool, mapping: dict[str, str
             pick = gui.add_dropdown(
                 seg, addresses, initial_value=mapping.get(seg, addresses[0]), disabled=viewer
             )
-            pick.on_update(reassign(seg))
+            pick.on_update(_acting(p, reassign(seg)))
             blink = gui.add_button(f"Identify {seg}", disabled=viewer)
-            blink.on_click(_notifying("Identify", functools.partial(src.identify, seg)))
+            blink.on_click(_notifying(p, "Identify", functools.partial(src.identify, seg)))
             h[f"sensor_{seg}"] = pick
         scan = gui.add_button("Scan for DOTs nearby", disabled=viewer)
-        scan.on_click(_notifying("Scan", src.scan))
+        scan.on_click(_notifying(p, "Scan", src.scan))
         reset = gui.add_button("Heading reset (all DOTs)", disabled=viewer,
                                hint="gives every sensor one heading; do it before calibrating")  # fmt: skip
-        reset.on_click(_notifying("Heading reset", src.heading_reset))
+        reset.on_click(_notifying(p, "Heading reset", src.heading_reset))
 
 
 def _traces(d: PanelState, p: ClientPanel) -> None:
@@ -266,9 +267,9 @@ def _traces(d: PanelState, p: ClientPanel) -> None:
         if v is not None:
             p.window_s = v
 
-    sensor.on_update(on_sensor)
-    joint.on_update(on_joint)
-    window.on_update(on_window)
+    sensor.on_update(_acting(p, on_sensor))
+    joint.on_update(_acting(p, on_joint))
+    window.on_update(_acting(p, on_window))
     empty = (np.zeros(2),) * 9
     quat_series: list[Series] = [{"label": "t (s)"}]
     for i, c in enumerate(COMPONENTS):
@@ -318,8 +319,23 @@ SENSOR_STRONG = ("#444444", "#d62728", "#2ca02c", "#9467bd")
 REF_COLOURS = ("#116611", "#118811", "#11aa11")
 
 
+def _acting(p: ClientPanel, handler: Callable[[Event], None]) -> Callable[[Event], None]:
+    """Every control's callback goes through here: it runs only for an event that this panel's
+    own browser sent with the operator's role. A viewer's update that reached viser anyway (its
+    messages are dropped at viser's port, legcap.dashboard.upstream_gate) changes nothing."""
+
+    def guarded(event: Event) -> None:
+        client = event.client
+        if client is None or client.client_id != p.client.client_id or p.role != OPERATOR:
+            return  # Python's own assignments echo back with no client; a viewer may not act
+        handler(event)
+
+    return guarded
+
+
 def _notify(e: Event, title: str, action: Callable[[], object]) -> None:
-    """Run a button's action; the browser that pressed it gets the outcome as a notification."""
+    """Run a button's action; the browser that pressed it gets the outcome as a notification
+    (plain text: viser's notifications render no markdown)."""
     if e.client is None:
         return
     try:
@@ -328,31 +344,25 @@ def _notify(e: Event, title: str, action: Callable[[], object]) -> None:
         e.client.add_notification(title, str(exc), color="red", auto_close_seconds=6.0)
 
 
-def _notifying(title: str, action: Callable[[], object]) -> Callable[[Event], None]:
+def _notifying(p: ClientPanel, title: str, action: Callable[[], object]) -> Callable[[Event], None]:
     """A button's callback that runs `action` and notifies (`_notify`)."""
-    return lambda e: _notify(e, title, action)
+    return _acting(p, lambda e: _notify(e, title, action))
 
 
-def _from_browser(apply: Callable[[object], object]) -> Callable[[Event], None]:
-    """A control's callback that applies only values a browser sent (Python's own assignments
-    echo back too)."""
-
-    def handler(event: Event) -> None:
-        if event.client is not None:
-            apply(getattr(event.target, "value", None))
-
-    return handler
+def _from_browser(p: ClientPanel, apply: Callable[[object], object]) -> Callable[[Event], None]:
+    """A control's callback that applies the value the operator's browser sent."""
+    return _acting(p, lambda event: apply(getattr(event.target, "value", None)))
 
 
-def _flag_from_browser(apply: Callable[[bool], object]) -> Callable[[Event], None]:
+def _flag_from_browser(p: ClientPanel, apply: Callable[[bool], object]) -> Callable[[Event], None]:
     """A checkbox's callback: `_from_browser`, for booleans only."""
 
     def handler(event: Event) -> None:
         value = event.target.value
-        if event.client is not None and isinstance(value, bool):
+        if isinstance(value, bool):
             apply(value)
 
-    return handler
+    return _acting(p, handler)
 
 
 def _gain_text(d: PanelState) -> str:
@@ -511,16 +521,21 @@ def pedalling_text(d: PanelState, window_s: float) -> str:
 
 def source_text(d: PanelState) -> str:
     r = d.ctx.replay
-    out = [f"**Source**: {d.ctx.title}"]
+    out = [f"**Source**: {escaping.markdown(d.ctx.title)}"]
     if r is not None:
         state = "paused" if r.paused else f"playing at {r.speed:g}×"
         out.append(
             f"Playhead {r.position_s:.1f} / {r.duration_s:.1f} s, {state}{', looping' if r.loop else ''}"
         )
     recorder = d.sources.recorder
-    out.append(f"Recording to `{recorder.path}`" if recorder is not None else "Not recording.")
+    out.append(
+        f"Recording to {escaping.markdown(recorder.path)}"
+        if recorder is not None
+        else "Not recording."
+    )
     if d.messages:
-        out.append("Last refused/clamped values: " + "; ".join(d.messages[-3:]))
+        shown = "; ".join(escaping.markdown(m) for m in d.messages[-3:])
+        out.append("Last refused/clamped values: " + shown)
     return "  \n".join(out)
 
 
@@ -552,8 +567,8 @@ def health_text(d: PanelState) -> str:
             age = now - h.last_sample_s if h.last_sample_s is not None else float("nan")
             battery = "?" if h.battery_percent is None else str(h.battery_percent)
             row += (
-                f" {'yes' if h.connected else '**no**'} | {_fmt(age, 1)} | {battery} | {h.clock} |"
-                f" {h.notify or '–'} |"
+                f" {'yes' if h.connected else '**no**'} | {_fmt(age, 1)} | {battery} | {escaping.markdown(h.clock)} |"
+                f" {escaping.markdown(h.notify or '–')} |"
             )
             if not h.connected:
                 alerts.append(f"{seg} disconnected")
@@ -572,7 +587,7 @@ def refresh_text(d: PanelState, p: ClientPanel) -> None:
     h["now"].content = current_text(d) + "\n\n" + pedalling_text(d, p.window_s)
     h["source"].content = source_text(d)
     h["health"].content = health_text(d)
-    h["calibration"].content = d.calibration.status
+    h["calibration"].content = escaping.markdown(d.calibration.status)
     s = d.parameters.scores
     if s is not None and h["cdf"].visible:
         prob, cdf = s.cdf

@@ -20,6 +20,7 @@ from legcap.ble.acquisition import scan
 from legcap.config import SEGMENTS, Config
 from legcap.dashboard.context import DashboardContext, LiveSensors
 from legcap.errors import UserError
+from legcap.escaping import excerpt
 from legcap.pipeline import Pipeline
 from legcap.recorder import SessionRecorder
 
@@ -157,7 +158,7 @@ class SourceControls:
     def identify(self, segment: object) -> str:
         live = self.ctx.live
         if live is None or not isinstance(segment, str) or segment not in SEGMENTS:
-            raise UserError(f"identify: expected a live sensor's segment, got {segment!r}")
+            raise UserError(f"identify: expected a live sensor's segment, got {excerpt(segment)}")
         future = asyncio.run_coroutine_threadsafe(live.identify(segment), self.loop)
         try:
             future.result(10.0)
@@ -195,7 +196,7 @@ class SourceControls:
             or segment not in SEGMENTS
             or not isinstance(address, str)
         ):
-            raise UserError(f"assign: expected a segment and a DOT address, got {segment!r}")
+            raise UserError(f"assign: expected a segment and a DOT address, got {excerpt(segment)}")
         error: list[Exception] = []
         finished = threading.Event()
 

@@ -33,11 +33,13 @@ def html(text: object) -> str:
 def markdown(text: object) -> str:
     """`text` shown literally by a markdown renderer that also renders raw HTML (viser's).
 
-    HTML is escaped as entities (the renderer shows `<` for `&lt;`), markdown syntax is
-    backslash-escaped, and line breaks become spaces so that a value cannot start a new block.
+    `&`, `<` and `>` are escaped as entities (the renderer shows `<` for `&lt;`; without `<` no
+    tag can start, so quotes stay as they are: their entities hold a `#`, which the markdown
+    step would break into visible text), markdown syntax is backslash-escaped, and line breaks
+    become spaces so that a value cannot start a new block.
     """
     flat = " ".join(terminal(text).split())
-    return _MARKDOWN_SPECIAL.sub(r"\\\1", _html.escape(flat, quote=True))
+    return _MARKDOWN_SPECIAL.sub(r"\\\1", _html.escape(flat, quote=False))
 
 
 def terminal(text: object) -> str:

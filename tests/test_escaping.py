@@ -21,6 +21,11 @@ def test_markdown_leaves_no_tag_no_markup_and_no_new_block() -> None:
     assert "\x1b" not in out
 
 
+def test_markdown_keeps_quotes_and_ampersands_readable() -> None:
+    # an entity such as &#x27; would become "&\\#x27;" (shown as written) after the markdown step
+    assert escaping.markdown('it\'s "q" & <b>') == 'it\'s "q" &amp; &lt;b&gt;'
+
+
 def test_terminal_shows_control_characters_instead_of_obeying_them() -> None:
     assert escaping.terminal("a\x1b[2Jb\x07") == "a\\x1b[2Jb\\x07"
     assert escaping.terminal("Grüße") == "Grüße"

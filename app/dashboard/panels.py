@@ -319,7 +319,7 @@ SENSOR_STRONG = ("#444444", "#d62728", "#2ca02c", "#9467bd")
 REF_COLOURS = ("#116611", "#118811", "#11aa11")
 
 
-def _acting(p: ClientPanel, handler: Callable[[Event], None]) -> Callable[[Event], None]:
+def _acting(p: ClientPanel, handler: Callable[[Event], object]) -> Callable[[Event], None]:
     """Every control's callback goes through here: it runs only for an event that this panel's
     own browser sent with the operator's role. A viewer's update that reached viser anyway (its
     messages are dropped at viser's port, legcap.dashboard.upstream_gate) changes nothing."""

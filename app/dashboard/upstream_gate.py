@@ -18,7 +18,7 @@ import asyncio
 import hmac
 import http
 import logging
-from collections.abc import Callable, Mapping
+from collections.abc import Awaitable, Callable, Mapping
 from typing import Any
 
 import viser
@@ -74,8 +74,8 @@ async def _install(key: str, admits: Admits) -> None:
             _filter_received(connection, request.headers.get(ROLE_HEADER, ""), admits)
         if serve_files is None:
             return None
-        response = serve_files(connection, request)
-        return await response if asyncio.iscoroutine(response) else response  # type: ignore[return-value]  # viser's is sync; both kinds are allowed
+        response = serve_files(connection, request)  # viser's serves its client's files
+        return await response if isinstance(response, Awaitable) else response
 
     ws_server.process_request = gate
     # A connection that arrived between viser's start and this line never saw the gate.

@@ -566,9 +566,10 @@ def health_text(d: PanelState) -> str:
         if h is not None:
             age = now - h.last_sample_s if h.last_sample_s is not None else float("nan")
             battery = "?" if h.battery_percent is None else str(h.battery_percent)
+            clock, notify = escaping.markdown(h.clock), escaping.markdown(h.notify or "–")
             row += (
-                f" {'yes' if h.connected else '**no**'} | {_fmt(age, 1)} | {battery} | {escaping.markdown(h.clock)} |"
-                f" {escaping.markdown(h.notify or '–')} |"
+                f" {'yes' if h.connected else '**no**'} | {_fmt(age, 1)} | {battery} | {clock} |"
+                f" {notify} |"
             )
             if not h.connected:
                 alerts.append(f"{seg} disconnected")

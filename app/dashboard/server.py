@@ -98,7 +98,12 @@ def serve_dashboard(
     with contextlib.redirect_stdout(io.StringIO()):  # viser prints its own (internal) URL
         server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     refuse_share_tunnel(server)
-    install_gate(server, tokens.upstream, _proxy_admits)
+    try:
+        install_gate(server, tokens.upstream, _proxy_admits)
+    except RuntimeError:
+        with contextlib.redirect_stdout(io.StringIO()):
+            server.stop()
+        raise
     proxy = AccessProxy(host, port, server.get_port(), tokens)
     try:
         proxy.start()

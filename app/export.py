@@ -7,12 +7,13 @@ a standing first row — OpenSense's IMU placer calibrates from the first row on
 session has a calibration, that row is the mean orientation over its standing window. Missing
 samples hold the last orientation (OpenSense cannot read NaN).
 
-Targets are written atomically and never over an existing file unless `force`.
+Targets are written atomically and never over an existing file unless `force`, nor over a file
+the session uses (legcap.writing).
 """
 
 from __future__ import annotations
 
-import os
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +25,7 @@ from legcap.errors import UserError
 from legcap.kinematics import joint_angles
 from legcap.processing import ProcessedSession
 from legcap.types import Array
+from legcap.writing import write_text
 
 #: SEGMENTS → the Rajagopal2015 OpenSense model's IMU labels.
 OPENSENSE_LABELS = {
@@ -36,21 +38,10 @@ ANGLE_COLUMNS = (
 )  # fmt: skip
 
 
-def write_new(path: Path, text: str, force: bool) -> Path:
-    """Write `text` to `path` atomically; an existing file only with `force`."""
-    path = Path(path)
-    if (path.exists() or path.is_symlink()) and not (path.is_file() and not path.is_symlink()):
-        raise UserError(f"{path}: not a regular file; choose a file name for --out")
-    if path.exists() and not force:
-        raise UserError(f"{path}: already exists; choose another --out or add --force")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w", encoding="utf-8", newline="\n") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-    return path
+def write_new(path: Path, text: str, force: bool, keep: Iterable[tuple[Path, str]] = ()) -> Path:
+    """Write `text` to `path` atomically; an existing file only with `force`, never one of `keep`
+    (legcap.writing)."""
+    return write_text(path, text, force=force, keep=keep)
 
 
 def joints_csv(run: ProcessedSession) -> str:
@@ -109,10 +100,17 @@ def opensense_sto(run: ProcessedSession, standing_ticks: slice | None = None) ->
 
 
 def export(
-    run: ProcessedSession, kind: str, out: Path, *, force: bool, standing_ticks: slice | None = None
+    run: ProcessedSession,
+    kind: str,
+    out: Path,
+    *,
+    force: bool,
+    standing_ticks: slice | None = None,
+    keep: Iterable[tuple[Path, str]] = (),
 ) -> Path:
+    """Write the `kind` ("csv" or "sto") export of `run` to `out`; `keep`: files never replaced."""
     if kind == "csv":
-        return write_new(out, joints_csv(run), force)
+        return write_new(out, joints_csv(run), force, keep)
     if kind == "sto":
-        return write_new(out, opensense_sto(run, standing_ticks), force)
+        return write_new(out, opensense_sto(run, standing_ticks), force, keep)
     raise UserError(f"--to: expected csv or sto, got {kind!r}")

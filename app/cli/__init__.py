@@ -13,37 +13,70 @@ they share.
 from __future__ import annotations
 
 import logging
+import os
 import sys
 
-from legcap.cli.parser import build_parser
+from legcap.cli.parser import build_parser, refuse_unused
 from legcap.errors import UserError
+from legcap.escaping import terminal
 
 __all__ = ["main"]
+
+#: The exit status of a command whose output pipe closed (128 + SIGPIPE, as a shell reports it).
+CLOSED_PIPE = 141
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    # Before parsing, so that a failure while parsing shows its traceback too.
     debug = "--debug" in argv
-    # Sensor events (disconnects, rejected packets) as one line each; details with --debug.
-    logging.basicConfig(
-        level=logging.DEBUG if debug else logging.WARNING, format="legcap: %(message)s"
-    )
-    if not debug:
-        logging.getLogger("bleak").setLevel(logging.ERROR)
     try:
         args = build_parser().parse_args(argv)
-        return int(args.func(args))
+        debug = bool(args.debug)
+        # Sensor events (disconnects, rejected packets) as one line each; details with --debug.
+        logging.basicConfig(
+            level=logging.DEBUG if debug else logging.WARNING, format="legcap: %(message)s"
+        )
+        if not debug:
+            logging.getLogger("bleak").setLevel(logging.ERROR)
+        refuse_unused(args)
+        status = int(args.func(args))
+        sys.stdout.flush()  # here, so that a closed pipe is seen while it can still be handled
+        return status
+    except BrokenPipeError:
+        return _closed_pipe()
     except UserError as exc:
-        print(f"legcap: error: {exc}", file=sys.stderr)
+        # One line, whatever the message quotes (a file name with a newline or an escape).
+        _error(f"legcap: error: {terminal(exc)}")
         return 2
     except KeyboardInterrupt:
-        print("legcap: interrupted", file=sys.stderr)
+        _error("legcap: interrupted")
         return 130
     except Exception as exc:
         if debug:
             raise
-        print(
-            f"legcap: internal error: {type(exc).__name__}: {exc} (run with --debug for the traceback)",
-            file=sys.stderr,
+        _error(
+            f"legcap: internal error: {type(exc).__name__}: {terminal(exc)} "
+            "(run with --debug for the traceback)"
         )
         return 1
+
+
+def _error(line: str) -> None:
+    try:
+        print(line, file=sys.stderr, flush=True)
+    except BrokenPipeError:  # stderr into the closed pipe too: nobody is left to tell
+        pass
+
+
+def _closed_pipe() -> int:
+    """The reader of stdout went away (`legcap evaluate S | head -1`): end quietly. stdout now
+    points at /dev/null, so the interpreter's own flush at exit finds nothing to complain about."""
+    try:
+        fileno = sys.stdout.fileno()
+    except (OSError, ValueError):  # not a real file (a test's capture): nothing will flush it
+        return CLOSED_PIPE
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, fileno)
+    os.close(devnull)
+    return CLOSED_PIPE

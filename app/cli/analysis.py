@@ -5,12 +5,23 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from legcap.cli.common import base_config, describe_noise, noise_overrides, progress, warn
+from legcap.cli.common import (
+    base_config,
+    describe_noise,
+    noise_overrides,
+    progress,
+    session_files,
+    show,
+    warn,
+)
 from legcap.errors import UserError
+from legcap.escaping import excerpt
+from legcap.writing import check_target, reported
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
@@ -23,8 +34,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(result.to_json()))
     else:
-        print(f"Session {session.path}: {result.samples} ticks; {describe_noise(cfg)}\n")
-        print(result.table())
+        show(f"Session {session.path}: {result.samples} ticks; {describe_noise(cfg)}\n")
+        show(result.table())
     return 0
 
 
@@ -46,22 +57,38 @@ def cmd_pedalling(args: argparse.Namespace) -> int:
             out["revolutions"] = revs.per_revolution(cfg.rate_hz)
         print(json.dumps(out))
     elif revs is None:
-        print(f"{session.path}: not cycling ({check.reason}); no pedalling metrics")
+        show(f"{session.path}: not cycling ({check.reason}); no pedalling metrics")
     else:
-        print(f"{session.path}: {check.reason}, {revs.cadence_rpm.size} revolutions")
-        print(revs.table())
+        show(f"{session.path}: {check.reason}, {revs.cadence_rpm.size} revolutions")
+        show(revs.table())
     return 0
 
 
 def _window(text: str, option: str) -> tuple[float, float]:
-    """START,END in seconds."""
+    """START,END in seconds: finite, 0 ≤ START < END."""
     try:
         a, b = (float(v) for v in text.split(","))
     except ValueError:
-        raise UserError(f"{option}: expected START,END in seconds, got {text!r}") from None
+        raise UserError(f"{option}: expected START,END in seconds, got {excerpt(text)}") from None
+    if not (math.isfinite(a) and math.isfinite(b)):
+        raise UserError(f"{option}: expected finite seconds, got {excerpt(text)}")
     if not 0 <= a < b:
-        raise UserError(f"{option}: expected 0 ≤ START < END, got {text!r}")
+        raise UserError(f"{option}: expected 0 ≤ START < END, got {excerpt(text)}")
     return a, b
+
+
+def _ticks(window: tuple[float, float], option: str, rate_hz: float, n: int) -> slice:
+    """A window of seconds as ticks of the session (`n` ticks at `rate_hz`): inside it, ≥ 1 s."""
+    length = n / rate_hz
+    if window[1] > length + 1 / rate_hz:
+        raise UserError(
+            f"{option}: {window[0]:g}–{window[1]:g} s is not inside the session "
+            f"(0–{length:.1f} s long)"
+        )
+    a, b = round(window[0] * rate_hz), min(n, round(window[1] * rate_hz))
+    if b - a < rate_hz:
+        raise UserError(f"{option}: the window must hold at least 1 s of the session")
+    return slice(a, b)
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
@@ -77,32 +104,24 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     session = read_session(Path(args.session), base_config(args))
     aligned = align(read_recordings(session, progress(args.quiet), warn), session.config)
     rate, n = session.config.rate_hz, aligned.n_ticks
-
-    def ticks(window: tuple[float, float], option: str) -> slice:
-        a, b = round(window[0] * rate), min(n, round(window[1] * rate))
-        if b - a < rate:
-            raise UserError(
-                f"{option}: the window must hold at least 1 s of the session ({n / rate:.1f} s long)"
-            )
-        return slice(a, b)
-
-    st = ticks(standing, "--standing")
-    pd = None if pedalling is None else ticks(pedalling, "--pedalling")
+    st = _ticks(standing, "--standing", rate, n)
+    pd = None if pedalling is None else _ticks(pedalling, "--pedalling", rate, n)
     has_gyro = bool(np.isfinite(aligned.omega).any())
     result = calibrate(
         aligned.Z[st], aligned.omega[st] if has_gyro else None,
         q_pedalling=None if pd is None else aligned.Z[pd],
         omega_pedalling=None if pd is None or not has_gyro else aligned.omega[pd],
     )  # fmt: skip
-    index = append_calibration(session.path, result.to_mapping(standing, pedalling))
-    print(
+    with reported(session.path / "session.yaml"):
+        index = append_calibration(session.path, result.to_mapping(standing, pedalling))
+    show(
         f"{session.path}: calibration {index} appended (earlier ones kept; replays use the latest)"
     )
-    print(result.summary())
+    show(result.summary())
     if result.warning:
         warn(result.warning)
     truth = session.recording.get("true_mounting")
-    print(result.table(truth, session.recording.get("true_heading_offset_deg")))
+    show(result.table(truth, session.recording.get("true_heading_offset_deg")))
     return 0
 
 
@@ -126,23 +145,26 @@ def cmd_tune(args: argparse.Namespace) -> int:
         print(json.dumps(result.to_json()))
         return 0
     tuned = replace(cfg, filter=replace(cfg.filter, G=result.g, R=result.r))
-    print(f"{session.path}: {result.updates} updates, {result.evaluations} filter runs")
-    print(result.summary(describe_noise(tuned)))
-    print(f"use it: legcap evaluate {session.path} --G {result.g:.3g} --R {result.r:.3g}")
+    show(f"{session.path}: {result.updates} updates, {result.evaluations} filter runs")
+    show(result.summary(describe_noise(tuned)))
+    show(f"use it: legcap evaluate {session.path} --G {result.g:.3g} --R {result.r:.3g}")
     return 0
 
 
 def cmd_report(args: argparse.Namespace) -> int:
     from legcap.evaluation import evaluate
-    from legcap.export import write_new
     from legcap.formats.session import read_session
     from legcap.kinematics import joint_angles
     from legcap.pedalling import pedalling_metrics
     from legcap.processing import process_session, read_recordings
     from legcap.report import build_report
     from legcap.session_scores import score_session
+    from legcap.writing import write_text
 
     session = read_session(Path(args.session), base_config(args))
+    keep = session_files(session)
+    out = Path(args.out) if args.out else session.path / "exports" / "report.html"
+    check_target(out, force=args.force, keep=keep)  # before the work, not only after it
     cfg = session.config
     say = progress(args.quiet)
     recordings = read_recordings(session, say, warn)
@@ -154,8 +176,8 @@ def cmd_report(args: argparse.Namespace) -> int:
         cdf = score_session(recordings, reference, cfg).error_cdf_cm()
         say("scored against the reference")
     cycling = pedalling_metrics(joint_angles(run.q_filtered), cfg.rate_hz)
-    out = Path(args.out) if args.out else session.path / "exports" / "report.html"
-    print(write_new(out, build_report(session, run, evaluation, cycling, cdf), args.force))
+    page = build_report(session, run, evaluation, cycling, cdf)
+    show(write_text(out, page, force=args.force, keep=keep))
     return 0
 
 
@@ -165,19 +187,21 @@ def cmd_export(args: argparse.Namespace) -> int:
     from legcap.processing import process_session, read_recordings
 
     session = read_session(Path(args.session), base_config(args))
-    say = progress(args.quiet)
-    run = process_session(read_recordings(session, say, warn), session.config, say)
+    keep = session_files(session)
     default = "joints.csv" if args.to == "csv" else "orientations.sto"
     out = Path(args.out) if args.out else session.path / "exports" / default
+    check_target(out, force=args.force, keep=keep)  # before the work, not only after it
+    say = progress(args.quiet)
+    run = process_session(read_recordings(session, say, warn), session.config, say)
     standing = None
     if session.calibrations and session.calibrations[-1].get("standing_s"):
         a, b = session.calibrations[-1]["standing_s"]
         standing = slice(round(a * session.config.rate_hz), round(b * session.config.rate_hz))
-    written = export(run, args.to, out, force=args.force, standing_ticks=standing)
+    written = export(run, args.to, out, force=args.force, standing_ticks=standing, keep=keep)
     if args.to == "sto" and standing is None:
         warn(
             f"{session.path}: no calibration, so the first row is the first sample; OpenSense's "
             "IMU placer expects the subject standing there (run legcap calibrate first)"
         )
-    print(written)
+    show(written)
     return 0

@@ -1,17 +1,25 @@
-"""What the commands share: progress and warning lines on stderr, the configuration with the
-command line's overrides, and the checks of options that several commands take."""
+"""What the commands share: progress and warning lines on stderr, printing text from a session
+safely, the configuration with the command line's overrides, the argparse types of numeric
+options, and the checks of targets and options that several commands take."""
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from legcap.config import Config, load_config, parse_noise_option
 from legcap.errors import UserError
+from legcap.escaping import excerpt, terminal
+from legcap.writing import check_parent
+
+if TYPE_CHECKING:
+    from legcap.formats.session import Session
 
 #: Prints one progress message (nothing with --quiet).
 Say = Callable[[str], None]
@@ -30,7 +38,65 @@ def progress(quiet: bool) -> Say:
 
 def warn(message: str) -> None:
     """Shown even with --quiet or --json: the user must know when data was skipped."""
-    print(f"legcap: warning: {message}", file=sys.stderr, flush=True)
+    print(f"legcap: warning: {terminal(message)}", file=sys.stderr, flush=True)
+
+
+def show(text: object) -> None:
+    """Print lines that hold text from a session or a file name on stdout, each line's control
+    characters made visible (legcap.escaping.terminal), so a name cannot steer the terminal."""
+    print("\n".join(terminal(line) for line in str(text).split("\n")))
+
+
+def number(
+    low: float, high: float, *, above: bool = False, unit: str = ""
+) -> Callable[[str], float]:
+    """An argparse `type=`: a finite number in [low, high] (in (low, high] when `above`); nan,
+    inf and anything outside are refused at parse time in one line."""
+    span = f"> {low:g} and ≤ {high:g}{unit}" if above else f"from {low:g} to {high:g}{unit}"
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        if math.isfinite(value) and (value > low if above else value >= low) and value <= high:
+            return value
+        raise argparse.ArgumentTypeError(f"expected a number {span}, got {excerpt(text)}")
+
+    return parse
+
+
+def whole(low: int, high: int) -> Callable[[str], int]:
+    """An argparse `type=`: a whole number in [low, high]."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text) if len(text) < 40 else None  # int() of a huge text is slow
+        except ValueError:
+            value = None
+        if value is not None and low <= value <= high:
+            return value
+        raise argparse.ArgumentTypeError(
+            f"expected a whole number from {low} to {high}, got {excerpt(text)}"
+        )
+
+    return parse
+
+
+def session_files(session: Session) -> list[tuple[Path, str]]:
+    """What `session` itself uses, never to be written over: its folder, session.yaml, each
+    sensor file and the reference, each with what it is (for the refusal's message)."""
+    own = [
+        (session.path, "the session folder"),
+        (session.path / "session.yaml", "the session's session.yaml"),
+    ]
+    own += [
+        (session.sensor_file(seg), f"the session's {seg} sensor file")
+        for seg in session.config.sensors
+    ]
+    if session.reference_file:
+        own.append((session.path / session.reference_file, "the session's reference file"))
+    return own
 
 
 def base_config(args: argparse.Namespace) -> Config:
@@ -65,11 +131,13 @@ def describe_noise(cfg: Config) -> str:
 def new_folder(text: str) -> Path:
     """OUT_DIR of a command that creates a session: it must not exist yet."""
     out = Path(text)
-    if out.exists():
+    if not text.strip():
+        raise UserError("OUT_DIR: expected a folder name, got an empty one")
+    if out.exists() or out.is_symlink():
         raise UserError(
             f"{out}: already exists; choose a new folder (sessions are never overwritten)"
         )
-    return out
+    return check_parent(out)
 
 
 def check_duration(duration: float | None) -> None:

@@ -8,25 +8,25 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from legcap.cli.common import base_config, new_folder, progress
-from legcap.config import parse_mounting_option
+from legcap.cli.common import base_config, new_folder, progress, show
+from legcap.config import SEGMENTS, parse_mounting_option
 from legcap.errors import UserError
+from legcap.escaping import excerpt
+from legcap.writing import reported
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
     from legcap.sources.simulator import SimulationSettings, simulate, write_simulation
 
-    if not 0 < args.seconds <= 24 * 3600:
-        raise UserError(f"--seconds: expected a duration in (0, 86400] s, got {args.seconds:g}")
-    if not 0 <= args.loss < 1:
-        raise UserError(f"--loss: expected a fraction in [0, 1), got {args.loss:g}")
-    if args.seed < 0:
-        raise UserError(f"--seed: expected a whole number ≥ 0, got {args.seed}")
+    # The ranges of single options are the parser's (legcap.cli.parser); this one joins two.
+    if args.standing > args.seconds - 1:
+        raise UserError(
+            f"--standing: expected at least 1 s less than --seconds ({args.seconds:g} s), "
+            f"got {args.standing:g}"
+        )
     out = new_folder(args.out_dir)
     cfg = base_config(args)
     say = progress(args.quiet)
-    if not 0 <= args.standing < args.seconds or not 0 <= args.mounting_error <= 180:
-        raise UserError("--standing: expected 0 ≤ S < --seconds; --mounting-error: 0–180°")
     make = SimulationSettings.white_noise if args.white_noise else SimulationSettings
     settings = make(
         seconds=args.seconds, seed=args.seed, loss=args.loss, rate_hz=cfg.rate_hz, body=cfg.body,
@@ -35,9 +35,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     )  # fmt: skip
     sim = simulate(settings)
     say(f"simulated {args.seconds:g} s of pedalling ({sim.time_us.size} ticks, seed {args.seed})")
-    write_simulation(out, sim, cfg)
+    with reported(out):
+        write_simulation(out, sim, cfg)
     say(f"wrote {out}")
-    print(out)
+    show(out)
     return 0
 
 
@@ -52,6 +53,23 @@ def _pairs(items: list[str] | None, option: str) -> dict[str, str]:
     return out
 
 
+def _explicit_mapping(files: list[Path], items: list[str] | None) -> dict[str, str]:
+    """--map FILE=SEGMENT pairs, each FILE one of `files` (by name or as given) and each SEGMENT
+    a segment: one that matched nothing would be ignored."""
+    pairs = _pairs(items, "--map")
+    names = {f.name for f in files} | {str(f) for f in files}
+    for key, seg in pairs.items():
+        if key not in names:
+            raise UserError(
+                f"--map {excerpt(key)}={excerpt(seg)}: {excerpt(key)} is not one of the files given"
+            )
+        if seg not in SEGMENTS:
+            raise UserError(
+                f"--map {excerpt(key)}={excerpt(seg)}: expected a segment, one of {', '.join(SEGMENTS)}"
+            )
+    return pairs
+
+
 def cmd_import(args: argparse.Namespace) -> int:
     out = new_folder(args.out_dir)
     say = progress(args.quiet)
@@ -60,8 +78,9 @@ def cmd_import(args: argparse.Namespace) -> int:
 
         if args.files:
             raise UserError("import: give either DOT CSV files or --qmt FILE, not both")
-        path, _fits = import_qmt(Path(args.qmt), out, progress=say)  # reports each fit
-        print(path)
+        with reported(out):
+            path, _fits = import_qmt(Path(args.qmt), out, progress=say)  # reports each fit
+        show(path)
         return 0
     from legcap.importers.dot_files import describe_mapping, import_dot_files, resolve_mapping
 
@@ -73,19 +92,20 @@ def cmd_import(args: argparse.Namespace) -> int:
     for f in files:
         if not f.is_file():
             raise UserError(f"{f}: file not found")
-    mapping = resolve_mapping(files, _pairs(args.map, "--map"))
+    mapping = resolve_mapping(files, _explicit_mapping(files, args.map))
     mountings = {
         seg: parse_mounting_option(seg, text)
         for seg, text in _pairs(args.mounting, "--mounting").items()
     }
-    print(describe_mapping(mapping))
+    show(describe_mapping(mapping))
     if not args.yes:
         if not sys.stdin.isatty():
             raise UserError("import: confirm the mapping above with --yes (or fix it with --map)")
         if input("Import with this mapping? [y/N] ").strip().lower() not in ("y", "yes"):
             raise UserError("import: cancelled; nothing written")
-    path = import_dot_files(mapping, out, base_config(args), mountings=mountings, progress=say)
-    print(path)
+    with reported(out):
+        path = import_dot_files(mapping, out, base_config(args), mountings=mountings, progress=say)
+    show(path)
     return 0
 
 
@@ -93,18 +113,20 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     from legcap.formats.dotcsv import read_dot_csv, summarize, summary_table
     from legcap.formats.session import read_session
 
+    if not args.path.strip():
+        raise UserError("PATH: expected a CSV file or a session folder, got an empty name")
     path = Path(args.path)
     if path.is_dir():
         folder = read_session(path, base_config(args)).summary()
         if args.json:
             print(json.dumps(folder))
             return 0
-        print(f"{path}: {folder['format']}, recording {folder['recording']}")
+        show(f"{path}: {folder['format']}, recording {folder['recording']}")
         sensors: dict[str, dict[str, Any]] = folder["sensors"]
-        print(summary_table(sensors.items()))
+        show(summary_table(sensors.items()))
     elif path.is_file():
         report = summarize(read_dot_csv(path))
-        print(json.dumps(report) if args.json else summary_table([(path.name, report)]))
+        show(json.dumps(report) if args.json else summary_table([(path.name, report)]))
     else:
         raise UserError(f"{path}: no such file or folder")
     return 0

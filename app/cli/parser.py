@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING, NoReturn, TypeAlias
 
 from legcap import __version__
@@ -19,6 +20,7 @@ from legcap.cli.analysis import (
     cmd_report,
     cmd_tune,
 )
+from legcap.cli.common import number, whole
 from legcap.cli.files import cmd_import, cmd_inspect, cmd_simulate
 from legcap.cli.serving import cmd_demo, cmd_live, cmd_replay, cmd_scan
 from legcap.errors import UserError
@@ -29,6 +31,13 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message: str) -> NoReturn:
         raise UserError(f"{self.prog}: {message} (see {self.prog} --help)")
+
+
+#: The numeric options' ranges (checked at parse time, so nan and inf never reach a command).
+_DURATION = number(0, 7 * 86400, above=True, unit=" s")
+_SPEED = number(0.25, 8, unit="×")
+_TIMEOUT = number(0, 600, above=True, unit=" s")
+_DEGREES = number(0, 180, unit="°")
 
 
 if TYPE_CHECKING:  # argparse has no public name for what add_subparsers returns
@@ -48,6 +57,10 @@ def _parents() -> _Parents:
         "--config", metavar="FILE", help="configuration file (default: static_configs/default.yaml)"
     )
     common.add_argument("--quiet", action="store_true", help="no progress messages")
+    # Also after the command name; SUPPRESS keeps the top-level value when it is not given here.
+    common.add_argument(
+        "--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks"
+    )
 
     web = _Parser(add_help=False)
     web.add_argument(
@@ -62,7 +75,7 @@ def _parents() -> _Parents:
     web.add_argument(
         "--no-dashboard", action="store_true", help="terminal output only, no dashboard"
     )
-    web.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    web.add_argument("--duration", type=_DURATION, metavar="S", help="stop after S seconds")
 
     scored = _Parser(add_help=False)
     scored.add_argument("session", metavar="SESSION", help="session folder")
@@ -82,7 +95,7 @@ def _demo(sub: _Subparsers, parents: _Parents) -> None:
         "demo", parents=[parents.common, parents.web],
         help="replay the bundled recording in the dashboard (--no-dashboard: print its Table 1)",
     )  # fmt: skip
-    d.add_argument("--speed", type=float, default=1.0, help="playback speed, 0.25–8 (default 1)")
+    d.add_argument("--speed", type=_SPEED, help="playback speed, 0.25–8 (default 1)")
     d.add_argument("--record", metavar="DIR", help="record the stream into a new session folder")
     d.set_defaults(func=cmd_demo)
 
@@ -93,7 +106,7 @@ def _replay(sub: _Subparsers, parents: _Parents) -> None:
         help="play a session through the live pipeline",
     )  # fmt: skip
     r.add_argument("session", metavar="SESSION", help="session folder")
-    r.add_argument("--speed", type=float, default=1.0, help="playback speed, 0.25–8 (default 1)")
+    r.add_argument("--speed", type=_SPEED, help="playback speed, 0.25–8 (default 1)")
     r.add_argument("--loop", action="store_true", help="start again at the end")
     r.add_argument("--record", metavar="DIR", help="record the stream into a new session folder")
     r.set_defaults(func=cmd_replay)
@@ -101,7 +114,7 @@ def _replay(sub: _Subparsers, parents: _Parents) -> None:
 
 def _scan(sub: _Subparsers, parents: _Parents) -> None:
     sc = sub.add_parser("scan", parents=[parents.common], help="list nearby DOTs")
-    sc.add_argument("--timeout", type=float, default=5.0, help="scan time, s (default 5)")
+    sc.add_argument("--timeout", type=_TIMEOUT, default=5.0, help="scan time, s (default 5)")
     sc.add_argument("--details", action="store_true", help="connect one at a time to read tags")
     sc.set_defaults(func=cmd_scan)
 
@@ -135,16 +148,25 @@ def _simulate(sub: _Subparsers, parents: _Parents) -> None:
         "simulate", parents=[parents.common], help="write a simulated pedalling session"
     )
     s.add_argument("out_dir", metavar="OUT_DIR", help="session folder to create (must not exist)")
-    s.add_argument("--seconds", type=float, default=60.0, help="duration, s (default 60)")
-    s.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    s.add_argument("--loss", type=float, default=0.0, help="fraction of samples lost (default 0)")
-    s.add_argument("--standing", type=float, default=0.0, metavar="S", help="stand still S s first")
     s.add_argument(
-        "--mounting-error", type=float, default=0.0, metavar="DEG",
+        "--seconds", type=number(1, 86400, unit=" s"), default=60.0,
+        help="duration, 1–86400 s (default 60)",
+    )  # fmt: skip
+    s.add_argument("--seed", type=whole(0, 2**32 - 1), default=0, help="random seed (default 0)")
+    s.add_argument(
+        "--loss", type=number(0, 0.9), default=0.0,
+        help="fraction of samples lost, 0–0.9 (default 0)",
+    )  # fmt: skip
+    s.add_argument(
+        "--standing", type=number(0, 86400, unit=" s"), default=0.0, metavar="S",
+        help="stand still S s first (less than --seconds)",
+    )  # fmt: skip
+    s.add_argument(
+        "--mounting-error", type=_DEGREES, default=0.0, metavar="DEG",
         help="strap each sensor rotated by DEG° (random axes; the truth goes into session.yaml)",
     )  # fmt: skip
     s.add_argument(
-        "--heading-offset", type=float, default=0.0, metavar="DEG",
+        "--heading-offset", type=_DEGREES, default=0.0, metavar="DEG",
         help="each sensor's own heading off by up to ±DEG° (DOTs without a heading reset)",
     )  # fmt: skip
     s.add_argument("--white-noise", action="store_true", help="white noise only (known g, r)")
@@ -260,6 +282,37 @@ _COMMANDS = (
     _inspect,
     _import,
 )
+
+
+def _unused(args: argparse.Namespace) -> tuple[str, str] | None:
+    """The first option given that the command, as given, would ignore: (option, why)."""
+    if args.command == "demo":
+        if args.config:
+            return "--config", "demo plays the bundled recording with its own configuration"
+        if args.no_dashboard:
+            for flag, value in (("--record", args.record), ("--speed", args.speed),
+                                ("--duration", args.duration)):  # fmt: skip
+                if value is not None:
+                    return flag, "demo --no-dashboard prints the bundled recording's Table 1"
+    if args.command == "import" and args.qmt:
+        for flag, value in (("--map", args.map), ("--mounting", args.mounting),
+                            ("--yes", args.yes), ("--config", args.config)):  # fmt: skip
+            if value:
+                return flag, "--qmt imports the recording with the qmt file's own layout"
+    if args.command == "inspect" and args.config and Path(args.path).is_file():
+        return "--config", "a single CSV file is described without a configuration"
+    return None
+
+
+def refuse_unused(args: argparse.Namespace) -> None:
+    """After parsing: refuse an option that would be silently ignored (a user who gives one
+    expects it to act), then fill the defaults that depended on knowing whether it was given."""
+    unused = _unused(args)
+    if unused is not None:
+        flag, why = unused
+        raise UserError(f"{flag}: does not apply here ({why}); leave it out")
+    if getattr(args, "speed", 0) is None:
+        args.speed = 1.0
 
 
 def build_parser() -> argparse.ArgumentParser:

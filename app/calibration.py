@@ -96,8 +96,8 @@ class Calibration:
         """Per segment: the mounting, the strap's turn from the segment (°), the heading turn
         applied (°); against a simulator's truth (mounting `(5, 4)`, heading offsets `(5,)` °)
         also the errors (°; headings relative to thigh_left's, as only differences count)."""
-        truth = None if true_mounting is None else np.asarray(true_mounting, float)
-        truth_deg = None if true_heading_deg is None else np.asarray(true_heading_deg, float)
+        truth = _truth(true_mounting, (len(SEGMENTS), 4))
+        truth_deg = _truth(true_heading_deg, (len(SEGMENTS),))
         lines = []
         for j, seg in enumerate(SEGMENTS):
             m = self.mounting[j]
@@ -145,6 +145,16 @@ class Calibration:
                 for j, seg in enumerate(SEGMENTS)
             },
         }
+
+
+def _truth(value: ArrayLike | None, shape: tuple[int, ...]) -> Array | None:
+    """A simulator's truth from session.yaml as finite floats of `shape`, else None: it only adds
+    columns to a table, so a value that is something else is left out rather than refused."""
+    try:
+        array = np.asarray(value, dtype=float)
+    except (TypeError, ValueError, OverflowError):
+        return None
+    return array if array.shape == shape and np.isfinite(array).all() else None
 
 
 def mean_orientation(q: Array) -> Array:

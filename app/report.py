@@ -2,17 +2,21 @@
 the Table-1 errors and the CDF of the 3-D joint error when there is a reference, joint-angle
 curves, and pedalling metrics per revolution. Charts are inline SVG drawn here (a polyline per
 series), so the file opens anywhere and adds no dependency.
+
+Every value that comes from the session (its folder name, subject, notes, events, device tags,
+calibration fields — any of them may be a string, whatever it should be) goes through
+`legcap.escaping.html`: the page shows it as text and nothing in it runs.
 """
 
 from __future__ import annotations
 
-import html
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from legcap.config import SEGMENTS, Config
+from legcap.escaping import html
 from legcap.evaluation import Evaluation
 from legcap.formats.session import Session
 from legcap.kinematics import joint_angles
@@ -43,7 +47,7 @@ def _svg_chart(
     xs = np.concatenate([s.x for s in series])
     ys = np.concatenate([s.y[np.isfinite(s.y)] for s in series])
     if ys.size == 0:
-        return f"<p>{html.escape(title)}: no data</p>"
+        return f"<p>{html(title)}: no data</p>"
     x0, x1 = float(np.nanmin(xs)), float(np.nanmax(xs))
     y0, y1 = float(ys.min()), float(ys.max())
     if y1 - y0 < 1e-9:
@@ -60,16 +64,16 @@ def _svg_chart(
     parts = [
         f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" '
         f'viewBox="0 0 {width} {height}" font-family="sans-serif" font-size="11">',
-        f'<text x="{width / 2}" y="16" text-anchor="middle" font-weight="bold">{html.escape(title)}</text>',
+        f'<text x="{width / 2}" y="16" text-anchor="middle" font-weight="bold">{html(title)}</text>',
         f'<rect x="{left}" y="{top}" width="{width - left - right}" height="{height - top - bottom}" '
         'fill="none" stroke="#999"/>',
         f'<text x="{left}" y="{height - 22}" text-anchor="middle">{x0:.4g}</text>',
         f'<text x="{width - right}" y="{height - 22}" text-anchor="end">{x1:.4g}</text>',
-        f'<text x="{(left + width - right) / 2}" y="{height - 6}" text-anchor="middle">{html.escape(x_label)}</text>',
+        f'<text x="{(left + width - right) / 2}" y="{height - 6}" text-anchor="middle">{html(x_label)}</text>',
         f'<text x="{left - 4}" y="{top + 4}" text-anchor="end">{y1:.4g}</text>',
         f'<text x="{left - 4}" y="{height - bottom}" text-anchor="end">{y0:.4g}</text>',
         f'<text x="12" y="{(top + height - bottom) / 2}" transform="rotate(-90 12 {(top + height - bottom) / 2})" '
-        f'text-anchor="middle">{html.escape(y_label)}</text>',
+        f'text-anchor="middle">{html(y_label)}</text>',
     ]
     for i, s in enumerate(series):
         colour = COLOURS[i % len(COLOURS)]
@@ -86,18 +90,26 @@ def _svg_chart(
                     f'<polyline fill="none" stroke="{colour}" stroke-width="1.2" points="{pts}"/>'
                 )
         parts.append(
-            f'<text x="{left + 8 + 150 * i}" y="{top + 14}" fill="{colour}">{html.escape(s.label)}</text>'
+            f'<text x="{left + 8 + 150 * i}" y="{top + 14}" fill="{colour}">{html(s.label)}</text>'
         )
     parts.append("</svg>")
     return "\n".join(parts)
 
 
 def _table(head: list[str], rows: list[list[str]]) -> str:
-    h = "".join(f"<th>{html.escape(c)}</th>" for c in head)
-    body = "".join(
-        "<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>" for r in rows
-    )
+    h = "".join(f"<th>{html(c)}</th>" for c in head)
+    body = "".join("<tr>" + "".join(f"<td>{html(c)}</td>" for c in r) + "</tr>" for r in rows)
     return f"<table><tr>{h}</tr>{body}</table>"
+
+
+def _describe(value: object) -> str:
+    """A session value as plain text (a mapping as `key: value, …`, a list comma-separated); the
+    caller escapes it."""
+    if isinstance(value, dict):
+        return ", ".join(f"{k}: {_describe(v)}" for k, v in value.items())
+    if isinstance(value, list | tuple):
+        return ", ".join(_describe(v) for v in value)
+    return str(value)
 
 
 def _fmt(v: float, digits: int = 2) -> str:
@@ -131,11 +143,11 @@ def build_report(
 def _head(name: str) -> list[str]:
     return [
         "<!DOCTYPE html><html><head><meta charset='utf-8'>",
-        f"<title>legcap report — {html.escape(name)}</title>",
+        f"<title>legcap report — {html(name)}</title>",
         "<style>body{font-family:sans-serif;max-width:820px;margin:2em auto;color:#222}"
         "table{border-collapse:collapse;margin:.5em 0}td,th{border:1px solid #ccc;padding:2px 8px;"
         "text-align:right}th{background:#f3f3f3}h2{border-bottom:1px solid #ddd}</style></head><body>",
-        f"<h1>legcap report: {html.escape(name)}</h1>",
+        f"<h1>legcap report: {html(name)}</h1>",
     ]
 
 
@@ -162,6 +174,14 @@ def _session_section(session: Session, run: ProcessedSession) -> list[str]:
     subject = rec.get("subject")
     if isinstance(subject, dict):
         meta += [[f"subject {k}", str(v)] for k, v in subject.items()]
+    elif subject is not None:
+        meta.append(["subject", str(subject)])
+    tags = [
+        f"{seg} {cfg.sensors[seg].device_tag}" for seg in SEGMENTS if cfg.sensors[seg].device_tag
+    ]
+    if tags:
+        meta.append(["device tags", ", ".join(tags)])
+    meta += [[f"event {i + 1}", _describe(e)] for i, e in enumerate(session.events)]
     missing = [int(m) for m in run.filtered.missing]
     meta.append(
         ["missing samples", ", ".join(f"{s} {m}" for s, m in zip(SEGMENTS, missing, strict=True))]
@@ -178,13 +198,16 @@ def _calibration_section(session: Session, cfg: Config) -> list[str]:
         )
         return out
     c = session.calibrations[-1]
+    if not isinstance(c, dict):
+        c = {}
     out.append(
         f"<p>{len(session.calibrations)} calibration(s); the latest is applied: standing "
-        f"{c.get('standing_s')} s, pedalling {c.get('functional_s') or '–'}, forward from "
-        f"{html.escape(str(c.get('forward_from', '–')))}.</p>"
+        f"{html(_describe(c.get('standing_s', '–')))} s, pedalling "
+        f"{html(_describe(c.get('functional_s') or '–'))}, forward from "
+        f"{html(_describe(c.get('forward_from', '–')))}.</p>"
     )
     if c.get("heading_note"):
-        out.append(f"<p>{html.escape(str(c['heading_note']))}.</p>")
+        out.append(f"<p>{html(str(c['heading_note']))}.</p>")
     rows = [
         [
             seg,
@@ -265,11 +288,11 @@ def _pedalling_section(check: CyclingCheck, revs: Revolutions | None, rate_hz: f
     """Whether the session is cycling, and then cadence, symmetry and one row per revolution."""
     out = ["<h2>Pedalling</h2>"]
     if revs is None or revs.cadence_rpm.size == 0:
-        out.append(f"<p>Not cycling: {html.escape(check.reason)}; no pedalling metrics.</p>")
+        out.append(f"<p>Not cycling: {html(check.reason)}; no pedalling metrics.</p>")
         return out
     m = revs.summary()
     out.append(
-        f"<p>{html.escape(check.reason)}; {int(m['revolutions'])} revolutions, mean cadence "
+        f"<p>{html(check.reason)}; {int(m['revolutions'])} revolutions, mean cadence "
         f"{m['cadence_rpm']:.1f} rpm; symmetry index (R − L)/mean of the ROM: knee "
         f"{m['knee_symmetry_index_percent']:+.1f} %, hip {m['hip_symmetry_index_percent']:+.1f} %.</p>"
     )

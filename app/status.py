@@ -1,5 +1,6 @@
 """The stream's terminal output: a status line a second while it runs, and at the end a summary
-of the pipeline's counters and (live) of each sensor's health."""
+of the pipeline's counters and (live) of each sensor's health. Text from outside (a path, a
+device's answers) goes through `legcap.escaping.terminal`."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from typing import TYPE_CHECKING, TextIO
 import numpy as np
 
 from legcap.config import SEGMENTS
+from legcap.escaping import terminal
 
 if TYPE_CHECKING:  # bleak and the data path: only the types are needed here
     from legcap.ble.acquisition import SensorHealth
@@ -61,20 +63,21 @@ class TerminalStatus:
             lines.append(f"display frames dropped (slow sink): {dropped}")
         if pipeline.recorder is not None:
             lines.append(
-                f"recorded {sum(pipeline.recorder.rows_written)} samples to {pipeline.recorder.path}"
+                f"recorded {sum(pipeline.recorder.rows_written)} samples to "
+                f"{terminal(pipeline.recorder.path)}"
             )
         return "\n".join(lines)
 
 
 def health_table(health: Iterable[SensorHealth]) -> str:
     """One line per live sensor: address, connections, rejected notifications, battery, clock
-    and how its notifications arrive."""
+    and how its notifications arrive (what a device or the configuration says, escaped)."""
     lines = []
     for h in health:
         battery = "?" if h.battery_percent is None else h.battery_percent
         lines.append(
-            f"{h.segment:<12} {h.address or 'not found':<18} connects {h.connects}, "
-            f"rejected notifications {h.rejected}, battery {battery} %, clock {h.clock}, "
-            f"notify {h.notify or '-'}"
+            f"{h.segment:<12} {terminal(h.address or 'not found'):<18} connects {h.connects}, "
+            f"rejected notifications {h.rejected}, battery {terminal(battery)} %, "
+            f"clock {terminal(h.clock)}, notify {terminal(h.notify or '-')}"
         )
     return "\n".join(lines)

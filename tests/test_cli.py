@@ -85,9 +85,9 @@ def test_command_line_noise_wins_over_the_session_which_wins_over_the_config(
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (("simulate", "{tmp}/new", "--seconds", "-3"), "--seconds: expected a duration"),
-        (("simulate", "{tmp}/new", "--loss", "1.5"), "--loss: expected a fraction"),
-        (("simulate", "{tmp}/new", "--seconds", "abc"), "invalid float value: 'abc'"),
+        (("simulate", "{tmp}/new", "--seconds", "-3"), "--seconds: expected a number from 1"),
+        (("simulate", "{tmp}/new", "--loss", "1.5"), "--loss: expected a number from 0 to 0.9"),
+        (("simulate", "{tmp}/new", "--seconds", "abc"), "got 'abc'"),
         (("evaluate", "{tmp}/absent"), "not a session folder"),
         (("evaluate", "{session}", "--G", "fast"), "--G: expected a positive number"),
         (("evaluate", "{session}", "--config", "{tmp}/none.yaml"), "none.yaml: file not found"),

@@ -8,7 +8,7 @@ import json
 import math
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from legcap.cli.common import (
     base_config,
@@ -22,6 +22,9 @@ from legcap.cli.common import (
 from legcap.errors import UserError
 from legcap.escaping import excerpt
 from legcap.writing import check_target, reported
+
+if TYPE_CHECKING:
+    from legcap.formats.session import Session
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
@@ -70,10 +73,14 @@ def _window(text: str, option: str) -> tuple[float, float]:
         a, b = (float(v) for v in text.split(","))
     except ValueError:
         raise UserError(f"{option}: expected START,END in seconds, got {excerpt(text)}") from None
+    return _checked_window(a, b, option, text)
+
+
+def _checked_window(a: float, b: float, option: str, given: object) -> tuple[float, float]:
     if not (math.isfinite(a) and math.isfinite(b)):
-        raise UserError(f"{option}: expected finite seconds, got {excerpt(text)}")
+        raise UserError(f"{option}: expected finite seconds, got {excerpt(given)}")
     if not 0 <= a < b:
-        raise UserError(f"{option}: expected 0 ≤ START < END, got {excerpt(text)}")
+        raise UserError(f"{option}: expected 0 ≤ START < END, got {excerpt(given)}")
     return a, b
 
 
@@ -181,6 +188,23 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _calibrated_standing(session: Session, n: int) -> slice | None:
+    """The latest calibration's standing window as ticks of the `n`-tick session, if it has one;
+    one line when session.yaml holds something else there."""
+    latest = session.calibrations[-1] if session.calibrations else None
+    window = latest.get("standing_s") if isinstance(latest, dict) else None
+    if not window:
+        return None
+    where = f"{session.path / 'session.yaml'}: the latest calibration's standing_s"
+    ok = isinstance(window, list) and len(window) == 2
+    ok = ok and all(isinstance(v, int | float) and not isinstance(v, bool) for v in window)
+    ok = ok and all(abs(v) < 1e15 for v in window)  # float() of a huge int overflows
+    if not ok:
+        raise UserError(f"{where}: expected [START, END] in seconds, got {excerpt(window)}")
+    seconds = _checked_window(float(window[0]), float(window[1]), where, window)
+    return _ticks(seconds, where, session.config.rate_hz, n)
+
+
 def cmd_export(args: argparse.Namespace) -> int:
     from legcap.export import export
     from legcap.formats.session import read_session
@@ -193,10 +217,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     check_target(out, force=args.force, keep=keep)  # before the work, not only after it
     say = progress(args.quiet)
     run = process_session(read_recordings(session, say, warn), session.config, say)
-    standing = None
-    if session.calibrations and session.calibrations[-1].get("standing_s"):
-        a, b = session.calibrations[-1]["standing_s"]
-        standing = slice(round(a * session.config.rate_hz), round(b * session.config.rate_hz))
+    standing = _calibrated_standing(session, run.aligned.n_ticks)
     written = export(run, args.to, out, force=args.force, standing_ticks=standing, keep=keep)
     if args.to == "sto" and standing is None:
         warn(

@@ -43,6 +43,7 @@ from legcap.formats.dotcsv import (
 )
 from legcap.stream import WRAP_US
 from legcap.types import Array, IntArray
+from legcap.writing import write_text
 
 FORMAT = "legcap-session/1"
 REFERENCE_JOINTS: tuple[str, ...] = ("knee_left", "knee_right", "ankle_left", "ankle_right")
@@ -189,13 +190,9 @@ def append_calibration(path: Path, entry: dict[str, Any]) -> int:
     calibrations = list(data.get("calibrations") or [])
     calibrations.append(entry)
     data["calibrations"] = calibrations
-    tmp = yaml_path.with_name("session.yaml.tmp")
-    with open(tmp, "w", encoding="utf-8") as fh:
-        fh.write(f"# legcap session ({FORMAT}); calibration {len(calibrations) - 1} appended.\n")
-        yaml.safe_dump(data, fh, sort_keys=False, default_flow_style=None, allow_unicode=True)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, yaml_path)
+    head = f"# legcap session ({FORMAT}); calibration {len(calibrations) - 1} appended.\n"
+    body = yaml.safe_dump(data, sort_keys=False, default_flow_style=None, allow_unicode=True)
+    write_text(yaml_path, head + body, force=True)  # atomic; OS errors as one line
     return len(calibrations) - 1
 
 

@@ -13,6 +13,7 @@ optionally lost at random. Everything is drawn from one seeded generator: same s
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -159,10 +160,11 @@ def _small_rotations(v: Array) -> Array:
 
 def simulate(s: SimulationSettings) -> Simulation:
     """Run the simulator (deterministic for a given `s`)."""
-    if s.seconds <= 0 or not 0.0 <= s.loss < 1.0:
-        raise ValueError("seconds must be > 0 and loss in [0, 1)")
+    N = round(s.seconds * s.rate_hz) if math.isfinite(s.seconds * s.rate_hz) else 0
+    # Callers with a user's values check them first (legcap.cli.parser); these would break below.
+    if N < 2 or not 0.0 <= s.loss < 1.0 or not 0.0 <= s.standing_s < s.seconds:
+        raise ValueError("simulate: needs ≥ 2 ticks, loss in [0, 1) and 0 ≤ standing_s < seconds")
     rng = np.random.default_rng(s.seed)
-    N = round(s.seconds * s.rate_hz)
     t = np.arange(N) / s.rate_hz
     motion = {
         "heading": rng.uniform(-np.pi, np.pi),

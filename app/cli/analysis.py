@@ -158,6 +158,15 @@ def cmd_tune(args: argparse.Namespace) -> int:
     return 0
 
 
+def _out(given: str | None, default: Path) -> Path:
+    """--out, else `default`; an empty --out is a mistake, not a request for the default."""
+    if given is None:
+        return default
+    if not given.strip():
+        raise UserError("--out: expected a file name, got an empty one")
+    return Path(given)
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     from legcap.evaluation import evaluate
     from legcap.formats.session import read_session
@@ -170,7 +179,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
     session = read_session(Path(args.session), base_config(args))
     keep = session_files(session)
-    out = Path(args.out) if args.out else session.path / "exports" / "report.html"
+    out = _out(args.out, session.path / "exports" / "report.html")
     check_target(out, force=args.force, keep=keep)  # before the work, not only after it
     cfg = session.config
     say = progress(args.quiet)
@@ -213,7 +222,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     session = read_session(Path(args.session), base_config(args))
     keep = session_files(session)
     default = "joints.csv" if args.to == "csv" else "orientations.sto"
-    out = Path(args.out) if args.out else session.path / "exports" / default
+    out = _out(args.out, session.path / "exports" / default)
     check_target(out, force=args.force, keep=keep)  # before the work, not only after it
     say = progress(args.quiet)
     run = process_session(read_recordings(session, say, warn), session.config, say)

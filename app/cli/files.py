@@ -91,7 +91,7 @@ def cmd_import(args: argparse.Namespace) -> int:
     files = [Path(f) for f in args.files]
     for f in files:
         if not f.is_file():
-            raise UserError(f"{f}: file not found")
+            raise UserError(f"{f}: {'not a file' if f.exists() else 'file not found'}")
     mapping = resolve_mapping(files, _explicit_mapping(files, args.map))
     mountings = {
         seg: parse_mounting_option(seg, text)

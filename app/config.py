@@ -84,6 +84,7 @@ class Config:
     )
     body: BodyModel = field(default_factory=BodyModel)
     filter: FilterConfig = field(default_factory=FilterConfig)
+    data_dir: str | None = None  # config files only: legcap.datafolder (None: ~/legcap)
 
     def mountings(self) -> Array:
         """`(5, 4)` mounting quaternions in SEGMENTS order."""
@@ -262,9 +263,13 @@ def parse_config_mapping(
     an error.
     """
     at = _Where(source)
-    allowed = CONFIG_KEYS + (SESSION_ONLY_KEYS if in_session else ())
+    allowed = CONFIG_KEYS + (SESSION_ONLY_KEYS if in_session else ("data_dir",))
     _mapping(data, at, allowed, "session file" if in_session else "configuration file")
     cfg = base
+    if "data_dir" in data:
+        if not isinstance(data["data_dir"], str) or not data["data_dir"].strip():
+            raise (at / "data_dir").fail("a folder path", data["data_dir"])
+        cfg = replace(cfg, data_dir=data["data_dir"].strip())
     if "rate_hz" in data:
         # Any rate is accepted for recordings (imported data may be 100 Hz); live acquisition
         # checks for the DOT's rates itself (legcap.ble.configuration.STREAMING_RATES_HZ).
@@ -351,7 +356,9 @@ def config_to_mapping(cfg: Config, *, in_session: bool = False) -> dict[str, Any
             }
         sensors[seg] = entry
     b = cfg.body
+    where = {} if in_session or cfg.data_dir is None else {"data_dir": cfg.data_dir}
     return {
+        **where,
         "rate_hz": float(cfg.rate_hz),
         "sensors": sensors,
         "body": {

@@ -2,7 +2,9 @@
 
     source → (recorder) → aligner → filter bank → kinematics → statistics → sinks
 
-The recorder taps each sample before alignment, so a late sample is never lost to the file. Sinks
+The recorder taps each sample before alignment, so a late sample is never lost to the file; a
+recording whose write failed is detached at the next sample (the stream goes on), kept in
+`failed_recordings` and told once through `notice`. Sinks
 (the terminal status, the dashboard) get frames through a bounded hand-over each: the pipeline
 never waits for a sink; a sink that lags loses its oldest frames (counted), never the pipeline's.
 Parameter changes (noise, body model) may come from other threads; they apply at the next frame.
@@ -108,8 +110,11 @@ class Pipeline:
         recorder: SessionRecorder | None = None,
         lateness_s: float = DEFAULT_LATENESS_S,
         clock: Clock | None = None,
+        notice: Callable[[str], None] | None = None,
     ) -> None:
         self.source, self.config, self.recorder = source, config, recorder
+        self.notice = notice  # hears a failed recording's one line (the terminal)
+        self.failed_recordings: list[SessionRecorder] = []
         self.clock = clock or MonotonicClock()
         self.lateness_s = lateness_s
         self.handovers: list[BoundedHandover] = []
@@ -161,9 +166,24 @@ class Pipeline:
 
     def start_recording(self, recorder: SessionRecorder) -> None:
         """Record from the next sample on (call on the pipeline's event-loop thread)."""
+        if self.recorder is not None and self.recorder.failure is not None:
+            self._recording_failed(self.recorder)  # not yet seen: the stream was quiet
         if self.recorder is not None:
             raise UserError(f"already recording to {self.recorder.path}")
         self.recorder = recorder
+
+    def recording_failed(self, recorder: SessionRecorder) -> None:
+        """Keep and tell (once) a recording stopped by a failed write."""
+        if recorder not in self.failed_recordings:
+            self.failed_recordings.append(recorder)
+            if self.notice is not None and recorder.failure_message:
+                self.notice(recorder.failure_message)
+
+    def _recording_failed(self, recorder: SessionRecorder) -> None:
+        recorder.close()  # stops it: files closed, session.yaml says interrupted
+        if self.recorder is recorder:
+            self.recorder = None
+        self.recording_failed(recorder)
 
     def stop_recording(self) -> SessionRecorder | None:
         """Detach the recorder (call on the loop's thread); the caller closes it, off the loop."""
@@ -217,6 +237,8 @@ class Pipeline:
             await stream.aclose()  # type: ignore[attr-defined]
             if self.recorder is not None:
                 self.recorder.close()
+                if self.recorder.interrupted:
+                    self._recording_failed(self.recorder)
             for h in self.handovers:
                 h.offer(None)
             await asyncio.gather(*sink_tasks)
@@ -246,9 +268,12 @@ class Pipeline:
 
     def _take(self, sample: Sample) -> None:
         self.samples += 1
-        if self.recorder is not None:
-            self.recorder.write(sample)
-            self.recorder.maybe_flush(self.clock.now())
+        recorder = self.recorder
+        if recorder is not None:
+            recorder.write(sample)
+            recorder.maybe_flush(self.clock.now())
+            if recorder.interrupted:
+                self._recording_failed(recorder)
         self._emit(self.aligner.push(sample))
 
     def _apply_pending(self) -> None:

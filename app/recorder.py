@@ -3,13 +3,21 @@
 The recorder takes every sample as it arrives, before alignment, so a sample that comes too late
 for the filter still reaches the file. Each sensor's CSV is append-only: lines are written in
 sample-time order after a short hold (to put stragglers back in order), by a writer thread that
-appends, flushes and fsyncs them at least every `flush_interval_s`. session.yaml says `recording.state: in_progress` until `close()`;
-after a crash (even SIGKILL) the folder reads back with at most the last second missing and the
-torn last line ignored and counted by the reader.
+appends, flushes and fsyncs them at least every `flush_interval_s`. session.yaml says
+`recording.state: in_progress` until `close()`; after a crash (even SIGKILL) the folder reads back
+with at most the last second missing and the torn last line ignored and counted by the reader.
+
+A write that fails (disk full, I/O error, the folder removed, permission lost) stops the recording
+at the next `maybe_flush` (every sample calls it): nothing more is written, the files are closed,
+and session.yaml says `recording: {state: interrupted, reason: …, kept_s: …}`. To be able to say
+so on a full disk, the folder holds a hidden reserve (`RESERVE_NAME`, `RESERVE_BYTES`) that is
+given back first. `failure` tells any thread why at once, `interrupted` that the stop is done.
 """
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import heapq
 import os
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -27,9 +35,20 @@ from legcap.formats.dotcsv import session_csv_header
 from legcap.formats.session import FORMAT
 from legcap.stream import WRAP_US, Sample
 
+#: The hidden file that keeps room for the last session.yaml on a full disk (bytes it holds).
+RESERVE_NAME = ".legcap-reserve"
+RESERVE_BYTES = 64 * 1024
+
 
 def _now_text() -> str:
     return datetime.now(UTC).strftime("%Y-%m-%d_%H:%M:%S_%f")[:-3] + " UTC"
+
+
+def _reason(exc: BaseException) -> str:
+    """What the OS said (e.g. "No space left on device"), for the operator and session.yaml."""
+    if isinstance(exc, OSError) and exc.strerror:
+        return exc.strerror
+    return str(exc) or type(exc).__name__
 
 
 class SessionRecorder:
@@ -68,6 +87,13 @@ class SessionRecorder:
         # One writer thread: jobs run in order, so the files stay append-only and in order.
         self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="legcap-recorder")
         self._job: Future[None] | None = None  # the writer thread's current job
+        self._job_rows = [0] * len(SEGMENTS)  # what the current job writes: rows per sensor,
+        self._job_until_us = -np.inf  # and the newest sample time among them (µs)
+        self._due_until_us = -np.inf  # the newest sample time handed over so far (µs)
+        self._kept_us = -np.inf  # the newest sample time of the last job that succeeded
+        self._error: BaseException | None = None  # the first failed write
+        self.interrupted = False  # stopped after a failed write (files closed)
+        self.yaml_updated = True  # False: even session.yaml could not say it was interrupted
         self._due: list[list[str]] = [[] for _ in SEGMENTS]  # lines waiting for the next job
         self._recording: dict[str, Any] = {}
         self._subject = {k: v for k, v in (subject or {}).items() if v}  # pseudonymous only
@@ -85,31 +111,122 @@ class SessionRecorder:
         except OSError as exc:
             raise UserError(f"{self.path}: cannot create ({exc.strerror or exc})") from None
         started = _now_text()
-        for seg in SEGMENTS:
-            fh = open(self.path / f"{seg}.csv", "a", encoding="utf-8", newline="\n")
-            tag = self._tags.get(seg) or self.config.sensors[seg].device_tag or seg
-            fh.write(session_csv_header(tag, self.config.rate_hz, started))
-            fh.flush()
-            self._files.append(fh)
-        self._recording = {"state": "in_progress", "started": started, "source": self._source}
-        if self._time_base:
-            self._recording["time_base"] = self._time_base
-        if self._subject:
-            self._recording["subject"] = self._subject
-        self._write_yaml()
+        try:
+            for seg in SEGMENTS:
+                fh = open(self.path / f"{seg}.csv", "a", encoding="utf-8", newline="\n")
+                self._files.append(fh)
+                tag = self._tags.get(seg) or self.config.sensors[seg].device_tag or seg
+                fh.write(session_csv_header(tag, self.config.rate_hz, started))
+                fh.flush()
+            with open(self.path / RESERVE_NAME, "wb") as reserve:
+                reserve.write(bytes(RESERVE_BYTES))
+                reserve.flush()
+                os.fsync(reserve.fileno())
+            self._recording = {"state": "in_progress", "started": started, "source": self._source}
+            if self._time_base:
+                self._recording["time_base"] = self._time_base
+            if self._subject:
+                self._recording["subject"] = self._subject
+            self._write_yaml()
+        except OSError as exc:
+            for fh in self._files:
+                with contextlib.suppress(OSError):
+                    fh.close()
+            self._files = []
+            raise UserError(f"{self.path}: cannot record ({exc.strerror or exc})") from None
         return self
 
     def close(self) -> None:
-        """Write everything held, and mark the session complete."""
+        """Write everything held, and mark the session complete (or interrupted, when a write
+        failed: then `failure_message` says why; close never raises for a failed write)."""
         if not self._files:
             return
-        self._write_held(until_us=None, wait=True)
+        if self._error is None:
+            try:
+                self._write_held(until_us=None, wait=True)
+            except Exception as exc:  # whatever the writer thread met: the session must end
+                self._error = exc
+        if self._check_failed():
+            self._interrupt()
+            return
         self._executor.shutdown()
-        for fh in self._files:
-            fh.close()
-        self._files = []
+        self._close_files()
+        self._release_reserve()
         self._recording.update(state="complete", ended=_now_text())
-        self._write_yaml()
+        try:
+            self._write_yaml()
+        except OSError as exc:
+            self._error = exc
+            self._interrupt()
+
+    # -- failure -------------------------------------------------------------------------------
+    @property
+    def failure(self) -> str | None:
+        """Why the recording stopped (the OS's reason), as soon as a write failed; None while
+        it is fine. Safe to read from any thread (the dashboard's refresh reads it)."""
+        exc = self._error
+        job = self._job
+        if exc is None and job is not None and job.done():
+            exc = job.exception()
+        return None if exc is None else _reason(exc)
+
+    @property
+    def kept_s(self) -> float:
+        """Seconds of stream safely written (from the recording's first sample)."""
+        firsts = [t for t in self._first_us if t is not None]
+        if not firsts or not np.isfinite(self._kept_us):
+            return 0.0
+        return max(0.0, (self._kept_us - min(firsts)) / 1e6)
+
+    @property
+    def failure_message(self) -> str | None:
+        """The one line that tells the operator (terminal, dashboard), or None."""
+        reason = self.failure
+        if reason is None:
+            return None
+        tail = "" if self.yaml_updated else "; session.yaml could not be updated"
+        return (
+            f"recording to {self.path} stopped: {reason} "
+            f"(everything before {self.kept_s:.1f} s is kept{tail})"
+        )
+
+    def _check_failed(self) -> bool:
+        """Whether a write failed; takes the writer thread's error (call on the owner's thread)."""
+        job = self._job
+        if self._error is None and job is not None and job.done():
+            self._error = job.exception()
+        return self._error is not None
+
+    def _interrupt(self) -> None:
+        """Stop after a failed write: no more writes, files closed, session.yaml says why."""
+        if self.interrupted:
+            return
+        self.interrupted = True
+        self._heaps = [[] for _ in SEGMENTS]
+        self._due = [[] for _ in SEGMENTS]
+        self._executor.shutdown(wait=False)
+        # Closed before the reserve is given back, so that the failed batch's buffered tail
+        # finds no room: the files end at most with one torn line (the reader skips it).
+        self._close_files()
+        self._release_reserve()
+        self._recording.update(
+            state="interrupted", reason=self.failure, ended=_now_text(),
+            kept_s=round(self.kept_s, 3),
+        )  # fmt: skip
+        try:
+            self._write_yaml()
+        except OSError:
+            self.yaml_updated = False  # the reader still reads an in_progress folder
+
+    def _close_files(self) -> None:
+        for fh in self._files:
+            with contextlib.suppress(OSError, ValueError):
+                fh.close()
+        self._files = []
+
+    def _release_reserve(self) -> None:
+        with contextlib.suppress(OSError):
+            os.unlink(self.path / RESERVE_NAME)
 
     def __enter__(self) -> SessionRecorder:
         return self.open()
@@ -119,6 +236,8 @@ class SessionRecorder:
 
     # -- data ----------------------------------------------------------------------------------
     def write(self, sample: Sample) -> None:
+        if self._error is not None:
+            return
         j = sample.sensor
         if self._first_us[j] is None:
             self._first_us[j] = sample.time_us
@@ -145,13 +264,21 @@ class SessionRecorder:
         self._events_dirty = True
 
     def maybe_flush(self, now_s: float) -> None:
-        """Write what is older than the hold window, at most every `flush_interval_s`."""
+        """Write what is older than the hold window, at most every `flush_interval_s`; after a
+        failed write, stop the recording instead (`interrupted`)."""
+        if self._check_failed():
+            self._interrupt()
+            return
         if now_s - self._last_flush < self.flush_interval_s:
             return
         self._last_flush = now_s
-        self._write_held(until_us=True)
-        if self._events_dirty:
-            self._write_yaml()
+        try:
+            self._write_held(until_us=True)
+            if self._events_dirty:
+                self._write_yaml()
+        except Exception as exc:  # the writer thread's error, or session.yaml's own
+            self._error = exc
+            self._interrupt()
 
     def _write_held(self, until_us: bool | None, wait: bool = False) -> None:
         """Hand the lines due to the writer thread, which appends, flushes and fsyncs them: the
@@ -162,18 +289,29 @@ class SessionRecorder:
             limit = self._newest_us[j] - self.hold_us if until_us else np.inf
             lines = self._due[j]
             while heap and heap[0][0] <= limit:
-                lines.append(heapq.heappop(heap)[2])
-        if self._job is not None and not self._job.done():
-            if not wait:
+                t_us, _, line = heapq.heappop(heap)
+                lines.append(line)
+                self._due_until_us = max(self._due_until_us, t_us)
+        if self._job is not None:
+            if not self._job.done() and not wait:
                 return
-            self._job.result()
+            self._job.result()  # a failed job raises here: nothing more is handed over
+            self._confirm()
         batch = [(self._files[j], "".join(lines)) for j, lines in enumerate(self._due) if lines]
-        for j, lines in enumerate(self._due):
-            self.rows_written[j] += len(lines)
+        self._job_rows = [len(lines) for lines in self._due]
+        self._job_until_us = self._due_until_us
         self._due = [[] for _ in SEGMENTS]
         self._job = self._executor.submit(self._append, batch, list(self._files))
         if wait:
             self._job.result()
+            self._confirm()
+
+    def _confirm(self) -> None:
+        """The current job succeeded: its rows and time are on disk."""
+        for j, n in enumerate(self._job_rows):
+            self.rows_written[j] += n
+        self._job_rows = [0] * len(SEGMENTS)
+        self._kept_us = max(self._kept_us, self._job_until_us)
 
     @staticmethod
     def _append(batch: list[tuple[Any, str]], files: list[Any]) -> None:
@@ -182,6 +320,9 @@ class SessionRecorder:
         for fh in files:
             fh.flush()
             os.fsync(fh.fileno())
+            # Writing on into a removed folder succeeds and is lost: say so instead.
+            if os.fstat(fh.fileno()).st_nlink == 0:
+                raise FileNotFoundError(errno.ENOENT, "the session folder was removed")
 
     def _write_yaml(self) -> None:
         doc: dict[str, Any] = {"format": FORMAT}

@@ -16,6 +16,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import signal
+import sys
 import time
 from collections.abc import AsyncIterator, Callable, Iterator, Sequence
 from dataclasses import dataclass, replace
@@ -27,6 +28,8 @@ from legcap.ble.acquisition import DotSource
 from legcap.bundled import DEMO_SESSION
 from legcap.config import SEGMENTS, Config
 from legcap.dashboard import DashboardContext, ServedDashboard, serve_dashboard
+from legcap.datafolder import DataFolder
+from legcap.escaping import terminal
 from legcap.formats.dotcsv import SensorRecording
 from legcap.formats.session import Session
 from legcap.pipeline import Consumer, Pipeline
@@ -73,13 +76,16 @@ def _pipeline(
     lateness_s: float = DEFAULT_LATENESS_S,
 ) -> Pipeline:
     """The pipeline of `source`, recording into the new folder `record` when given (its
-    session.yaml names the recorder `recorded_by` and the samples' `time_base`)."""
+    session.yaml names the recorder `recorded_by` and the samples' `time_base`); a recording
+    that fails is told on stderr at once."""
     recorder = None
     if record is not None:
         recorder = SessionRecorder(
             record, source.config, source=recorded_by, time_base=time_base
         ).open()
-    pipeline = Pipeline(source, source.config, recorder=recorder, lateness_s=lateness_s)
+    pipeline = Pipeline(
+        source, source.config, recorder=recorder, lateness_s=lateness_s, notice=_tell
+    )
     for sink in sinks:
         pipeline.add_sink(sink, sink_queue)
     return pipeline
@@ -97,10 +103,12 @@ def replay(
     sinks: Sequence[Consumer] = (),
     sink_queue: int = 32,
     browse: bool = False,
+    data: DataFolder | None = None,
 ) -> Replay:
     """`recordings` of `session` played at `speed`× (looping) through a pipeline into `sinks`
     (each behind a hand-over of `sink_queue` frames), recorded into `record` labelled
-    `recorded_by`. With `browse` the dashboard may open the bundled recordings instead."""
+    `recorded_by`. With `browse` the dashboard may open the bundled recordings instead. The
+    dashboard records and saves into `data` (default: `DataFolder.choose()`)."""
     source = ReplaySource(recordings, session.config, speed=speed, loop=loop)
     pipeline = _pipeline(
         source, record=record, recorded_by=recorded_by, sinks=sinks, sink_queue=sink_queue,
@@ -109,7 +117,7 @@ def replay(
     context = DashboardContext(
         title=title, replay=source, recordings=recordings, reference=session.read_reference(),
         session_path=session.path if browse else None,
-        recordings_dir=DEMO_SESSION.parent if browse else None,
+        recordings_dir=DEMO_SESSION.parent if browse else None, data=data or DataFolder.choose(),
     )  # fmt: skip
     return Replay(source, pipeline, context)
 
@@ -157,15 +165,16 @@ def live(
     emulate: str | None,
     record: Path | None,
     sinks: Sequence[Consumer] = (),
+    data: DataFolder | None = None,
 ) -> tuple[Pipeline, DashboardContext]:
     """The DOTs' pipeline into `sinks`, recorded into `record`; and the dashboard's context
-    (its title says which emulation `live_source` used, if any)."""
+    (its title says which emulation `live_source` used, if any; it records into `data`)."""
     pipeline = _pipeline(
         source, record=record, recorded_by="legcap live", sinks=sinks, sink_queue=32,
         time_base=source.time_base,
     )  # fmt: skip
     title = "live: five DOTs" + (f" (emulated, {emulate})" if emulate else "")
-    return pipeline, DashboardContext(title=title, live=source)
+    return pipeline, DashboardContext(title=title, live=source, data=data or DataFolder.choose())
 
 
 def run(
@@ -195,6 +204,11 @@ async def run_until_signal(pipeline: Pipeline, duration_s: float | None) -> None
 
 def _say(message: str) -> None:
     print(f"legcap: {message}", flush=True)
+
+
+def _tell(message: str) -> None:
+    """A problem the user must see now (a recording that stopped), on stderr."""
+    print(f"legcap: {terminal(message)}", file=sys.stderr, flush=True)
 
 
 @contextlib.contextmanager

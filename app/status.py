@@ -63,6 +63,10 @@ class TerminalStatus:
             lines.append(
                 f"recorded {sum(pipeline.recorder.rows_written)} samples to {pipeline.recorder.path}"
             )
+        for failed in pipeline.failed_recordings:
+            lines.append(
+                f"recorded {sum(failed.rows_written)} samples, then {failed.failure_message}"
+            )
         return "\n".join(lines)
 
 

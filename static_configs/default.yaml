@@ -1,6 +1,10 @@
 # legcap default configuration. The same keys appear in a session's session.yaml;
 # precedence: command-line option > the session's own values > this file.
 
+# Where recordings started from the dashboard (sessions/<name>/), `--record NAME` and saved
+# configurations (configs/<name>.yaml) go; created readable by you only. `--data-dir DIR` wins.
+data_dir: ~/legcap
+
 # Output rate of the sensors and the filter's tick rate, Hz (DOT: 1, 4, 10, 12, 15, 20, 30, 60).
 rate_hz: 60
 

@@ -57,6 +57,15 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     items.sort(key=lambda item: item.path not in slow)  # stable: otherwise as collected
 
 
+@pytest.fixture(autouse=True)
+def private_home(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """Every test (and every `legcap` it starts) has a fresh $HOME: nothing ever writes into the
+    real data folder ~/legcap."""
+    home = tmp_path_factory.mktemp("home")
+    monkeypatch.setenv("HOME", str(home))
+    return home
+
+
 def require(condition: bool, reason: str) -> None:
     """Skip (or, with LEGCAP_REQUIRE_ALL=1, fail) unless `condition` holds."""
     if condition:

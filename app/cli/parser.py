@@ -63,6 +63,11 @@ def _parents() -> _Parents:
         "--no-dashboard", action="store_true", help="terminal output only, no dashboard"
     )
     web.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    web.add_argument(
+        "--data-dir", metavar="DIR",
+        help="data folder for recordings and saved configurations (a bare --record NAME goes "
+        "into its sessions/; default: the config's data_dir, else ~/legcap)",
+    )  # fmt: skip
 
     scored = _Parser(add_help=False)
     scored.add_argument("session", metavar="SESSION", help="session folder")

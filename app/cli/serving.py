@@ -7,12 +7,15 @@ the dashboard or in the terminal, then print the stream's summary.
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from legcap.bundled import DEMO_SESSION
 from legcap.cli.common import base_config, check_duration, describe_noise, progress, warn
 from legcap.config import load_config
+from legcap.datafolder import DataFolder
+from legcap.errors import UserError
 
 if TYPE_CHECKING:
     from legcap.dashboard import DashboardContext
@@ -59,12 +62,13 @@ def _replay(args: argparse.Namespace, session: Session, *, loop: bool, title: st
     check_duration(args.duration)
     say = progress(args.quiet)
     status = TerminalStatus(quiet=args.quiet or not args.no_dashboard)
+    data, record = _data_folder(args, say)
 
-    def wire(session: Session, record: str | None, title: str) -> runner.Replay:
+    def wire(session: Session, record: Path | None, title: str) -> runner.Replay:
         replay = runner.replay(
             session, read_recordings(session, say, warn), title=title,
             recorded_by=f"legcap replay {session.path}", speed=args.speed, loop=loop,
-            record=Path(record) if record else None, sinks=[status], browse=True,
+            record=record, sinks=[status], browse=True, data=data,
         )  # fmt: skip
         say(
             f"replaying {session.path} ({replay.source.duration_s:.1f} s) at {args.speed:g}×"
@@ -79,10 +83,30 @@ def _replay(args: argparse.Namespace, session: Session, *, loop: bool, title: st
         replay = wire(other, None, f"replay of {other.path}")
         return replay.pipeline, replay.context
 
-    first = wire(session, args.record, title)
+    first = wire(session, record, title)
     last = runner.run(first.pipeline, first.context, args, keep_open=not loop, reopen=reopen)
     print(status.summary(last))
+    _check_recording(first.pipeline, record)
     return 0
+
+
+def _data_folder(
+    args: argparse.Namespace, say: Callable[[str], None]
+) -> tuple[DataFolder, Path | None]:
+    """The data folder (said at the start) and where --record goes (a bare name: into it)."""
+    data = DataFolder.choose(args.data_dir, base_config(args).data_dir)
+    say(f"data folder: {data.root}")
+    if loose := data.looseness():
+        warn(loose)
+    return data, data.record_target(args.record) if args.record else None
+
+
+def _check_recording(pipeline: Pipeline, record: Path | None) -> None:
+    """A --record recording that a failed write stopped ends the command with exit 2 (what was
+    written before is kept and readable): a script must not take it for a whole recording."""
+    for recorder in pipeline.failed_recordings:
+        if recorder.failure_message is not None and recorder.path == record:
+            raise UserError(recorder.failure_message)
 
 
 def cmd_live(args: argparse.Namespace) -> int:
@@ -92,17 +116,20 @@ def cmd_live(args: argparse.Namespace) -> int:
     check_duration(args.duration)
     say = progress(args.quiet)
     status = TerminalStatus(quiet=args.quiet or not args.no_dashboard)
+    data, record = _data_folder(args, say)
     dots = runner.live_source(
         base_config(args), emulate=args.emulate, sync=args.sync, start_notify=args.start_notify
     )
     with dots as (source, emulated):
         if emulated:
             say(emulated)
-        record = Path(args.record) if args.record else None
-        pipeline, context = runner.live(source, emulate=args.emulate, record=record, sinks=[status])
+        pipeline, context = runner.live(
+            source, emulate=args.emulate, record=record, sinks=[status], data=data
+        )
         runner.run(pipeline, context, args)
     print(status.summary(pipeline))
     print(health_table(source.health))
+    _check_recording(pipeline, record)
     return 0
 
 

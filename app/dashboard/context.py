@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
 from legcap.ble.acquisition import SensorHealth
+from legcap.datafolder import DataFolder
 from legcap.formats.dotcsv import SensorRecording
 from legcap.formats.session import Reference
 from legcap.sources.replay import ReplaySource
@@ -51,7 +52,7 @@ class DashboardContext:
     replay: ReplaySource | None = None
     recordings: dict[str, SensorRecording] | None = None
     reference: Reference | None = None
-    record_root: Path = Path("recordings")
+    data: DataFolder = field(default_factory=DataFolder.choose)  # recordings, saved configs
     session_path: Path | None = None  # the replayed session
     recordings_dir: Path | None = None  # replays: sessions that can be opened from the panel
     live: LiveSensors | None = None  # live: the DotSource (health, identify, reassign, mapping)

@@ -19,6 +19,7 @@ import viser
 from viser.uplot import Series
 
 import legcap.dashboard.controls as controls
+from legcap import escaping
 from legcap.config import JOINTS, SEGMENTS, SIDES
 from legcap.dashboard.access import VIEWER
 from legcap.dashboard.panel_state import PanelState
@@ -46,6 +47,7 @@ class ClientPanel:
     sensor: str = "thigh_left"
     joint: str = "knee_left"
     window_s: float = 10.0
+    failures_told: int = 0  # failed recordings this browser has been notified of
 
 
 def _fmt(v: float, digits: int = 2) -> str:
@@ -517,8 +519,9 @@ def source_text(d: PanelState) -> str:
         out.append(
             f"Playhead {r.position_s:.1f} / {r.duration_s:.1f} s, {state}{', looping' if r.loop else ''}"
         )
-    recorder = d.sources.recorder
-    out.append(f"Recording to `{recorder.path}`" if recorder is not None else "Not recording.")
+    recording, failures = d.sources.recording_status()
+    out += [f"⚠ **{escaping.markdown(message)}**" for message in failures]
+    out.append(f"Recording to {escaping.markdown(recording)}" if recording else "Not recording.")
     if d.messages:
         out.append("Last refused/clamped values: " + "; ".join(d.messages[-3:]))
     return "  \n".join(out)
@@ -571,12 +574,23 @@ def refresh_text(d: PanelState, p: ClientPanel) -> None:
     h["stats"].content = statistics_text(d, p.window_s)
     h["now"].content = current_text(d) + "\n\n" + pedalling_text(d, p.window_s)
     h["source"].content = source_text(d)
+    _tell_recording_failures(d, p)
     h["health"].content = health_text(d)
     h["calibration"].content = d.calibration.status
     s = d.parameters.scores
     if s is not None and h["cdf"].visible:
         prob, cdf = s.cdf
         h["cdf"].data = _cdf_series(prob, cdf)
+
+
+def _tell_recording_failures(d: PanelState, p: ClientPanel) -> None:
+    """Each failed recording, once, as a notification to an operator's browser."""
+    if p.role == VIEWER:
+        return
+    _, failures = d.sources.recording_status()
+    for message in failures[p.failures_told :]:
+        p.client.add_notification("Recording stopped", message, color="red", with_close_button=True)
+    p.failures_told = len(failures)
 
 
 def _cdf_series(prob: np.ndarray, cdf: dict[str, np.ndarray]) -> tuple[np.ndarray, ...]:

@@ -13,7 +13,6 @@ import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
-from pathlib import Path
 
 import yaml
 
@@ -142,12 +141,9 @@ class Parameters:
         return cfg
 
     def save_config(self, path_text: object) -> str:
-        """Write the current values to a new YAML file (never over an existing one)."""
-        if not isinstance(path_text, str) or not path_text.strip():
-            raise UserError("save: expected a file name")
-        path = Path(path_text.strip()).expanduser()
-        if path.suffix not in (".yaml", ".yml"):
-            raise UserError(f"save: {path}: expected a .yaml file name")
+        """Write the current values to a new YAML file in the data folder's `configs/` (a bare
+        name; a time stamp when empty; never over an existing file)."""
+        path = self.ctx.data.config_file(path_text, warn=self._say)
         mapping = config_to_mapping(self.current_config(), in_session=False)
         text = "# legcap configuration saved from the dashboard\n" + yaml.safe_dump(
             mapping, sort_keys=False, default_flow_style=None

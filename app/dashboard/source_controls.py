@@ -12,7 +12,6 @@ from __future__ import annotations
 import asyncio
 import threading
 from collections.abc import Callable
-from datetime import UTC, datetime
 from pathlib import Path
 
 import legcap.dashboard.controls as controls
@@ -108,15 +107,14 @@ class SourceControls:
 
     # -- recording -------------------------------------------------------------------------------
     def start_recording(self, name: object, subject: dict[str, str]) -> str:
-        """Record to `record_root/name` (a time-stamped name when empty) with the shown
-        configuration; `subject`: the subject's pseudonym, affected side, notes."""
-        if self.recorder is not None:
+        """Record to the data folder's `sessions/<name>` (a time-stamped name when empty; a name
+        that is not a bare file name is refused) with the shown configuration; `subject`: the
+        subject's pseudonym, affected side, notes."""
+        if self.recorder is not None and self.recorder.failure is None:
             raise UserError(f"already recording to {self.recorder.path}")
-        if not isinstance(name, str) or not name.strip():
-            name = datetime.now(UTC).strftime("session-%Y%m%d-%H%M%S")
-        safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in name.strip())
+        path = self.ctx.data.session(name, warn=self._say)
         recorder = SessionRecorder(
-            self.ctx.record_root / safe, self._config(), source=f"dashboard: {self.ctx.title}",
+            path, self._config(), source=f"dashboard: {self.ctx.title}",
             subject={k: v.strip() for k, v in subject.items() if isinstance(v, str)},
         ).open()  # fmt: skip
         self.recorder = recorder
@@ -137,7 +135,21 @@ class SourceControls:
         self._on_loop(detach)
         done.wait(5.0)
         recorder.close()  # here, in a pool thread: the fsyncs stay off the pipeline's loop
+        if recorder.failure_message is not None:
+            self._on_loop(lambda: self.pipeline.recording_failed(recorder))
+            raise UserError(recorder.failure_message)
         return str(recorder.path)
+
+    def recording_status(self) -> tuple[str | None, list[str]]:
+        """The recording in progress (its folder, or None) and every recording of the shown
+        pipeline that a failed write stopped (their one-line messages, oldest first); a failure
+        shows here as soon as the writer thread met it, before the pipeline's next sample."""
+        recorders = [r for r in (self.pipeline.recorder, self.recorder) if r is not None]
+        failed = list(self.pipeline.failed_recordings)
+        failed += [r for r in recorders if r.failure is not None and r not in failed]
+        active = next((r for r in recorders if r.failure is None), None)
+        messages = [r.failure_message or "" for r in failed]
+        return (None if active is None else str(active.path)), messages
 
     def add_marker(self, text: object) -> None:
         """A marker event at the shown frame's time."""

@@ -376,7 +376,7 @@ def test_live_sensors_can_be_identified_swapped_and_saved_from_the_dashboard(tmp
             with pytest.raises(Exception, match="not one of"):
                 d.sources.reassign("thigh_left", "00:11:22:33:44:55")
             time.sleep(0.5)
-            out["saved"] = d.parameters.save_config(str(tmp_path / "mapping.yaml"))
+            out["saved"] = d.parameters.save_config("mapping")  # into the (test's) data folder
             pipeline.stop()
 
         worker = threading.Thread(target=operate)

@@ -93,11 +93,13 @@ def _replay(args: argparse.Namespace, session: Session, *, loop: bool, title: st
 def _data_folder(
     args: argparse.Namespace, say: Callable[[str], None]
 ) -> tuple[DataFolder, Path | None]:
-    """The data folder (said at the start) and where --record goes (a bare name: into it)."""
+    """The data folder and where --record goes (a bare name: into it). The folder is said at
+    the start whenever something may be written there (the dashboard's buttons, --record)."""
     data = DataFolder.choose(args.data_dir, base_config(args).data_dir)
-    say(f"data folder: {data.root}")
-    if loose := data.looseness():
-        warn(loose)
+    if not args.no_dashboard or args.record:
+        say(f"data folder: {data.root}")
+        if loose := data.looseness():
+            warn(loose)
     return data, data.record_target(args.record) if args.record else None
 
 

@@ -14,10 +14,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from legcap.bundled import default_config_path
 from legcap.errors import UserError
+from legcap.escaping import excerpt
+from legcap.formats.yamlfile import read_yaml
 from legcap.quaternion import from_axis_angle
 from legcap.types import Array
 
@@ -32,6 +33,16 @@ JOINTS: tuple[str, ...] = (
 DEFAULT_CONFIG_PATH = default_config_path()
 
 Noise = float | tuple[float, float, float, float]
+
+#: Accepted ranges. Rates: any a recording may have (imported data may be 100 Hz; live
+#: acquisition checks the DOT's own rates, legcap.ble.configuration.STREAMING_RATES_HZ).
+#: Noise variances (per tick): wide enough for any tuning, narrow enough that g/r and the steady
+#: gain (legcap.qkf.steady_gain) stay finite. Lengths: a thigh or shank of a child to a tall adult.
+RATE_RANGE_HZ = (1.0, 1000.0)
+NOISE_RANGE = (1e-12, 1e3)
+LENGTH_RANGE_M = (0.05, 1.5)
+#: Largest |coordinate| of a hip position in the pelvis frame (m).
+HIP_RANGE_M = 1.0
 
 
 @dataclass(frozen=True)
@@ -104,53 +115,50 @@ SESSION_ONLY_KEYS = ("format", "reference", "recording", "calibrations", "events
 CONFIG_KEYS = ("rate_hz", "sensors", "body", "filter")
 
 
-class _Where:
+class Where:
     """The place a value came from, for error messages: `file: key.sub.key`."""
 
     def __init__(self, source: str, path: tuple[str, ...] = ()) -> None:
         self.source, self.path = source, path
 
-    def __truediv__(self, key: str) -> _Where:
-        return _Where(self.source, (*self.path, str(key)))
+    def __truediv__(self, key: object) -> Where:
+        # A key is quoted like a value when it is long or odd (a key can be any YAML scalar).
+        plain = isinstance(key, str) and len(key) <= 40 and key.isprintable()
+        return Where(self.source, (*self.path, str(key) if plain else excerpt(key, 40)))
 
     def fail(self, expected: str, got: Any = None, *, show_got: bool = True) -> UserError:
-        key = ".".join(self.path) or "(top level)"
-        tail = f", got {got!r}" if show_got else ""
-        return UserError(f"{self.source}: {key}: expected {expected}{tail}")
+        tail = f", got {excerpt(got)}" if show_got else ""
+        return self.error(f"expected {expected}{tail}")
+
+    def error(self, text: str) -> UserError:
+        return UserError(f"{self.source}: {'.'.join(self.path) or '(top level)'}: {text}")
 
 
-def read_yaml(path: Path) -> dict[str, Any]:
-    """A YAML file's top-level mapping; syntax errors name the file and line."""
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise UserError(f"{path}: file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise UserError(f"{path}: cannot read ({exc})") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" line {mark.line + 1}" if mark is not None else ""
-        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise UserError(f"{path}:{where}: not valid YAML ({problem})") from None
-    if data is None:
-        return {}
-    if not isinstance(data, dict):
-        raise UserError(f"{path}: expected a mapping of keys at the top level")
-    return data
-
-
-def _number(value: Any, at: _Where, *, positive: bool = False, what: str = "a number") -> float:
+def number(
+    value: Any,
+    at: Where,
+    what: str = "a number",
+    *,
+    low: float = -math.inf,
+    high: float = math.inf,
+    above: float | None = None,
+) -> float:
+    """A finite number in [low, high] (and > `above`) from `value`, else one `UserError` naming
+    the place, what was expected and (an excerpt of) what was there."""
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise at.fail(what, value)
-    v = float(value)
-    if not math.isfinite(v) or (positive and v <= 0):
+    try:
+        v = float(value)
+    except OverflowError:  # an int beyond 1e308
+        v = math.inf
+    if not math.isfinite(v):
+        raise at.fail(f"a finite number ({what})", value)
+    if v < low or v > high or (above is not None and v <= above):
         raise at.fail(what, value)
     return v
 
 
-def _mapping(value: Any, at: _Where, allowed: tuple[str, ...], what: str) -> dict[str, Any]:
+def _mapping(value: Any, at: Where, allowed: tuple[str, ...], what: str) -> dict[str, Any]:
     if not isinstance(value, dict):
         raise at.fail(f"a mapping with keys {', '.join(allowed)}", value)
     for key in value:
@@ -161,46 +169,46 @@ def _mapping(value: Any, at: _Where, allowed: tuple[str, ...], what: str) -> dic
     return value
 
 
-def _sided(value: Any, at: _Where, parse: Callable[[Any, _Where], Any]) -> dict[str, Any]:
+def _sided(value: Any, at: Where, parse: Callable[[Any, Where], Any]) -> dict[str, Any]:
     data = _mapping(value, at, SIDES, "one value per leg")
     return {side: parse(data[side], at / side) for side in SIDES if side in data}
 
 
-def _length(value: Any, at: _Where) -> float:
-    v = _number(value, at, positive=True, what="a positive length in metres")
-    if v > 1.5:
-        raise at.fail("a segment length in metres (at most 1.5)", value)
-    return v
+def _length(value: Any, at: Where) -> float:
+    low, high = LENGTH_RANGE_M
+    return number(value, at, f"a segment length in metres, {low:g} to {high:g}", low=low, high=high)
 
 
-def _vector3(value: Any, at: _Where) -> tuple[float, float, float]:
+def _vector3(value: Any, at: Where) -> tuple[float, float, float]:
     if not isinstance(value, list | tuple) or len(value) != 3:
         raise at.fail("a list of three numbers [x, y, z] in metres", value)
-    x, y, z = (_number(v, at, what="a list of three numbers [x, y, z] in metres") for v in value)
+    what = f"a list of three numbers [x, y, z] in metres, each within ±{HIP_RANGE_M:g}"
+    x, y, z = (number(v, at, what, low=-HIP_RANGE_M, high=HIP_RANGE_M) for v in value)
     return (x, y, z)
 
 
-def _unit_quaternion(value: Any, at: _Where) -> tuple[float, float, float, float]:
+def unit_quaternion(value: Any, at: Where) -> tuple[float, float, float, float]:
     what = "a unit quaternion [w, x, y, z]"
     if not isinstance(value, list | tuple) or len(value) != 4:
         raise at.fail(what, value)
-    q = np.array([_number(v, at, what=what) for v in value])
+    q = np.array([number(v, at, what) for v in value])
     if abs(np.linalg.norm(q) - 1.0) > 1e-3:
         raise at.fail(f"{what} of norm 1", value)
     q = q / np.linalg.norm(q)
     return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
 
 
-def _parse_noise(value: Any, at: _Where | str) -> Noise:
+def _parse_noise(value: Any, at: Where | str) -> Noise:
     """A noise variance: a positive number or four positive numbers (a diagonal)."""
-    at = at if isinstance(at, _Where) else _Where(at)
-    what = "a positive variance or a list of four positive variances"
+    at = at if isinstance(at, Where) else Where(at)
+    low, high = NOISE_RANGE
+    what = f"a variance from {low:g} to {high:g} or a list of four"
     if isinstance(value, list | tuple):
         if len(value) != 4:
             raise at.fail(what, value)
-        a, b, c, d = (_number(v, at, positive=True, what=what) for v in value)
+        a, b, c, d = (number(v, at, what, low=low, high=high) for v in value)
         return (a, b, c, d)
-    return _number(value, at, positive=True, what=what)
+    return number(value, at, what, low=low, high=high)
 
 
 def parse_noise_option(text: str, option: str) -> Noise:
@@ -209,9 +217,10 @@ def parse_noise_option(text: str, option: str) -> Noise:
         parts = [float(p) for p in text.split(",")]
     except ValueError:
         raise UserError(
-            f"{option}: expected a positive number or four comma-separated numbers, got {text!r}"
+            f"{option}: expected a positive number or four comma-separated numbers, "
+            f"got {excerpt(text)}"
         ) from None
-    return _parse_noise(parts if len(parts) > 1 else parts[0], _Where("command line", (option,)))
+    return _parse_noise(parts if len(parts) > 1 else parts[0], Where("command line", (option,)))
 
 
 def parse_mounting_option(segment: str, text: str) -> tuple[float, float, float, float]:
@@ -222,10 +231,10 @@ def parse_mounting_option(segment: str, text: str) -> tuple[float, float, float,
         values = [float(v) for v in text.split(",")]
     except ValueError:
         raise UserError(f"--mounting {segment}={text}: expected four numbers w,x,y,z") from None
-    return _unit_quaternion(values, _Where("command line", ("--mounting", segment)))
+    return unit_quaternion(values, Where("command line", ("--mounting", segment)))
 
 
-def _sensor(value: Any, at: _Where, *, in_session: bool) -> dict[str, Any]:
+def _sensor(value: Any, at: Where, *, in_session: bool) -> dict[str, Any]:
     if isinstance(value, str) and in_session:
         return {"file": value}  # shorthand: `pelvis: pelvis.csv`
     keys = ("file", "device_tag", "address", "mounting", "heading_rad", "clock")
@@ -240,16 +249,22 @@ def _sensor(value: Any, at: _Where, *, in_session: bool) -> dict[str, Any]:
     if "file" in out and (out["file"] is None or "/" in out["file"] or "\\" in out["file"]):
         raise (at / "file").fail("a file name inside the session folder", data["file"])
     if "mounting" in data:
-        out["mounting"] = _unit_quaternion(data["mounting"], at / "mounting")
+        out["mounting"] = unit_quaternion(data["mounting"], at / "mounting")
     if "heading_rad" in data:
-        v = _number(data["heading_rad"], at / "heading_rad", what="an angle in radians")
+        v = number(data["heading_rad"], at / "heading_rad", "an angle in radians")
         out["heading_rad"] = math.remainder(v, 2 * math.pi)
     if "clock" in data:
         clock = _mapping(data["clock"], at / "clock", ("offset_us", "drift_ppm"), "clock mapping")
         if "offset_us" in clock:
-            out["clock_offset_us"] = _number(clock["offset_us"], at / "clock" / "offset_us")
+            out["clock_offset_us"] = number(
+                clock["offset_us"], at / "clock" / "offset_us", "microseconds within ±1e15",
+                low=-1e15, high=1e15,
+            )  # fmt: skip
         if "drift_ppm" in clock:
-            out["clock_drift_ppm"] = _number(clock["drift_ppm"], at / "clock" / "drift_ppm")
+            out["clock_drift_ppm"] = number(
+                clock["drift_ppm"], at / "clock" / "drift_ppm", "a drift in ppm within ±1e5",
+                low=-1e5, high=1e5,
+            )  # fmt: skip
     return out
 
 
@@ -261,17 +276,14 @@ def parse_config_mapping(
     A session file may also hold SESSION_ONLY_KEYS (read by legcap.formats.session); anything else is
     an error.
     """
-    at = _Where(source)
+    at = Where(source)
     allowed = CONFIG_KEYS + (SESSION_ONLY_KEYS if in_session else ())
     _mapping(data, at, allowed, "session file" if in_session else "configuration file")
     cfg = base
     if "rate_hz" in data:
-        # Any rate is accepted for recordings (imported data may be 100 Hz); live acquisition
-        # checks for the DOT's rates itself (legcap.ble.configuration.STREAMING_RATES_HZ).
-        what = "a rate in Hz, > 0 and at most 1000"
-        rate = _number(data["rate_hz"], at / "rate_hz", positive=True, what=what)
-        if rate > 1000:
-            raise (at / "rate_hz").fail(what, rate)
+        low, high = RATE_RANGE_HZ
+        what = f"a rate in Hz from {low:g} to {high:g}"
+        rate = number(data["rate_hz"], at / "rate_hz", what, low=low, high=high)
         cfg = replace(cfg, rate_hz=rate)
     if "sensors" in data:
         sensors_at = at / "sensors"
@@ -311,7 +323,13 @@ def parse_config_mapping(
         if "R" in raw:
             flt = replace(flt, R=_parse_noise(raw["R"], f_at / "R"))
         if "max_gap_s" in raw:
-            gap = _number(raw["max_gap_s"], f_at / "max_gap_s", positive=True, what="seconds > 0")
+            gap = number(
+                raw["max_gap_s"],
+                f_at / "max_gap_s",
+                "seconds > 0, at most 3600",
+                above=0,
+                high=3600,
+            )
             flt = replace(flt, max_gap_s=gap)
         cfg = replace(cfg, filter=flt)
     return cfg

@@ -105,15 +105,15 @@ def test_a_plain_file_name_per_sensor_is_accepted_and_absent_keys_take_defaults(
     [
         (("format: legcap-session/1", "format: other/2"), r"format: expected 'legcap-session/1'"),
         (("file: pelvis.csv", "file: gone.csv"), r"sensors\.pelvis\.file: gone\.csv does not exist"),
-        (("reference: reference.csv", "reference: nothing.csv"), r"reference: expected the name of a file"),
-        (("thigh_length_m: {left: 0.45", "thigh_length_m: {left: 0"), r"body\.thigh_length_m\.left: expected a positive length"),
+        (("reference: reference.csv", "reference: nothing.csv"), r"reference: nothing\.csv does not exist in "),
+        (("thigh_length_m: {left: 0.45", "thigh_length_m: {left: 0"), r"body\.thigh_length_m\.left: expected a segment length in metres, 0\.05 to 1\.5, got 0"),
         (("events: []", "events: {}"), r"events: expected a list"),
         (("calibrations: []", "calibratoins: []"), r"calibratoins: expected one of the keys"),
         (("calibrations: []",
           "calibrations: [{mounting: {pelvis: [1, 0, 0, 0], thigh_left: [1, 0, 0, 0], "
           "thigh_right: [1, 0, 0, 0], shank_left: [1, 0, 0, 0], shank_right: [1, 0, 0, 0]}, "
           "heading_rad: {pelvis: north}}]"),
-         r"calibrations\[0\]: heading_rad\.pelvis: expected an angle in radians, got 'north'"),
+         r"calibrations\[0\]\.heading_rad\.pelvis: expected an angle in radians, got 'north'"),
     ],
 )  # fmt: skip
 def test_a_bad_session_file_names_the_key(tmp_path, edit, message):

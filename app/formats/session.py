@@ -13,11 +13,11 @@ failure never leaves a half-written session, and an existing folder is never ove
 
 from __future__ import annotations
 
-import math
 import os
 import shutil
+import stat
 from dataclasses import dataclass, field, replace
-from datetime import UTC, datetime
+from datetime import UTC, date, datetime
 from pathlib import Path
 from typing import Any
 
@@ -28,12 +28,15 @@ from legcap.config import (
     SEGMENTS,
     SIDES,
     Config,
+    Where,
     config_to_mapping,
     load_config,
+    number,
     parse_config_mapping,
-    read_yaml,
+    unit_quaternion,
 )
 from legcap.errors import UserError
+from legcap.escaping import excerpt
 from legcap.formats.dotcsv import (
     SensorRecording,
     format_session_rows,
@@ -41,6 +44,7 @@ from legcap.formats.dotcsv import (
     session_csv_header,
     summarize,
 )
+from legcap.formats.yamlfile import read_yaml
 from legcap.stream import WRAP_US
 from legcap.types import Array, IntArray
 
@@ -102,7 +106,11 @@ class Session:
 
 
 def read_session(path: Path, base: Config | None = None) -> Session:
-    """Read `path/session.yaml` (every sensor file is read lazily, by `Session.read_sensor`)."""
+    """Read `path/session.yaml` (every sensor file is read lazily, by `Session.read_sensor`).
+
+    Every value later code uses is checked here, so a wrong one is one `UserError` now: the
+    configuration keys (legcap.config), each sensor file and the reference (a regular file inside
+    the folder, symlinks resolved), `recording`, every `calibrations` entry and `events`."""
     path = Path(path)
     if not path.is_dir():
         raise UserError(f"{path}: not a session folder (no such directory)")
@@ -110,74 +118,175 @@ def read_session(path: Path, base: Config | None = None) -> Session:
     if not yaml_path.is_file():
         raise UserError(f"{path}: not a session folder (no session.yaml)")
     data = read_yaml(yaml_path)
+    at = Where(str(yaml_path))
     fmt = data.get("format")
     if fmt != FORMAT:
-        raise UserError(f"{yaml_path}: format: expected {FORMAT!r}, got {fmt!r}")
+        raise (at / "format").fail(repr(FORMAT), fmt)
     if "sensors" not in data:
-        raise UserError(f"{yaml_path}: sensors: expected the five segments {', '.join(SEGMENTS)}")
+        raise (at / "sensors").fail(f"the five segments {', '.join(SEGMENTS)}", show_got=False)
     cfg = parse_config_mapping(
         data, str(yaml_path), base if base is not None else load_config(), in_session=True
     )
-    files = {seg: s.file or f"{seg}.csv" for seg, s in cfg.sensors.items()}
-    sensors = {seg: replace(s, file=files[seg]) for seg, s in cfg.sensors.items()}
-    for seg in SEGMENTS:
-        if not (path / files[seg]).is_file():
-            raise UserError(
-                f"{yaml_path}: sensors.{seg}.file: {files[seg]} does not exist in {path}"
-            )
+    sensors = {
+        seg: replace(s, file=_inside(path, s.file or f"{seg}.csv", at / "sensors" / seg / "file"))
+        for seg, s in cfg.sensors.items()
+    }
     cfg = replace(cfg, sensors=sensors)
     ref = data.get("reference")
-    if ref is not None and (not isinstance(ref, str) or not (path / ref).is_file()):
-        raise UserError(
-            f"{yaml_path}: reference: expected the name of a file in {path}, got {ref!r}"
-        )
-    for key, kind in (("recording", dict), ("calibrations", list), ("events", list)):
-        if key in data and not isinstance(data[key], kind):
-            what = "a mapping" if kind is dict else "a list"
-            raise UserError(f"{yaml_path}: {key}: expected {what}, got {data[key]!r}")
-    calibrations = list(data.get("calibrations") or [])
+    if ref is not None:
+        ref = _inside(path, ref, at / "reference")
+    recording = _recording(data.get("recording"), at / "recording")
+    calibrations = _list(data.get("calibrations"), at / "calibrations")
+    for i, entry in enumerate(calibrations):
+        _check_calibration(entry, at / f"calibrations[{i}]")
     if calibrations:  # the latest calibration's mountings are the session's own values
-        cfg = _apply_calibration(
-            cfg, calibrations[-1], f"{yaml_path}: calibrations[{len(calibrations) - 1}]"
-        )
+        cfg = _apply_calibration(cfg, calibrations[-1])
+    events = _list(data.get("events"), at / "events")
+    for i, event in enumerate(events):
+        _check_event(event, at / f"events[{i}]")
     return Session(
         path=path,
         config=cfg,
         reference_file=ref,
-        recording=data.get("recording") or {},
+        recording=recording,
         calibrations=calibrations,
-        events=list(data.get("events") or []),
+        events=events,
     )
 
 
-def _apply_calibration(cfg: Config, entry: Any, where: str) -> Config:
-    mounting = entry.get("mounting") if isinstance(entry, dict) else None
+def _inside(folder: Path, name: Any, at: Where) -> str:
+    """`name` if it is a regular file directly inside `folder` (after resolving symlinks)."""
+    what = f"the name of a file in {folder} (a plain name: no folder, no '..')"
+    bad = not isinstance(name, str) or name in ("", ".", "..")
+    if bad or "/" in name or "\\" in name or "\0" in name:
+        raise at.fail(what, name)
+    shown = name if len(name) <= 80 and name.isprintable() else excerpt(name)
+    try:
+        real = (folder / name).resolve(strict=True)
+    except FileNotFoundError:
+        raise at.error(f"{shown} does not exist in {folder}") from None
+    except (OSError, RuntimeError) as exc:  # a symlink loop is a RuntimeError before 3.13
+        raise at.error(f"{shown}: cannot be resolved ({exc.__class__.__name__})") from None
+    if not real.is_relative_to(folder.resolve()):
+        raise at.error(f"{shown} leads outside {folder} (a symlink); refused")
+    if not stat.S_ISREG(real.stat().st_mode):
+        raise at.error(f"{shown} is not a regular file (a device, a FIFO or a folder); refused")
+    return name
+
+
+def _list(value: Any, at: Where) -> list[Any]:
+    if value is None:
+        return []
+    if not isinstance(value, list):
+        raise at.fail("a list", value)
+    return value
+
+
+def _mapping_of(value: Any, at: Where) -> dict[str, Any]:
+    if not isinstance(value, dict) or not all(isinstance(k, str) for k in value):
+        raise at.fail("a mapping of names to values", value)
+    return value
+
+
+def _text(value: Any, at: Where) -> str:
+    """A text field; a date or a number written without quotes is taken as its text."""
+    if isinstance(value, bool) or not isinstance(value, str | int | float | date):
+        raise at.fail("a text value", value)
+    return value if isinstance(value, str) else str(value)
+
+
+#: recording's text fields (written by the recorder, the simulator and the importers).
+_RECORDING_TEXT = ("state", "started", "ended", "source", "time_base", "reason")
+
+
+def _recording(value: Any, at: Where) -> dict[str, Any]:
+    rec = dict(_mapping_of(value, at)) if value is not None else {}
+    for key in _RECORDING_TEXT:
+        if rec.get(key) is not None:
+            rec[key] = _text(rec[key], at / key)
+    if rec.get("subject") is not None:
+        subject = _mapping_of(rec["subject"], at / "subject")
+        rec["subject"] = {k: _text(v, at / "subject" / k) for k, v in subject.items()}
+    if rec.get("true_mounting") is not None:
+        _numbers(rec["true_mounting"], at / "true_mounting", (len(SEGMENTS), 4))
+    if rec.get("true_heading_offset_deg") is not None:
+        _numbers(rec["true_heading_offset_deg"], at / "true_heading_offset_deg", (len(SEGMENTS),))
+    return rec
+
+
+def _numbers(value: Any, at: Where, shape: tuple[int, ...]) -> None:
+    """Nested lists of finite numbers of `shape`."""
+    what = "×".join(map(str, shape)) + " finite numbers"
+    if not isinstance(value, list) or len(value) != shape[0]:
+        raise at.fail(f"a list of {what}", value)
+    for i, v in enumerate(value):
+        if len(shape) > 1:
+            _numbers(v, at / str(i), shape[1:])
+        else:
+            number(v, at / str(i), "a finite number")
+
+
+def _interval(value: Any, at: Where) -> None:
+    """`[start, end]` seconds, 0 ≤ start < end."""
+    what = "[start, end] in seconds, 0 ≤ start < end"
+    if not isinstance(value, list) or len(value) != 2:
+        raise at.fail(what, value)
+    a, b = (number(v, at, what, low=0.0) for v in value)
+    if a >= b:
+        raise at.fail(what, value)
+
+
+def _check_calibration(entry: Any, at: Where) -> None:
+    """A `calibrations` entry (legcap.calibration.CalibrationResult.to_mapping)."""
+    entry = _mapping_of(entry, at)
+    mounting = entry.get("mounting")
     if not isinstance(mounting, dict) or set(mounting) != set(SEGMENTS):
-        raise UserError(
-            f"{where}: mounting: expected [w, x, y, z] for each of {', '.join(SEGMENTS)}"
+        raise (at / "mounting").fail(
+            f"[w, x, y, z] for each of {', '.join(SEGMENTS)}", show_got=False
         )
-    sensors = {}
     for seg in SEGMENTS:
-        q = mounting[seg]
-        if not (isinstance(q, list) and len(q) == 4 and all(isinstance(v, int | float) for v in q)):
-            raise UserError(f"{where}: mounting.{seg}: expected [w, x, y, z], got {q!r}")
-        n = float(np.linalg.norm(q))
-        if abs(n - 1.0) > 1e-3:
-            raise UserError(f"{where}: mounting.{seg}: expected a unit quaternion, norm {n:.4f}")
-        w, x, y, z = (float(v) / n for v in q)
-        sensors[seg] = replace(cfg.sensors[seg], mounting=(w, x, y, z), heading_rad=0.0)
-    # Mountings and heading turns are found together: an entry without turns (older ones) had
-    # the sensors share a heading.
+        unit_quaternion(mounting[seg], at / "mounting" / seg)
     heading = entry.get("heading_rad")
     if heading is not None:
         if not isinstance(heading, dict) or not set(heading) <= set(SEGMENTS):
-            raise UserError(f"{where}: heading_rad: expected a mapping of segment to radians")
+            raise (at / "heading_rad").fail("a mapping of segment to radians", heading)
         for seg, v in heading.items():
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-                raise UserError(
-                    f"{where}: heading_rad.{seg}: expected an angle in radians, got {v!r}"
-                )
-            sensors[seg] = replace(sensors[seg], heading_rad=float(v))
+            number(v, at / "heading_rad" / seg, "an angle in radians")
+    if entry.get("standing_s") is not None:
+        _interval(entry["standing_s"], at / "standing_s")
+    if entry.get("functional_s") is not None:
+        _interval(entry["functional_s"], at / "functional_s")
+    for key in ("forward_from", "heading_note"):
+        if entry.get(key) is not None:
+            _text(entry[key], at / key)
+    if entry.get("knee_sideways_deg") is not None:
+        number(entry["knee_sideways_deg"], at / "knee_sideways_deg", "an angle in degrees")
+    found = entry.get("heading_found_deg")
+    if found is not None:
+        for seg, v in _mapping_of(found, at / "heading_found_deg").items():
+            number(v, at / "heading_found_deg" / seg, "an angle in degrees")
+
+
+def _check_event(event: Any, at: Where) -> None:
+    """An `events` entry: a mapping with a time `t_s` (s) and a `marker` or a `kind`."""
+    event = _mapping_of(event, at)
+    if event.get("t_s") is not None:
+        number(event["t_s"], at / "t_s", "a time in seconds")
+    for key in ("marker", "kind"):
+        if event.get(key) is not None:
+            _text(event[key], at / key)
+
+
+def _apply_calibration(cfg: Config, entry: dict[str, Any]) -> Config:
+    """`cfg` with the mountings and heading turns of a checked calibration entry."""
+    sensors = {}
+    heading = entry.get("heading_rad") or {}
+    for seg in SEGMENTS:
+        w, x, y, z = unit_quaternion(entry["mounting"][seg], Where("calibration"))
+        # Mountings and heading turns are found together: an entry without turns (older ones)
+        # had the sensors share a heading.
+        turn = float(heading.get(seg, 0.0))
+        sensors[seg] = replace(cfg.sensors[seg], mounting=(w, x, y, z), heading_rad=turn)
     return replace(cfg, sensors=sensors)
 
 

@@ -1,0 +1,162 @@
+"""The one YAML reader for configuration and session files: bounded, plain data only.
+
+A YAML file from outside is read as hostile input:
+- at most `MAX_BYTES` bytes, refused before parsing; only a regular file is opened (a FIFO or a
+  device would block or never end);
+- anchors and aliases (`&a`, `*a`, and so the merge key `<<: *a`) are refused at the first event
+  that carries one, before anything is expanded: a few hundred bytes of nested aliases otherwise
+  stand for billions of values;
+- nesting deeper than `MAX_DEPTH` and more than `MAX_NODES` values are refused while composing;
+- numbers as people write them are numbers (YAML 1.2: `1e-6`, `1e3`, `-2E-3`, `+1e6`, as well as
+  YAML 1.1's `.5`, `5.`, `1.0e-6`); an integer of more than `MAX_INT_DIGITS` digits is refused.
+
+Every refusal is one `UserError` naming the file and, where there is one, the line.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import stat
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from legcap.errors import UserError
+from legcap.escaping import terminal
+
+#: Largest YAML file read (bytes); legcap's own files are a few kB.
+MAX_BYTES = 1 << 20
+#: Deepest nesting of lists and mappings (legcap's files nest four levels).
+MAX_DEPTH = 32
+#: Most values (scalars, lists, mappings) in one file.
+MAX_NODES = 200_000
+#: Longest integer (digits) read; anything longer is no value legcap uses, and Python refuses to
+#: convert more than 4300 digits.
+MAX_INT_DIGITS = 100
+
+#: YAML 1.2's floats with an exponent (`1e-6`, `1E3`, `+1e6`, `.5e3`); YAML 1.1's resolver wants
+#: a dot and a signed exponent, so without this `1e-6` is a string.
+_FLOAT_WITH_EXPONENT = re.compile(
+    r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9][0-9_]*)[eE][-+]?[0-9]+$"
+)
+
+
+class _Refused(yaml.YAMLError):
+    """A file the reader does not accept; `line` is 1-based."""
+
+    def __init__(self, line: int, message: str) -> None:
+        super().__init__(message)
+        self.line, self.message = line, message
+
+
+class BoundedLoader(yaml.SafeLoader):
+    """SafeLoader without anchors and aliases, with bounded depth and size, and YAML-1.2 floats.
+
+    `nodes` counts the values composed so far (a test reads it to bound the work done)."""
+
+    def __init__(self, stream: str) -> None:
+        super().__init__(stream)
+        self.nodes = 0
+        self._depth = 0
+
+    def compose_node(self, parent: yaml.Node | None, index: Any) -> yaml.Node:
+        event = self.peek_event()
+        line = event.start_mark.line + 1
+        if isinstance(event, yaml.AliasEvent) or getattr(event, "anchor", None) is not None:
+            raise _Refused(line, "YAML anchors and aliases (&, *) are not accepted")
+        self.nodes += 1
+        if self.nodes > MAX_NODES:
+            raise _Refused(line, f"more than {MAX_NODES} values")
+        if self._depth >= MAX_DEPTH:
+            raise _Refused(line, f"nested deeper than {MAX_DEPTH} levels")
+        self._depth += 1
+        try:
+            node: yaml.Node = super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+        return node
+
+    def construct_yaml_int(self, node: yaml.ScalarNode) -> int:
+        digits = sum(c.isalnum() for c in str(node.value))
+        if digits > MAX_INT_DIGITS:
+            raise _Refused(
+                node.start_mark.line + 1,
+                f"an integer of {digits} digits (at most {MAX_INT_DIGITS} are accepted)",
+            )
+        value: int = super().construct_yaml_int(node)
+        return value
+
+
+BoundedLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float", _FLOAT_WITH_EXPONENT, list("-+0123456789.")
+)
+BoundedLoader.add_constructor("tag:yaml.org,2002:int", BoundedLoader.construct_yaml_int)
+
+
+def read_bytes_bounded(path: Path, limit: int, what: str = "file") -> bytes:
+    """The bytes of a regular file of at most `limit` bytes; anything else is a `UserError`.
+
+    The file is opened without blocking (a FIFO), checked to be a regular file (a device such as
+    /dev/zero never ends) and read no further than the limit even if it grows meanwhile."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
+    except FileNotFoundError:
+        raise UserError(f"{path}: file not found") from None
+    except OSError as exc:
+        raise UserError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    with os.fdopen(fd, "rb") as fh:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            raise UserError(f"{path}: not a regular file (expected a {what})")
+        too_big = UserError(f"{path}: larger than {limit} bytes; refused (expected a {what})")
+        if info.st_size > limit:
+            raise too_big
+        try:
+            data = fh.read(limit + 1)
+        except OSError as exc:
+            raise UserError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    if len(data) > limit:
+        raise too_big
+    return data
+
+
+def load_yaml(text: str) -> tuple[Any, int]:
+    """Parse one YAML document with `BoundedLoader`: (the data, the number of values composed).
+    Raises `yaml.YAMLError` (`_Refused` included)."""
+    loader = BoundedLoader(text)
+    try:
+        return loader.get_single_data(), loader.nodes
+    finally:
+        loader.dispose()
+
+
+def _message(exc: yaml.YAMLError) -> tuple[int | None, str]:
+    if isinstance(exc, _Refused):
+        return exc.line, exc.message
+    mark = getattr(exc, "problem_mark", None)
+    problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+    text = terminal(problem)
+    text = text if len(text) <= 100 else text[:99] + "…"
+    return (None if mark is None else mark.line + 1), f"not valid YAML ({text})"
+
+
+def read_yaml(path: Path) -> dict[str, Any]:
+    """A YAML file's top-level mapping (empty for an empty file), read with `BoundedLoader`."""
+    raw = read_bytes_bounded(path, MAX_BYTES, "YAML file")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise UserError(f"{path}: cannot read (not UTF-8 text at byte {exc.start})") from None
+    try:
+        data, _ = load_yaml(text)
+    except yaml.YAMLError as exc:
+        line, message = _message(exc)
+        where = "" if line is None else f" line {line}:"
+        raise UserError(f"{path}:{where} {message}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise UserError(f"{path}: expected a mapping of keys at the top level")
+    return data

@@ -16,6 +16,9 @@ from legcap.types import Array, IntArray
 
 #: What empty fields at the end of a line are made of (Variant B pads with commas).
 _PAD = ", \t"
+#: Longest data line read (characters); a DOT line is about 150. A longer one is a bad line, and
+#: a block holding one skips numpy, whose parser takes ~10 bytes of memory per byte of a line.
+MAX_LINE_CHARS = 4096
 
 
 def _load_block(data: bytes) -> Array | None:
@@ -33,6 +36,8 @@ def _load_block(data: bytes) -> Array | None:
 def _parse_line(line: str, names: tuple[str, ...]) -> list[float] | str | None:
     """One data line → its values, the reason it is bad, or None for a blank line."""
     # Trailing empty fields are padding (Variant B style) or a row torn after a comma.
+    if len(line) > MAX_LINE_CHARS:
+        return f"a line of {len(line)} characters (at most {MAX_LINE_CHARS})"
     text = line.strip().rstrip(_PAD)
     if not text:
         return None
@@ -118,7 +123,8 @@ def parse_rows(
         stop = end if stop < 0 else stop
         chunk = data[pos:stop]
         n = chunk.count(b"\n") + 1
-        table = _load_block(chunk) if chunk.strip() else None
+        fits = len(chunk) <= _CHUNK_BYTES + MAX_LINE_CHARS  # else a line is far too long
+        table = _load_block(chunk) if fits and chunk.strip() else None
         if table is not None and table.shape == (n, n_cols) and not np.isinf(table).any():
             tables.append(table)
             numbers.append(np.arange(line, line + n, dtype=np.int64))

@@ -165,8 +165,8 @@ def _inside(folder: Path, name: Any, at: Where) -> str:
         real = (folder / name).resolve(strict=True)
     except FileNotFoundError:
         raise at.error(f"{shown} does not exist in {folder}") from None
-    except (OSError, RuntimeError) as exc:  # a symlink loop is a RuntimeError before 3.13
-        raise at.error(f"{shown}: cannot be resolved ({exc.__class__.__name__})") from None
+    except (OSError, RuntimeError):  # a symlink loop is a RuntimeError before 3.13
+        raise at.error(f"{shown}: cannot be resolved (a symlink loop?)") from None
     if not real.is_relative_to(folder.resolve()):
         raise at.error(f"{shown} leads outside {folder} (a symlink); refused")
     if not stat.S_ISREG(real.stat().st_mode):

@@ -106,19 +106,25 @@ def read_bytes_bounded(path: Path, limit: int, what: str = "file") -> bytes:
         raise UserError(f"{path}: file not found") from None
     except OSError as exc:
         raise UserError(f"{path}: cannot read ({exc.strerror or exc})") from None
-    with os.fdopen(fd, "rb") as fh:
+    too_big = f"{path}: larger than {limit} bytes; refused (expected a {what})"
+    try:
         info = os.fstat(fd)
         if not stat.S_ISREG(info.st_mode):
             raise UserError(f"{path}: not a regular file (expected a {what})")
-        too_big = UserError(f"{path}: larger than {limit} bytes; refused (expected a {what})")
         if info.st_size > limit:
-            raise too_big
-        try:
-            data = fh.read(limit + 1)
-        except OSError as exc:
-            raise UserError(f"{path}: cannot read ({exc.strerror or exc})") from None
-    if len(data) > limit:
-        raise too_big
+            raise UserError(too_big)
+        chunks: list[bytes] = []
+        size = 0
+        while size <= limit and (chunk := os.read(fd, limit + 1 - size)):
+            chunks.append(chunk)
+            size += len(chunk)
+    except OSError as exc:
+        raise UserError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    finally:
+        os.close(fd)
+    data = b"".join(chunks)
+    if len(data) > limit:  # it grew since fstat
+        raise UserError(too_big)
     return data
 
 

@@ -171,7 +171,7 @@ def _inside(folder: Path, name: Any, at: Where) -> str:
         raise at.error(f"{shown} leads outside {folder} (a symlink); refused")
     if not stat.S_ISREG(real.stat().st_mode):
         raise at.error(f"{shown} is not a regular file (a device, a FIFO or a folder); refused")
-    return name
+    return str(name)
 
 
 def _list(value: Any, at: Where) -> list[Any]:

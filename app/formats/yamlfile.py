@@ -31,7 +31,7 @@ MAX_BYTES = 1 << 20
 #: Deepest nesting of lists and mappings (legcap's files nest four levels).
 MAX_DEPTH = 32
 #: Most values (scalars, lists, mappings) in one file.
-MAX_NODES = 200_000
+MAX_NODES = 100_000
 #: Longest integer (digits) read; anything longer is no value legcap uses, and Python refuses to
 #: convert more than 4300 digits.
 MAX_INT_DIGITS = 100
@@ -51,19 +51,38 @@ class _Refused(yaml.YAMLError):
         self.line, self.message = line, message
 
 
-class BoundedLoader(yaml.SafeLoader):
-    """SafeLoader without anchors and aliases, with bounded depth and size, and YAML-1.2 floats.
+if yaml.__with_libyaml__:  # libyaml's parser: the events ~6× faster than PyYAML's own
+    from yaml._yaml import CParser as _Parser
+else:  # pragma: no cover - PyYAML's wheels ship libyaml
 
-    `nodes` counts the values composed so far (a test reads it to bound the work done)."""
+    class _Parser(yaml.reader.Reader, yaml.scanner.Scanner, yaml.parser.Parser):  # type: ignore[no-redef]
+        def __init__(self, stream: str) -> None:
+            yaml.reader.Reader.__init__(self, stream)
+            yaml.scanner.Scanner.__init__(self)
+            yaml.parser.Parser.__init__(self)
+
+
+class BoundedLoader(
+    yaml.composer.Composer, _Parser, yaml.constructor.SafeConstructor, yaml.resolver.Resolver
+):
+    """A safe loader without anchors and aliases, with bounded depth and size, and YAML-1.2
+    floats. The events come from a parser; composing them into nodes is PyYAML's Python
+    composer (`compose_node` below), so every value passes the checks before it exists.
+
+    `nodes` counts the values composed so far."""
 
     def __init__(self, stream: str) -> None:
-        super().__init__(stream)
+        _Parser.__init__(self, stream)
+        yaml.composer.Composer.__init__(self)
+        yaml.constructor.SafeConstructor.__init__(self)
+        yaml.resolver.Resolver.__init__(self)
         self.nodes = 0
         self._depth = 0
 
-    def compose_node(self, parent: yaml.Node | None, index: Any) -> yaml.Node:
+    def compose_node(self, parent: yaml.Node | None, index: Any) -> yaml.Node | None:
         event = self.peek_event()
-        line = event.start_mark.line + 1
+        mark = getattr(event, "start_mark", None)
+        line = 0 if mark is None else mark.line + 1
         if isinstance(event, yaml.AliasEvent) or getattr(event, "anchor", None) is not None:
             raise _Refused(line, "YAML anchors and aliases (&, *) are not accepted")
         self.nodes += 1
@@ -73,7 +92,7 @@ class BoundedLoader(yaml.SafeLoader):
             raise _Refused(line, f"nested deeper than {MAX_DEPTH} levels")
         self._depth += 1
         try:
-            node: yaml.Node = super().compose_node(parent, index)
+            node = super().compose_node(parent, index)
         finally:
             self._depth -= 1
         return node
@@ -92,7 +111,11 @@ class BoundedLoader(yaml.SafeLoader):
 BoundedLoader.add_implicit_resolver(
     "tag:yaml.org,2002:float", _FLOAT_WITH_EXPONENT, list("-+0123456789.")
 )
-BoundedLoader.add_constructor("tag:yaml.org,2002:int", BoundedLoader.construct_yaml_int)
+# (a table of its own: add_constructor's types admit PyYAML's own loaders only)
+BoundedLoader.yaml_constructors = {
+    **yaml.constructor.SafeConstructor.yaml_constructors,
+    "tag:yaml.org,2002:int": BoundedLoader.construct_yaml_int,
+}
 
 
 def read_bytes_bounded(path: Path, limit: int, what: str = "file") -> bytes:

@@ -13,6 +13,7 @@ import os
 import re
 import shutil
 import warnings
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -333,3 +334,47 @@ def test_a_wrong_type_in_a_session_file_is_one_line_at_read_time(
     assert line.startswith(f"legcap: error: {yaml_path}: ")
     assert len(line) < len(str(yaml_path)) + 250
     assert re.search(message, line), line
+
+
+# -- a session's CSV files: a line beyond reason is one bad line --------------------------------
+
+
+def _replace_first_data_row(csv: Path, edit: Callable[[list[str]], list[str]]) -> int:
+    """Apply `edit` to the fields of the first data row of `csv`; its line number."""
+    lines = csv.read_text().split("\n")
+    no = next(i for i, ln in enumerate(lines) if ln[:1].isdigit())
+    lines[no] = ",".join(edit(lines[no].split(",")))
+    csv.write_text("\n".join(lines))
+    return no + 1
+
+
+@pytest.mark.parametrize(
+    ("edit", "reason"),
+    [
+        (lambda f: [*f[:2], "1" * 400, *f[3:]], r"a field is not a finite number \(Quat_W: '1{20}'\)"),
+        (lambda f: [*f[:2], "1" * 5000, *f[3:]], r"a line of 5\d{3} characters \(at most 4096\)"),
+        (lambda f: [*f[:-1], f[-1] + "9" * 2_000_000], r"a line of 2000\d{3} characters \(at most 4096\)"),
+    ],
+    ids=["400-digit number", "5000-digit number", "2 MB line"],
+)  # fmt: skip
+def test_a_sensor_line_with_an_absurd_number_or_length_is_one_bad_line(
+    simulated_session_copy, edit, reason
+):
+    session = read_session(simulated_session_copy)
+    rows = session.read_sensor("pelvis").rows
+    no = _replace_first_data_row(session.sensor_file("pelvis"), edit)
+    recording = session.read_sensor("pelvis")
+    assert recording.rows == rows - 1
+    assert [n for n, _ in recording.bad_lines] == [no]
+    assert re.fullmatch(reason, recording.bad_lines[0][1]), recording.bad_lines
+
+
+def test_a_reference_with_a_5000_digit_number_is_one_line(simulated_session_copy):
+    session = read_session(simulated_session_copy)
+    no = _replace_first_data_row(
+        simulated_session_copy / "reference.csv", lambda f: [f[0], "1" * 5000, *f[2:]]
+    )
+    with pytest.raises(
+        UserError, match=rf"reference\.csv: line {no}: a field is not a finite number$"
+    ):
+        session.read_reference()

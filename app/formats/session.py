@@ -13,6 +13,7 @@ failure never leaves a half-written session, and an existing folder is never ove
 
 from __future__ import annotations
 
+import math
 import os
 import shutil
 import stat
@@ -329,6 +330,8 @@ def read_reference(path: Path) -> Reference:
             values = [float(p) for p in parts]
         except ValueError:
             raise UserError(f"{path}: line {no}: a field is not a number") from None
+        if any(math.isinf(v) for v in values):  # e.g. a 5000-digit number
+            raise UserError(f"{path}: line {no}: a field is not a finite number")
         if len(values) != len(names):
             raise UserError(f"{path}: line {no}: expected {len(names)} fields, found {len(values)}")
         rows.append(values)

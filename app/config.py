@@ -163,9 +163,7 @@ def _mapping(value: Any, at: Where, allowed: tuple[str, ...], what: str) -> dict
         raise at.fail(f"a mapping with keys {', '.join(allowed)}", value)
     for key in value:
         if key not in allowed:
-            raise (at / str(key)).fail(
-                f"one of the keys {', '.join(allowed)} ({what})", show_got=False
-            )
+            raise (at / key).fail(f"one of the keys {', '.join(allowed)} ({what})", show_got=False)
     return value
 
 

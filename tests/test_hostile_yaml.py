@@ -8,6 +8,7 @@ regular files inside its folder.
 
 from __future__ import annotations
 
+import io
 import math
 import os
 import re
@@ -378,3 +379,10 @@ def test_a_reference_with_a_5000_digit_number_is_one_line(simulated_session_copy
         UserError, match=rf"reference\.csv: line {no}: a field is not a finite number$"
     ):
         session.read_reference()
+
+
+@pytest.mark.parametrize("text", ["2e3", "1e-6", "+1E6", ".5e1", "60", ".inf", "yes"])
+def test_text_that_reads_as_a_number_is_written_quoted_and_reads_back_as_text(text):
+    out = io.StringIO()
+    yamlfile.dump_yaml({"subject": {"id": text}}, out)
+    assert yamlfile.load_yaml(out.getvalue())[0] == {"subject": {"id": text}}

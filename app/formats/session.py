@@ -23,7 +23,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from legcap.config import (
     SEGMENTS,
@@ -45,7 +44,7 @@ from legcap.formats.dotcsv import (
     session_csv_header,
     summarize,
 )
-from legcap.formats.yamlfile import read_yaml
+from legcap.formats.yamlfile import dump_yaml, read_yaml
 from legcap.stream import WRAP_US
 from legcap.types import Array, IntArray
 
@@ -302,7 +301,7 @@ def append_calibration(path: Path, entry: dict[str, Any]) -> int:
     tmp = yaml_path.with_name("session.yaml.tmp")
     with open(tmp, "w", encoding="utf-8") as fh:
         fh.write(f"# legcap session ({FORMAT}); calibration {len(calibrations) - 1} appended.\n")
-        yaml.safe_dump(data, fh, sort_keys=False, default_flow_style=None, allow_unicode=True)
+        dump_yaml(data, fh)
         fh.flush()
         os.fsync(fh.fileno())
     os.replace(tmp, yaml_path)
@@ -410,7 +409,7 @@ def write_session(
         doc["events"] = list(events or [])
         with open(tmp / "session.yaml", "w", encoding="utf-8") as fh:
             fh.write(f"# legcap session ({FORMAT}); see README.md for the keys.\n")
-            yaml.safe_dump(doc, fh, sort_keys=False, default_flow_style=None, allow_unicode=True)
+            dump_yaml(doc, fh)
         os.rename(tmp, path)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -19,7 +19,7 @@ import os
 import re
 import stat
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import yaml
 
@@ -108,14 +108,28 @@ class BoundedLoader(
         return value
 
 
-BoundedLoader.add_implicit_resolver(
-    "tag:yaml.org,2002:float", _FLOAT_WITH_EXPONENT, list("-+0123456789.")
-)
+_FLOAT_FIRST = list("-+0123456789.")
+BoundedLoader.add_implicit_resolver("tag:yaml.org,2002:float", _FLOAT_WITH_EXPONENT, _FLOAT_FIRST)
 # (a table of its own: add_constructor's types admit PyYAML's own loaders only)
 BoundedLoader.yaml_constructors = {
     **yaml.constructor.SafeConstructor.yaml_constructors,
     "tag:yaml.org,2002:int": BoundedLoader.construct_yaml_int,
 }
+
+
+class Dumper(yaml.SafeDumper):
+    """PyYAML's safe dumper that quotes text the reader would take for a number (`"2e3"`)."""
+
+
+Dumper.add_implicit_resolver("tag:yaml.org,2002:float", _FLOAT_WITH_EXPONENT, _FLOAT_FIRST)
+
+
+def dump_yaml(data: Any, stream: IO[str]) -> None:
+    """Write `data` as legcap writes its YAML files (key order kept, short lists inline), so
+    that `read_yaml` reads back the same values."""
+    yaml.dump(
+        data, stream, Dumper=Dumper, sort_keys=False, default_flow_style=None, allow_unicode=True
+    )
 
 
 def read_bytes_bounded(path: Path, limit: int, what: str = "file") -> bytes:

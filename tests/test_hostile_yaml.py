@@ -129,7 +129,7 @@ def test_a_file_the_reader_does_not_accept_is_one_line_with_its_line(
     config.write_text(text)
     with pytest.raises(UserError, match=r"c\.yaml: " + message) as info:
         load_config(config)
-    assert len(str(info.value)) < 200
+    assert len(str(info.value)) < len(str(config)) + 150
 
 
 def test_a_file_over_one_megabyte_is_refused_before_parsing(tmp_path, composed):

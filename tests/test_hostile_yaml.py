@@ -162,13 +162,13 @@ def test_a_config_that_is_not_a_regular_file_is_refused_without_reading(tmp_path
      ("+1e6", 1e6), ("1.5e3", 1500.0), ("1.0e-6", 1e-6), ("60", 60), ("1_000", 1000)],
 )  # fmt: skip
 def test_numbers_are_read_as_people_write_them(written, value):
-    data, _ = yamlfile.load_yaml(f"x: {written}\n")
+    data = yamlfile.load_yaml(f"x: {written}\n")
     assert data["x"] == value and type(data["x"]) is type(value)
 
 
 @pytest.mark.parametrize("written", ["1e", "e5", "1e-", "1.2.3", "0x", "'1e-6'"])
 def test_text_that_is_not_a_number_stays_text(written):
-    data, _ = yamlfile.load_yaml(f"x: {written}\n")
+    data = yamlfile.load_yaml(f"x: {written}\n")
     assert isinstance(data["x"], str)
 
 
@@ -385,4 +385,4 @@ def test_a_reference_with_a_5000_digit_number_is_one_line(simulated_session_copy
 def test_text_that_reads_as_a_number_is_written_quoted_and_reads_back_as_text(text):
     out = io.StringIO()
     yamlfile.dump_yaml({"subject": {"id": text}}, out)
-    assert yamlfile.load_yaml(out.getvalue())[0] == {"subject": {"id": text}}
+    assert yamlfile.load_yaml(out.getvalue()) == {"subject": {"id": text}}

@@ -69,7 +69,7 @@ class BoundedLoader(
     floats. The events come from a parser; composing them into nodes is PyYAML's Python
     composer (`compose_node` below), so every value passes the checks before it exists.
 
-    `nodes` counts the values composed so far."""
+    `nodes` counts the values composed so far (`MAX_NODES` bounds it)."""
 
     def __init__(self, stream: str) -> None:
         _Parser.__init__(self, stream)
@@ -165,12 +165,12 @@ def read_bytes_bounded(path: Path, limit: int, what: str = "file") -> bytes:
     return data
 
 
-def load_yaml(text: str) -> tuple[Any, int]:
-    """Parse one YAML document with `BoundedLoader`: (the data, the number of values composed).
-    Raises `yaml.YAMLError` (`_Refused` included)."""
+def load_yaml(text: str) -> Any:
+    """Parse one YAML document with `BoundedLoader`. Raises `yaml.YAMLError` (`_Refused`
+    included)."""
     loader = BoundedLoader(text)
     try:
-        return loader.get_single_data(), loader.nodes
+        return loader.get_single_data()
     finally:
         loader.dispose()
 
@@ -193,7 +193,7 @@ def read_yaml(path: Path) -> dict[str, Any]:
     except UnicodeDecodeError as exc:
         raise UserError(f"{path}: cannot read (not UTF-8 text at byte {exc.start})") from None
     try:
-        data, _ = load_yaml(text)
+        data = load_yaml(text)
     except yaml.YAMLError as exc:
         line, message = _message(exc)
         where = "" if line is None else f" line {line}:"

@@ -27,12 +27,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from legcap.config import SEGMENTS, Config, config_to_mapping
 from legcap.errors import UserError
 from legcap.formats.dotcsv import session_csv_header
 from legcap.formats.session import FORMAT
+from legcap.formats.yamlfile import dump_yaml
 from legcap.stream import WRAP_US, Sample
 
 #: The hidden file that keeps room for the last session.yaml on a full disk (bytes it holds).
@@ -333,7 +333,7 @@ class SessionRecorder:
         tmp = self.path / "session.yaml.tmp"
         with open(tmp, "w", encoding="utf-8") as fh:
             fh.write(f"# legcap session ({FORMAT}), written by the recorder.\n")
-            yaml.safe_dump(doc, fh, sort_keys=False, default_flow_style=None, allow_unicode=True)
+            dump_yaml(doc, fh)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, self.path / "session.yaml")

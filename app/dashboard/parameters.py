@@ -8,19 +8,19 @@ the pipeline's setters are thread-safe.
 
 from __future__ import annotations
 
+import io
 import math
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 
-import yaml
-
 import legcap.dashboard.controls as controls
 from legcap.alignment import align
 from legcap.config import SIDES, BodyModel, Config, config_to_mapping, isotropic
 from legcap.dashboard.context import DashboardContext
 from legcap.errors import UserError
+from legcap.formats.yamlfile import dump_yaml
 from legcap.pipeline import Pipeline
 from legcap.session_scores import SessionScores, score_session
 from legcap.tuning import tune
@@ -145,9 +145,9 @@ class Parameters:
         name; a time stamp when empty; never over an existing file)."""
         path = self.ctx.data.config_file(path_text, warn=self._say)
         mapping = config_to_mapping(self.current_config(), in_session=False)
-        text = "# legcap configuration saved from the dashboard\n" + yaml.safe_dump(
-            mapping, sort_keys=False, default_flow_style=None
-        )
+        body = io.StringIO()
+        dump_yaml(mapping, body)  # quotes text that would read back as a number
+        text = "# legcap configuration saved from the dashboard\n" + body.getvalue()
         try:
             with open(path, "x", encoding="utf-8") as fh:
                 fh.write(text)

@@ -321,12 +321,12 @@ def _hostile_session(session: Path, tmp_path: Path) -> Path:
         source=p[0], started=p[1], ended=p[2], time_base=p[3],
         subject={"id": p[0], "affected_side": p[1], "notes": p[2], p[3]: p[0]},
     )  # fmt: skip
-    doc["events"] = [{"t_s": p[0], "marker": p[1]}, p[2]]
+    doc["events"] = [{"t_s": 1.0, "marker": p[1]}, {"t_s": 2.0, "kind": p[2], "marker": p[0]}]
     for j, seg in enumerate(SEGMENTS):
         doc["sensors"][seg]["device_tag"] = p[j % len(p)]
     doc["calibrations"] = [
         {
-            "standing_s": p[0], "functional_s": [p[1], p[2]], "forward_from": p[3],
+            "standing_s": [0.5, 3.5], "functional_s": [5.0, 15.0], "forward_from": p[3],
             "heading_note": p[0],
             "mounting": {seg: [1.0, 0.0, 0.0, 0.0] for seg in SEGMENTS},
         }

@@ -133,7 +133,10 @@ def _parameters(d: PanelState, p: ClientPanel, viewer: bool) -> None:
         tune = gui.add_button("Tune G and R from this session", disabled=viewer,
                               hint="maximises the likelihood of the filter's innovations")  # fmt: skip
         tune.on_click(_notifying(p, "Tuned", params.tune_noise))
-    path = gui.add_text("Save to", "legcap-config.yaml", disabled=viewer)
+    path = gui.add_text(
+        "Save to", "", disabled=viewer,
+        hint="a file name in the data folder's configs/ (empty: a time stamp)",
+    )  # fmt: skip
     save = gui.add_button("Save current values", disabled=viewer)
 
     def do_save(e: Event) -> None:

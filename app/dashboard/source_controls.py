@@ -111,8 +111,10 @@ class SourceControls:
         """Record to the data folder's `sessions/<name>` (a time-stamped name when empty; a name
         that is not a bare file name is refused) with the shown configuration; `subject`: the
         subject's pseudonym, affected side, notes."""
-        if self.recorder is not None and self.recorder.failure is None:
-            raise UserError(f"already recording to {self.recorder.path}")
+        # The command's own --record recording is the pipeline's, not this panel's.
+        busy = self.recorder or self.pipeline.recorder
+        if busy is not None and busy.failure is None:
+            raise UserError(f"already recording to {busy.path}")
         path = self.ctx.data.session(name, warn=self._say)
         recorder = SessionRecorder(
             path, self._config(), source=f"dashboard: {self.ctx.title}",

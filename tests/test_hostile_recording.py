@@ -302,14 +302,12 @@ def test_the_dashboard_records_and_saves_into_the_data_folder_and_refuses_other_
     assert read_session(path).recording["state"] == "complete"
 
 
-def test_the_dashboard_refuses_a_second_recording_while_the_command_records(
-    private_home, tmp_path
-):
+def test_the_dashboard_refuses_a_second_recording_while_the_command_records(private_home, tmp_path):
     """Regression: "Start recording" during `--record` opened a folder, then failed on the loop."""
     with BackgroundReplay(
         DEMO_SESSION, token="operator-token-for-tests", record=tmp_path / "by-the-command"
     ) as bg:
-        with pytest.raises(UserError, match="already recording to .*by-the-command"):
+        with pytest.raises(UserError, match=r"already recording to .*by-the-command"):
             bg.served.dashboard.sources.start_recording("second", {})
     assert not (private_home / "legcap" / "sessions" / "second").exists()
     assert read_session(tmp_path / "by-the-command").recording["state"] == "complete"

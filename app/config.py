@@ -159,6 +159,15 @@ def number(
     return v
 
 
+def checked_rate(value: Any, source: str, key: str = "rate_hz") -> float:
+    """A sampling rate in RATE_RANGE_HZ (Hz) read from `source` (a file), else one `UserError`:
+    a session with any other rate could not be opened again."""
+    low, high = RATE_RANGE_HZ
+    return number(
+        value, Where(source) / key, f"a rate in Hz from {low:g} to {high:g}", low=low, high=high
+    )
+
+
 def _mapping(value: Any, at: Where, allowed: tuple[str, ...], what: str) -> dict[str, Any]:
     if not isinstance(value, dict):
         raise at.fail(f"a mapping with keys {', '.join(allowed)}", value)
@@ -284,10 +293,7 @@ def parse_config_mapping(
             raise (at / "data_dir").fail("a folder path", data["data_dir"])
         cfg = replace(cfg, data_dir=data["data_dir"].strip())
     if "rate_hz" in data:
-        low, high = RATE_RANGE_HZ
-        what = f"a rate in Hz from {low:g} to {high:g}"
-        rate = number(data["rate_hz"], at / "rate_hz", what, low=low, high=high)
-        cfg = replace(cfg, rate_hz=rate)
+        cfg = replace(cfg, rate_hz=checked_rate(data["rate_hz"], source))
     if "sensors" in data:
         sensors_at = at / "sensors"
         raw = _mapping(data["sensors"], sensors_at, SEGMENTS, "segment names")

@@ -121,3 +121,15 @@ def test_inspect_describes_a_session_folder():
     assert pelvis["producer"] == "legcap" and pelvis["rows"] + pelvis["missing_samples"] == 3600
     table = legcap("inspect", str(ROOT / "recordings" / "sim_pedalling_60s"))
     assert table.returncode == 0 and "thigh_left" in table.stdout
+
+
+def test_dot_files_stating_an_impossible_rate_are_one_line_and_no_session(allwillcome, tmp_path):
+    """Regression: a header rate outside 1–1000 Hz made a session that could not be opened."""
+    copies = []
+    for path in allwillcome:
+        copy = tmp_path / path.name
+        copy.write_bytes(path.read_bytes().replace(b"OutputRate:,60Hz", b"OutputRate:,2000Hz"))
+        copies.append(copy)
+    with pytest.raises(UserError, match="OutputRate: expected a rate in Hz from 1 to 1000"):
+        import_dot_files(resolve_mapping(copies, {}), tmp_path / "aw", load_config())
+    assert not (tmp_path / "aw").exists()

@@ -15,7 +15,7 @@ from datetime import datetime
 from pathlib import Path
 
 from legcap.alignment import common_clock_origin
-from legcap.config import SEGMENTS, Config
+from legcap.config import SEGMENTS, Config, checked_rate
 from legcap.errors import UserError
 from legcap.formats.dotcsv import SensorRecording, read_dot_csv
 from legcap.formats.session import SensorSamples, write_session
@@ -121,6 +121,7 @@ def import_dot_files(
     say(f"time base: {how}")
     rates = {r.nominal_rate_hz for r in recordings.values() if r.nominal_rate_hz is not None}
     rate = rates.pop() if len(rates) == 1 else config.rate_hz
+    rate = checked_rate(rate, "the DOT files", "OutputRate")
     sensors = dict(config.sensors)
     for seg in SEGMENTS:
         m = (mountings or {}).get(seg, config.sensors[seg].mounting)

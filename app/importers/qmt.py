@@ -31,7 +31,7 @@ from numpy.typing import ArrayLike
 from scipy.io.matlab import MatReadError
 from scipy.spatial.transform import Rotation
 
-from legcap.config import SEGMENTS, Config
+from legcap.config import SEGMENTS, Config, checked_rate
 from legcap.errors import UserError
 from legcap.formats.session import SensorSamples, write_session
 from legcap.quaternion import from_rotation, to_rotation
@@ -497,7 +497,8 @@ def import_qmt(
         )
         for seg in SEGMENTS
     }
-    config = dataclasses.replace(base, rate_hz=round(rate, 6), sensors=sensors_cfg)
+    rate = checked_rate(round(rate, 6), "the qmt recording", "sampling rate")
+    config = dataclasses.replace(base, rate_hz=rate, sensors=sensors_cfg)
     path = write_session(out_dir, config, sensors, recording=recording)
     say(f"wrote {path} ({k.size} samples per segment)")
     return path, {**fits, **others}

@@ -16,6 +16,9 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import signal
+import ssl
+import sys
+import threading
 import time
 from collections.abc import AsyncIterator, Callable, Iterator, Sequence
 from dataclasses import dataclass, replace
@@ -27,6 +30,7 @@ from legcap.ble.acquisition import DotSource
 from legcap.bundled import DEMO_SESSION
 from legcap.config import SEGMENTS, Config
 from legcap.dashboard import DashboardContext, ServedDashboard, serve_dashboard
+from legcap.dashboard.door import is_loopback
 from legcap.formats.dotcsv import SensorRecording
 from legcap.formats.session import Session
 from legcap.pipeline import Consumer, Pipeline
@@ -38,8 +42,9 @@ Reopen = Callable[[Path], tuple[Pipeline, DashboardContext]]
 
 
 class RunOptions(Protocol):
-    """How to run: the command line's --no-dashboard, --host, --port, --token and --duration (s;
-    None: until the source ends or a signal)."""
+    """How to run: the command line's --no-dashboard, --host, --port, --token, --duration (s;
+    None: until the source ends or a signal), --open, --allow-host, and the TLS context of
+    --cert/--key (`tls`, None for plain HTTP)."""
 
     @property
     def no_dashboard(self) -> bool: ...
@@ -51,6 +56,12 @@ class RunOptions(Protocol):
     def token(self) -> str | None: ...
     @property
     def duration(self) -> float | None: ...
+    @property
+    def open(self) -> bool: ...
+    @property
+    def allow_host(self) -> list[str] | None: ...
+    @property
+    def tls(self) -> ssl.SSLContext | None: ...
 
 
 @dataclass(frozen=True)
@@ -211,16 +222,57 @@ def _stopped_by_signals(stop: Callable[[], None]) -> Iterator[None]:
 
 @contextlib.asynccontextmanager
 async def serving(
-    pipeline: Pipeline, context: DashboardContext, *, host: str, port: int, token: str | None
+    pipeline: Pipeline,
+    context: DashboardContext,
+    *,
+    host: str,
+    port: int,
+    token: str | None,
+    tls: ssl.SSLContext | None = None,
+    allow_hosts: Sequence[str] = (),
 ) -> AsyncIterator[ServedDashboard]:
     """The dashboard of `pipeline`, served from the running loop for the duration of the block."""
     served = serve_dashboard(
-        pipeline, context, asyncio.get_running_loop(), host=host, port=port, token=token
-    )
+        pipeline, context, asyncio.get_running_loop(), host=host, port=port, token=token,
+        tls=tls, allow_hosts=allow_hosts,
+    )  # fmt: skip
     try:
         yield served
     finally:
         await asyncio.to_thread(served.close)
+
+
+def announce(served: ServedDashboard, *, open_browser: bool) -> None:
+    """Print the access links (and the other names they work with), warn about a plain-HTTP bind
+    beyond loopback, and with `open_browser` open the operator link in the local browser."""
+    print(f"legcap dashboard: {served.url('operator')}", flush=True)
+    print(f"legcap dashboard, view only: {served.url('viewer')}", flush=True)
+    if len(names := served.names()) > 1:
+        print(f"legcap dashboard: also reachable as {', '.join(names[1:])}", flush=True)
+    if served.proxy.tls is None and not is_loopback(served.host):
+        _warn(
+            f"the dashboard on {served.host} is plain HTTP: patient data and the token travel "
+            "unencrypted on the network (give --cert FILE --key FILE for HTTPS)"
+        )
+    if open_browser:
+        # Its own thread: webbrowser waits for a console browser (w3m, lynx) until it quits.
+        url = served.url("operator")
+        threading.Thread(target=_open_browser, args=(url,), daemon=True).start()
+
+
+def _open_browser(url: str) -> None:
+    import webbrowser
+
+    try:
+        opened, why = webbrowser.open(url), ""
+    except Exception as exc:  # a broken BROWSER setting, no display: the links are printed
+        opened, why = False, f" ({type(exc).__name__})"
+    if not opened:
+        _warn(f"--open: could not open a browser{why}; open the link above by hand")
+
+
+def _warn(message: str) -> None:
+    print(f"legcap: warning: {message}", file=sys.stderr, flush=True)
 
 
 async def run_with_dashboard(
@@ -234,10 +286,11 @@ async def run_with_dashboard(
     """Serve the dashboard while the pipeline runs; with `keep_open` (a replay that ends) it
     stays up until Ctrl-C or --duration. A recording opened from the dashboard replaces the
     pipeline (`reopen(path)` builds the next one). Returns the last pipeline."""
-    host, port, token = options.host, options.port, options.token
-    async with serving(pipeline, context, host=host, port=port, token=token) as served:
-        print(f"legcap dashboard: {served.url('operator')}", flush=True)
-        print(f"legcap dashboard, view only: {served.url('viewer')}", flush=True)
+    async with serving(
+        pipeline, context, host=options.host, port=options.port, token=options.token,
+        tls=options.tls, allow_hosts=options.allow_host or (),
+    ) as served:  # fmt: skip
+        announce(served, open_browser=options.open)
         # The page answers while the kernels load (or, after an install, compile).
         await pipeline.prepare(notice=_say)
         t0 = time.monotonic()

@@ -28,6 +28,7 @@ import numpy as np
 from legcap.bundled import DEMO_SESSION
 from legcap.config import load_config
 from legcap.devtools.background import BackgroundReplay
+from legcap.devtools.probe import websocket_url
 from legcap.evaluation import evaluate
 from legcap.formats.session import read_session
 from legcap.pipeline import Pipeline
@@ -124,7 +125,7 @@ def with_dashboard(n_clients: int, seconds: float) -> dict:
         handover.offer = timed_offer  # type: ignore[method-assign]
         handover.consumer = timed_consume
         time.sleep(2.0)
-        url = f"ws://127.0.0.1:{bg.served.proxy.port}/"
+        url = websocket_url(bg.served)
         with tempfile.TemporaryDirectory() as tmp:
             out = str(Path(tmp) / "clients.pickle")
             child = None

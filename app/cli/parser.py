@@ -51,14 +51,23 @@ def _parents() -> _Parents:
 
     web = _Parser(add_help=False)
     web.add_argument(
-        "--host",
-        default="127.0.0.1",
-        help="dashboard address (default loopback; any other needs a token)",
-    )
+        "--host", default="127.0.0.1",
+        help="dashboard address (default loopback; 0.0.0.0: every interface)",
+    )  # fmt: skip
     web.add_argument("--port", type=int, default=8080, help="dashboard port (default 8080)")
     web.add_argument(
-        "--token", help="operator access token (default: generated when --host is not loopback)"
+        "--token",
+        help="operator access token, 16 characters or more (default: generated; also from "
+        "LEGCAP_TOKEN or --token-file, which do not show in ps)",
     )
+    web.add_argument("--token-file", metavar="FILE", help="read the token from FILE's first line")
+    web.add_argument("--open", action="store_true", help="open the operator link in a browser")
+    web.add_argument("--cert", metavar="FILE", help="serve HTTPS with this certificate (PEM)")
+    web.add_argument("--key", metavar="FILE", help="the certificate's private key (PEM)")
+    web.add_argument(
+        "--allow-host", action="append", metavar="NAME",
+        help="another name browsers use for this machine (repeatable; default: its own names)",
+    )  # fmt: skip
     web.add_argument(
         "--no-dashboard", action="store_true", help="terminal output only, no dashboard"
     )

@@ -7,12 +7,14 @@ the dashboard or in the terminal, then print the stream's summary.
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from legcap.bundled import DEMO_SESSION
 from legcap.cli.common import base_config, check_duration, describe_noise, progress, warn
 from legcap.config import load_config
+from legcap.errors import UserError
 
 if TYPE_CHECKING:
     from legcap.dashboard import DashboardContext
@@ -20,10 +22,32 @@ if TYPE_CHECKING:
     from legcap.pipeline import Pipeline
 
 
+def check_door(args: argparse.Namespace) -> None:
+    """The dashboard's --host, --port, token and --cert/--key, checked before any work starts;
+    sets `args.token` (from --token, --token-file or LEGCAP_TOKEN) and `args.tls`."""
+    from legcap.dashboard import door
+
+    door.check_host(args.host)
+    door.check_port(args.port)
+    for name in args.allow_host or ():
+        if not name or any(c in name for c in "/@ \t") or len(name) > 253:
+            raise UserError(f"--allow-host: expected a host name or address, got {name!r:.80}")
+    if args.token is not None and args.token_file is not None:
+        raise UserError("--token and --token-file: give one of them")
+    if args.token_file is not None:
+        args.token = door.read_token_file(args.token_file)
+    elif args.token is not None:
+        door.check_token(args.token)
+    elif (env := os.environ.get("LEGCAP_TOKEN")) is not None:
+        args.token = door.check_token(env.strip(), "LEGCAP_TOKEN")
+    args.tls = door.tls_context(args.cert, args.key)
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from legcap.evaluation import evaluate
     from legcap.formats.session import read_session
 
+    check_door(args)
     session = read_session(DEMO_SESSION, load_config())
     if args.no_dashboard:
         result = evaluate(session, progress=progress(args.quiet), warn=warn)
@@ -46,6 +70,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 def cmd_replay(args: argparse.Namespace) -> int:
     from legcap.formats.session import read_session
 
+    check_door(args)
     session = read_session(Path(args.session), base_config(args))
     return _replay(args, session, loop=args.loop, title=f"replay of {session.path}")
 
@@ -89,6 +114,7 @@ def cmd_live(args: argparse.Namespace) -> int:
     from legcap import runner
     from legcap.status import TerminalStatus, health_table
 
+    check_door(args)
     check_duration(args.duration)
     say = progress(args.quiet)
     status = TerminalStatus(quiet=args.quiet or not args.no_dashboard)

@@ -2,16 +2,25 @@
 
 viser has no authentication, binds 0.0.0.0 by default, and any browser can ask it to open a public
 share tunnel. So viser always listens on loopback at a free port, and browsers reach it only
-through `AccessProxy`:
+through `AccessProxy`, which is always locked (loopback included, as a notebook server is):
 
-- a request carrying `?token=…` with the operator or the viewer token gets an HttpOnly cookie
-  with that token; later requests and the websocket upgrade are checked against the cookie;
-- without a valid token (when tokens are required) the answer is 401 and no data is sent;
-- websocket messages from a browser to viser are filtered: share-tunnel requests are dropped for
-  everyone, and a viewer may send nothing but its camera (it sees everything, changes nothing);
-- the upstream websocket URL says the role with the proxy's key (`/?role=viewer&key=…`), which
-  the dashboard reads to build a viewer's controls disabled; without the key a connection is a
-  viewer.
+- every request's Host must be one of the proxy's own names (`door.allowed_hosts`), else 403:
+  a page on another site cannot reach it through DNS rebinding;
+- a request carrying `?token=…` with the operator or the viewer token gets an HttpOnly,
+  SameSite=Strict cookie named with the port (`legcap_token_<port>`, `Secure` under HTTPS) and a
+  303 redirect to the same address without the token, so it leaves the address bar and history;
+  later requests and the websocket upgrade are checked against the cookie (an upgrade may also
+  carry `?token=`: non-browser clients);
+- without a valid token the answer is 401 and no data is sent; a websocket whose Origin is not
+  the page's own (scheme://Host) is refused with 403 (cross-site websocket hijacking); more than
+  `max_clients` websockets at once: 503;
+- every response forbids framing and sniffing (`SECURITY_HEADERS`);
+- websocket messages from a browser to viser are bounded (`MAX_MESSAGE_BYTES`) and filtered:
+  anything that is not a well-formed viser message is dropped with one log line, share-tunnel
+  requests are dropped for everyone, and a viewer may send nothing but its camera;
+- the upstream websocket URL says the role with the proxy's per-run secret `Tokens.upstream`
+  (`/?role=viewer&key=…`, also sent as the `UPSTREAM_HEADER` on every upstream request), which
+  the dashboard reads to build a viewer's controls disabled; without it a connection is a viewer.
 """
 
 from __future__ import annotations
@@ -20,72 +29,86 @@ import asyncio
 import contextlib
 import hmac
 import http
-import ipaddress
 import logging
 import secrets
+import ssl
+import sys
 import threading
+import weakref
+from collections.abc import Iterable, MutableMapping
 from dataclasses import dataclass, field
-from http.cookies import SimpleCookie
-from urllib.parse import parse_qs, urlsplit
+from http.cookies import CookieError, SimpleCookie
+from typing import Any
+from urllib.parse import parse_qs, parse_qsl, urlencode, urlsplit, urlunsplit
 
-import msgspec
 import websockets
-from websockets.asyncio.client import connect
+from viser import _messages as viser_messages
+from websockets.asyncio.client import ClientConnection, connect
 from websockets.asyncio.server import ServerConnection, serve
 from websockets.datastructures import Headers
+from websockets.frames import CloseCode
 from websockets.http11 import Request, Response
+from websockets.protocol import State
 
 from legcap.clock import first_of
+from legcap.dashboard.door import allowed_hosts, is_loopback
+from legcap.escaping import excerpt
 
 log = logging.getLogger("legcap.dashboard")
 
+__all__ = ["OPERATOR", "VIEWER", "AccessProxy", "Tokens", "forwarded", "is_loopback"]
+
 OPERATOR, VIEWER = "operator", "viewer"
-COOKIE = "legcap_token"
 #: Messages a browser may send to viser, by role. Anything else from a viewer is dropped.
 VIEWER_MESSAGES = frozenset({"ViewerCameraMessage"})
 #: Never forwarded from any browser: viser would open a public tunnel to the internet.
 REFUSED_MESSAGES = frozenset({"ShareUrlRequest", "ShareUrlDisconnect"})
+#: The message types viser decodes (any other makes viser log a KeyError traceback).
+VISER_MESSAGES = frozenset(m.__name__ for m in viser_messages.Message.get_subclasses())
+#: A browser's largest message to viser is a GUI value (a typed text, a few kB at most) or a
+#: camera update (~300 B); a 1 MiB limit leaves room and bounds the proxy's memory per client.
+MAX_MESSAGE_BYTES = 1 << 20
+#: Simultaneous websocket clients (a clinic's handful of screens, with room to spare).
+MAX_CLIENTS = 32
+#: On every response the proxy sends, refusals and redirects included.
+SECURITY_HEADERS = {
+    "Content-Security-Policy": "frame-ancestors 'none'",
+    "X-Frame-Options": "DENY",
+    "X-Content-Type-Options": "nosniff",
+    "Referrer-Policy": "no-referrer",
+}
+#: Carries `Tokens.upstream` on the proxy's requests to viser (checked there, `server.py`).
+UPSTREAM_HEADER = "X-Legcap-Upstream"
 
 
-def is_loopback(host: str) -> bool:
-    """127.0.0.0/8, ::1 and "localhost" (docs/conventions.md)."""
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
+def cookie_name(port: int) -> str:
+    """Per port, so two dashboards on one machine keep their own cookie."""
+    return f"legcap_token_{port}"
 
 
 @dataclass
 class Tokens:
-    """The operator and viewer tokens; `required=False` (loopback, no --token) lets a browser in
-    without one, as the operator."""
+    """The operator and viewer tokens, and the proxy's own per-run secret towards viser."""
 
     operator: str
     viewer: str
-    required: bool
-    #: The proxy's own key on its upstream websocket URL, so that a connection made straight to
-    #: viser's loopback port (by anyone on this host) cannot claim the operator role.
+    #: The proxy's own key on its upstream websocket URL and requests, so that a connection made
+    #: straight to viser's loopback port (by anyone on this host) cannot pass for the proxy.
     upstream: str = field(default_factory=lambda: secrets.token_urlsafe(18))
 
     @classmethod
-    def for_host(cls, host: str, token: str | None = None) -> Tokens:
-        required = token is not None or not is_loopback(host)
-        return cls(
-            operator=token or secrets.token_urlsafe(18),
-            viewer=secrets.token_urlsafe(18),
-            required=required,
-        )
+    def generate(cls, token: str | None = None) -> Tokens:
+        """`token` (checked by `door.check_token`) or a fresh one for the operator."""
+        return cls(operator=token or secrets.token_urlsafe(18), viewer=secrets.token_urlsafe(18))
 
     def role_of(self, token: str | None) -> str | None:
-        if token is not None:
-            if hmac.compare_digest(token.encode(), self.operator.encode()):
-                return OPERATOR
-            if hmac.compare_digest(token.encode(), self.viewer.encode()):
-                return VIEWER
+        if token is None:
             return None
-        return None if self.required else OPERATOR
+        if hmac.compare_digest(token.encode(), self.operator.encode()):
+            return OPERATOR
+        if hmac.compare_digest(token.encode(), self.viewer.encode()):
+            return VIEWER
+        return None
 
 
 def upstream_role(path: str, tokens: Tokens) -> str:
@@ -99,33 +122,40 @@ def upstream_role(path: str, tokens: Tokens) -> str:
     return VIEWER
 
 
-def request_token(request: Request) -> tuple[str | None, bool]:
+def request_token(request: Request, cookie: str) -> tuple[str | None, bool]:
     """(token, came in the query string) of a request: the query wins over the cookie."""
     query = parse_qs(urlsplit(request.path).query)
     if "token" in query:
         return query["token"][0], True
-    cookie = SimpleCookie()
+    jar: SimpleCookie = SimpleCookie()
     try:
-        cookie.load(request.headers.get("Cookie", ""))
-    except Exception:  # a malformed cookie header is the same as none
+        jar.load(request.headers.get("Cookie", ""))
+    except CookieError:  # a malformed cookie header is the same as none
         return None, False
-    return (cookie[COOKIE].value if COOKIE in cookie else None), False
+    return (jar[cookie].value if cookie in jar else None), False
+
+
+def without_token(path: str) -> str:
+    """`path` with its `token` query parameter removed (the others kept, in order)."""
+    parts = urlsplit(path)
+    query = [(k, v) for k, v in parse_qsl(parts.query, keep_blank_values=True) if k != "token"]
+    return urlunsplit(("", "", parts.path or "/", urlencode(query), ""))
 
 
 def message_type(payload: bytes | str) -> str | None:
-    """The `type` of a viser client message (msgpack map), or None if it is not one."""
+    """The `type` of a well-formed viser client message, or None if it is not one (a text frame,
+    not msgpack, an unknown type, fields viser cannot build the message from)."""
     if isinstance(payload, str):
         return None
     try:
-        decoded = msgspec.msgpack.decode(payload)
-    except msgspec.DecodeError:
+        return type(viser_messages.Message.deserialize(payload)).__name__
+    except Exception:  # viser's own decoder: whatever it refuses, viser would log a traceback for
         return None
-    return decoded.get("type") if isinstance(decoded, dict) else None
 
 
 def forwarded(role: str, kind: str | None) -> bool:
     """Whether a browser message of `kind` from `role` reaches viser."""
-    if kind is None or kind in REFUSED_MESSAGES:
+    if kind is None or kind in REFUSED_MESSAGES or kind not in VISER_MESSAGES:
         return False
     return role == OPERATOR or kind in VIEWER_MESSAGES
 
@@ -139,14 +169,67 @@ class ProxyCounters:
     dropped: dict[str, int] = field(default_factory=dict)
 
 
-class AccessProxy:
-    """HTTP + websocket proxy in front of a loopback viser at `upstream_port`, in its own thread."""
+class OneLineLogger(logging.LoggerAdapter):  # type: ignore[type-arg]  # generic only in typeshed
+    """websockets' logger for the proxy: a failure is one line (its kind and text), never a
+    traceback, whatever a client sent (an oversized header, a malformed handshake)."""
 
-    def __init__(self, host: str, port: int, upstream_port: int, tokens: Tokens) -> None:
+    def log(self, level: int, msg: object, *args: object, **kwargs: Any) -> None:
+        exc_info = kwargs.pop("exc_info", None)
+        if exc_info:
+            exc = exc_info if isinstance(exc_info, BaseException) else None
+            if exc is None:
+                exc = sys.exc_info()[1]
+            if exc is not None:
+                msg = f"{msg}: {type(exc).__name__}: {excerpt(str(exc))}"
+        kwargs.pop("stack_info", None)
+        super().log(level, msg, *args, **kwargs)
+
+    def process(self, msg: object, kwargs: MutableMapping[str, Any]) -> tuple[object, Any]:
+        return f"dashboard proxy: {msg}", kwargs
+
+
+def why_dropped(payload: bytes | str) -> str:
+    """What a dropped message was, for the log line (the type named, at most ~80 characters)."""
+    if isinstance(payload, str):
+        return "a text frame"
+    try:
+        decoded = viser_messages.Message.deserialize(payload)
+    except KeyError:
+        return "an unknown message type"
+    except Exception:  # viser's own decoder refused it: say what it looked like
+        return "a malformed message (not one viser can decode)"
+    return excerpt(type(decoded).__name__)
+
+
+#: Drop lines logged per connection; after that, one line says the rest are only counted.
+LOGGED_DROPS = 5
+
+
+class AccessProxy:
+    """HTTP + websocket proxy in front of a loopback viser at `upstream_port`, in its own thread.
+
+    `tls` serves HTTPS/WSS; `allow_hosts` are extra names for the Host check (--allow-host)."""
+
+    def __init__(
+        self,
+        host: str,
+        port: int,
+        upstream_port: int,
+        tokens: Tokens,
+        *,
+        tls: ssl.SSLContext | None = None,
+        allow_hosts: Iterable[str] = (),
+    ) -> None:
         self.host, self.requested_port, self.upstream_port = host, port, upstream_port
-        self.tokens = tokens
+        self.tokens, self.tls, self.extra_hosts = tokens, tls, tuple(allow_hosts)
+        self.scheme = "https" if tls is not None else "http"
+        self.max_clients = MAX_CLIENTS
         self.counters = ProxyCounters()
         self.port = 0
+        self.cookie = cookie_name(0)
+        self.allowed: frozenset[str] = frozenset()
+        #: The admitted websockets and their roles (gone with their connection).
+        self._roles: weakref.WeakKeyDictionary[ServerConnection, str] = weakref.WeakKeyDictionary()
         self._loop: asyncio.AbstractEventLoop | None = None
         self._stop: asyncio.Event | None = None
         self._thread: threading.Thread | None = None
@@ -182,36 +265,82 @@ class AccessProxy:
             self.host,
             self.requested_port,
             process_request=self._admit,
+            process_response=_with_security_headers,
             select_subprotocol=lambda _c, offered: next(
                 (p for p in offered if p.startswith("viser-v")), None
             ),
             compression=None,
-            max_size=None,
+            max_size=MAX_MESSAGE_BYTES,
+            ssl=self.tls,
+            logger=OneLineLogger(logging.getLogger("legcap.dashboard.proxy")),
         ) as server:
             self.port = next(iter(server.sockets)).getsockname()[1]
+            self.cookie = cookie_name(self.port)
+            self.allowed = allowed_hosts(self.host, self.port, self.extra_hosts)
             self._ready.set()
             await self._stop.wait()
 
     # -- HTTP -----------------------------------------------------------------------------------
+    def _refuse(
+        self, connection: ServerConnection, status: http.HTTPStatus, text: str, why: str = ""
+    ) -> Response:
+        self.counters.rejected += 1
+        if why:
+            log.warning("dashboard: refused a request (%d): %s", status.value, why)
+        return connection.respond(status, f"legcap: {text}\n")
+
     async def _admit(self, connection: ServerConnection, request: Request) -> Response | None:
-        token, in_query = request_token(request)
+        host = request.headers.get("Host", "").lower()
+        if host not in self.allowed:
+            return self._refuse(
+                connection, http.HTTPStatus.FORBIDDEN,
+                "this address is not one of the dashboard's names (see --allow-host)",
+                f"Host {excerpt(host)} is not one of the dashboard's names",
+            )  # fmt: skip
+        token, in_query = request_token(request, self.cookie)
         role = self.tokens.role_of(token)
+        if "websocket" in request.headers.get("Upgrade", "").lower():
+            return self._admit_websocket(connection, request, host, role)
         if role is None:
-            self.counters.rejected += 1
-            return connection.respond(
-                http.HTTPStatus.UNAUTHORIZED,
-                "legcap: this dashboard needs its access link (the URL with ?token=... that "
-                "legcap printed)\n",
-            )
-        if request.headers.get("Upgrade", "").lower() == "websocket":
-            connection.legcap_role = role  # type: ignore[attr-defined]
-            return None
+            return self._unauthorized(connection)
         self.counters.http_requests += 1
-        response = await self._fetch(request)
         if in_query and token is not None:
-            cookie = f"{COOKIE}={token}; HttpOnly; SameSite=Strict; Path=/"
-            response.headers["Set-Cookie"] = cookie
-        return response
+            secure = "; Secure" if self.tls is not None else ""
+            headers = Headers()
+            headers["Location"] = without_token(request.path)
+            headers["Set-Cookie"] = (
+                f"{self.cookie}={token}; HttpOnly; SameSite=Strict; Path=/{secure}"
+            )
+            headers["Cache-Control"] = "no-store"
+            headers["Content-Length"] = "0"
+            return Response(303, "See Other", headers, b"")
+        return await self._fetch(request)
+
+    def _unauthorized(self, connection: ServerConnection) -> Response:
+        return self._refuse(
+            connection, http.HTTPStatus.UNAUTHORIZED,
+            "this dashboard needs its access link (the URL with ?token=... that legcap printed)",
+        )  # fmt: skip
+
+    def _admit_websocket(
+        self, connection: ServerConnection, request: Request, host: str, role: str | None
+    ) -> Response | None:
+        origin = request.headers.get("Origin")
+        if origin is not None and origin.lower() != f"{self.scheme}://{host}":
+            return self._refuse(
+                connection, http.HTTPStatus.FORBIDDEN, "a page of another site may not connect",
+                f"a websocket from Origin {excerpt(origin)}, not the dashboard's own",
+            )  # fmt: skip
+        if role is None:
+            return self._unauthorized(connection)
+        if sum(c.state is not State.CLOSED for c in self._roles) >= self.max_clients:
+            return self._refuse(
+                connection, http.HTTPStatus.SERVICE_UNAVAILABLE,
+                f"the dashboard already has {self.max_clients} clients; close one and reload",
+                f"a websocket over the limit of {self.max_clients} clients",
+            )  # fmt: skip
+        self._roles[connection] = role
+        return None
 
     async def _fetch(self, request: Request) -> Response:
         """The same GET from viser (its static client files); one connection per request."""
@@ -221,7 +350,7 @@ class AccessProxy:
             accept = request.headers.get("Accept-Encoding", "identity")
             writer.write(
                 f"GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nAccept-Encoding: {accept}\r\n"
-                "Connection: close\r\n\r\n".encode()
+                f"{UPSTREAM_HEADER}: {self.tokens.upstream}\r\nConnection: close\r\n\r\n".encode()
             )
             await writer.drain()
             raw = await reader.read()
@@ -243,13 +372,14 @@ class AccessProxy:
 
     # -- websocket ------------------------------------------------------------------------------
     async def _relay(self, browser: ServerConnection) -> None:
-        role = getattr(browser, "legcap_role", VIEWER)
+        role = self._roles.get(browser, VIEWER)
         self.counters.websockets_open += 1
         self.counters.websockets_total += 1
         try:
             async with connect(
                 f"ws://127.0.0.1:{self.upstream_port}/?role={role}&key={self.tokens.upstream}",
                 subprotocols=[browser.subprotocol] if browser.subprotocol else None,
+                additional_headers={UPSTREAM_HEADER: self.tokens.upstream},
                 compression=None,
                 max_size=None,
                 open_timeout=5.0,
@@ -259,10 +389,29 @@ class AccessProxy:
             pass  # either side went away: the browser reconnects by itself
         finally:
             self.counters.websockets_open -= 1
+            sent = browser.protocol.close_sent
+            if sent is not None and sent.code == CloseCode.MESSAGE_TOO_BIG:
+                log.warning(
+                    "dashboard: closed a browser's connection: it sent a message over %d bytes",
+                    MAX_MESSAGE_BYTES,
+                )
 
 
-async def _pump_both(browser, viser_ws, role: str, counters: ProxyCounters) -> None:  # type: ignore[no-untyped-def]
+def _with_security_headers(
+    _connection: ServerConnection, _request: Request, response: Response
+) -> Response:
+    for name, value in SECURITY_HEADERS.items():
+        response.headers[name] = value
+    return response
+
+
+async def _pump_both(
+    browser: ServerConnection, viser_ws: ClientConnection, role: str, counters: ProxyCounters
+) -> None:
+    logged = 0
+
     async def upward() -> None:
+        nonlocal logged
         async for message in browser:
             kind = message_type(message)
             if forwarded(role, kind):
@@ -272,6 +421,12 @@ async def _pump_both(browser, viser_ws, role: str, counters: ProxyCounters) -> N
             counters.dropped[name] = counters.dropped.get(name, 0) + 1
             if kind in REFUSED_MESSAGES:
                 log.warning("dashboard: refused a browser's request to open a public share link")
+            elif kind is None and logged <= LOGGED_DROPS:
+                logged += 1
+                if logged > LOGGED_DROPS:
+                    log.warning("dashboard: further dropped messages of this client not logged")
+                else:
+                    log.warning("dashboard: dropped a browser's message: %s", why_dropped(message))
 
     async def downward() -> None:
         async for message in viser_ws:

@@ -1,6 +1,6 @@
 """Serve the dashboard for a running pipeline: viser on loopback behind the access proxy.
 
-    viser (127.0.0.1, a free port)  ←  AccessProxy (--host/--port, tokens)  ←  browsers
+    viser (127.0.0.1, a free port)  ←  AccessProxy (--host/--port, tokens, TLS)  ←  browsers
 
 viser's share-tunnel handlers are removed, so no message, from the proxy or from anything else on
 this host, can make the server open a public tunnel.
@@ -13,6 +13,8 @@ import contextlib
 import errno
 import io
 import logging
+import ssl
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import viser
@@ -20,6 +22,7 @@ from viser import _messages as viser_messages
 
 from legcap.dashboard.access import AccessProxy, Tokens
 from legcap.dashboard.context import DashboardContext
+from legcap.dashboard.door import check_port, check_token, machine_names, url_host
 from legcap.dashboard.view import Dashboard
 from legcap.errors import UserError
 from legcap.pipeline import Pipeline
@@ -38,13 +41,16 @@ class ServedDashboard:
     tokens: Tokens
     host: str
 
-    def url(self, role: str = "operator") -> str:
-        host = f"[{self.host}]" if ":" in self.host else self.host
-        base = f"http://{host}:{self.proxy.port}/"
+    def url(self, role: str = "operator", name: str | None = None) -> str:
+        """The access link of `role` at `name` (default: the first of `names()`)."""
         token = self.tokens.operator if role == "operator" else self.tokens.viewer
-        if role == "operator" and not self.tokens.required:
-            return base
-        return f"{base}?token={token}"
+        name = name or self.names()[0]
+        return f"{self.proxy.scheme}://{url_host(name)}:{self.proxy.port}/?token={token}"
+
+    def names(self) -> list[str]:
+        """The names a browser may use for this dashboard, the one for links first (the machine's
+        own for --host 0.0.0.0 or ::, never the wildcard)."""
+        return machine_names(self.host)
 
     def close(self) -> None:
         self.dashboard.close()
@@ -80,17 +86,18 @@ def serve_dashboard(
     host: str = "127.0.0.1",
     port: int = DEFAULT_PORT,
     token: str | None = None,
+    tls: ssl.SSLContext | None = None,
+    allow_hosts: Sequence[str] = (),
 ) -> ServedDashboard:
-    """Start viser, the proxy and the dashboard sink (call from the pipeline's loop thread)."""
-    if token is not None and len(token) < 12:
-        raise UserError("--token: expected at least 12 characters")
-    if not 0 <= port <= 65535:
-        raise UserError(f"--port: expected 0–65535, got {port}")
-    tokens = Tokens.for_host(host, token)
+    """Start viser, the proxy and the dashboard sink (call from the pipeline's loop thread).
+    The proxy serves HTTPS with `tls`; `allow_hosts` are extra names for its Host check."""
+    check_port(port)
+    tokens = Tokens.generate(check_token(token) if token is not None else None)
     with contextlib.redirect_stdout(io.StringIO()):  # viser prints its own (internal) URL
         server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     refuse_share_tunnel(server)
-    proxy = AccessProxy(host, port, server.get_port(), tokens)
+    # The seam for viser's own check of the proxy: `tokens.upstream` (access.UPSTREAM_HEADER).
+    proxy = AccessProxy(host, port, server.get_port(), tokens, tls=tls, allow_hosts=allow_hosts)
     try:
         proxy.start()
     except OSError as exc:

@@ -4,6 +4,7 @@ and the screenshot script (the command line runs the same `legcap.runner` on the
 from __future__ import annotations
 
 import asyncio
+import ssl
 import threading
 from collections.abc import Callable
 from pathlib import Path
@@ -18,7 +19,8 @@ from legcap.sources.replay import ReplaySource
 
 
 class BackgroundReplay:
-    """`with BackgroundReplay(session_dir) as bg:` — `bg.served.url()`, `bg.pipeline`, …"""
+    """`with BackgroundReplay(session_dir) as bg:` — `bg.served.url()` (the operator's access
+    link), `bg.pipeline`, …"""
 
     def __init__(
         self,
@@ -28,12 +30,14 @@ class BackgroundReplay:
         record: Path | None = None,
         host: str = "127.0.0.1",
         token: str | None = None,
+        tls: ssl.SSLContext | None = None,
         duration_s: float | None = None,
         extra_sinks: list[Consumer] | None = None,
     ) -> None:
         self.session = read_session(session_dir, load_config())
         self.recordings = read_recordings(self.session)
         self.looping, self.record, self.host, self.token = loop, record, host, token
+        self.tls = tls
         self.duration_s = duration_s
         self.extra_sinks = extra_sinks or []
         self.served: ServedDashboard | None = None
@@ -81,7 +85,7 @@ class BackgroundReplay:
         )  # fmt: skip
         self.source, self.pipeline = wired.source, wired.pipeline
         async with runner.serving(
-            self.pipeline, wired.context, host=self.host, port=0, token=self.token
+            self.pipeline, wired.context, host=self.host, port=0, token=self.token, tls=self.tls
         ) as self.served:
             self._ready.set()
             try:

@@ -17,6 +17,8 @@ from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed
 from websockets.typing import Subprotocol
 
+from legcap.dashboard import ServedDashboard
+
 SUBPROTOCOL = Subprotocol(f"viser-v{viser.__version__}")
 
 
@@ -44,6 +46,14 @@ def gui_update(uuid: str, value: object) -> bytes:
     return msgspec.msgpack.encode(
         {"type": "GuiUpdateMessage", "uuid": uuid, "updates": {"value": value}}
     )
+
+
+def websocket_url(served: ServedDashboard, role: str = "operator") -> str:
+    """The dashboard's websocket on loopback with `role`'s token in the query (as a non-browser
+    client sends it; a browser's cookie does the same)."""
+    token = served.tokens.operator if role == "operator" else served.tokens.viewer
+    scheme = "wss" if served.proxy.tls is not None else "ws"
+    return f"{scheme}://127.0.0.1:{served.proxy.port}/?token={token}"
 
 
 class ProbeClient:

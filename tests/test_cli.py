@@ -154,11 +154,15 @@ def test_demo_serves_the_dashboard_on_loopback_and_prints_both_links():
     out = legcap("demo", "--port", "0", "--duration", "2", "--quiet")
     assert out.returncode == 0, out.stderr
     operator, viewer = (ln for ln in out.stdout.splitlines() if ln.startswith("legcap dashboard"))
-    assert operator.startswith("legcap dashboard: http://127.0.0.1:") and "token" not in operator
+    assert operator.startswith("legcap dashboard: http://127.0.0.1:") and "?token=" in operator
     assert "view only" in viewer and "?token=" in viewer
+    assert operator.split("?token=")[1] != viewer.split("?token=")[1]
+    assert "unencrypted" not in out.stderr  # loopback: nothing travels on the network
 
 
-def test_a_non_loopback_dashboard_prints_a_token_link(simulated_session):
+def test_a_dashboard_on_every_interface_prints_reachable_links_and_warns_of_plain_http(
+    simulated_session,
+):
     out = legcap(
         "replay",
         str(simulated_session),
@@ -171,7 +175,9 @@ def test_a_non_loopback_dashboard_prints_a_token_link(simulated_session):
         "--quiet",
     )
     assert out.returncode == 0, out.stderr
-    assert "legcap dashboard: http://0.0.0.0:" in out.stdout and "?token=" in out.stdout
+    operator = next(ln for ln in out.stdout.splitlines() if ln.startswith("legcap dashboard: "))
+    assert "?token=" in operator and "0.0.0.0" not in out.stdout
+    assert "patient data" in out.stderr and "unencrypted" in out.stderr
 
 
 def test_a_busy_port_or_a_short_token_is_one_clear_line(simulated_session):

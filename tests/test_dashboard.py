@@ -19,7 +19,7 @@ from legcap.config import load_config
 from legcap.dashboard import controls
 from legcap.dashboard.access import OPERATOR, VIEWER, Tokens, forwarded, is_loopback
 from legcap.devtools.background import BackgroundReplay
-from legcap.devtools.probe import ProbeClient, encode, gui_update
+from legcap.devtools.probe import ProbeClient, encode, gui_update, websocket_url
 from legcap.evaluation import evaluate
 from legcap.formats.session import read_session
 from legcap.processing import read_recordings
@@ -88,15 +88,14 @@ def test_windowed_scores_cover_only_their_ticks():
 # -- access ---------------------------------------------------------------------------------------
 
 
-def test_only_loopback_goes_without_a_token():
+def test_every_connection_needs_a_token_loopback_included():
     assert is_loopback("127.0.0.1") and is_loopback("127.3.4.5") and is_loopback("::1")
     assert not is_loopback("0.0.0.0") and not is_loopback("192.168.1.20")
-    assert not Tokens.for_host("127.0.0.1").required
-    assert Tokens.for_host("0.0.0.0").required
-    assert Tokens.for_host("127.0.0.1", "a-given-token-123").required
-    t = Tokens.for_host("0.0.0.0")
+    t = Tokens.generate()
     assert t.role_of(t.operator) == OPERATOR and t.role_of(t.viewer) == VIEWER
     assert t.role_of(None) is None and t.role_of("guess") is None
+    given = Tokens.generate("a-given-token-1234")
+    assert given.operator == "a-given-token-1234" and given.viewer != given.operator
 
 
 def test_a_viewer_may_send_only_its_camera_and_nobody_a_share_request():
@@ -108,10 +107,16 @@ def test_a_viewer_may_send_only_its_camera_and_nobody_a_share_request():
         assert not forwarded(role, None)
 
 
+class _NoRedirect(urllib.request.HTTPRedirectHandler):
+    def redirect_request(self, *args, **kwargs):  # the test looks at the redirect itself
+        return None
+
+
 def _get(url: str, headers: dict | None = None) -> tuple[int, dict, bytes]:
+    """One GET, redirects not followed: (status, headers, body)."""
     req = urllib.request.Request(url, headers=headers or {})
     try:
-        with urllib.request.urlopen(req, timeout=10) as r:
+        with urllib.request.build_opener(_NoRedirect).open(req, timeout=10) as r:
             return r.status, dict(r.headers), r.read()
     except urllib.error.HTTPError as e:
         return e.code, dict(e.headers), e.read()
@@ -119,7 +124,7 @@ def _get(url: str, headers: dict | None = None) -> tuple[int, dict, bytes]:
 
 @pytest.fixture(scope="module")
 def protected():
-    """The demo replay behind a token (as for --host 0.0.0.0), on loopback for the test."""
+    """The demo replay behind a given token, on loopback."""
     with BackgroundReplay(DEMO_SESSION, token="operator-token-for-tests") as bg:
         yield bg
 
@@ -140,11 +145,14 @@ def test_without_the_token_the_server_answers_401_and_sends_no_data(protected):
     assert info.value.response.status_code == 401
 
 
-def test_the_token_link_sets_an_httponly_cookie_that_opens_the_websocket(protected):
-    status, headers, body = _get(protected.served.url("operator"))
-    assert status == 200 and b"<html" in body.lower()  # viser's client page, through the proxy
+def test_the_token_link_sets_an_httponly_cookie_that_opens_the_page_and_the_websocket(protected):
+    status, headers, _ = _get(protected.served.url("operator"))
+    assert status == 303 and headers["Location"] == "/"
     cookie = headers["Set-Cookie"]
     assert "HttpOnly" in cookie and "SameSite=Strict" in cookie
+    page = f"http://127.0.0.1:{protected.served.proxy.port}/"
+    status, _, body = _get(page, headers={"Cookie": cookie.split(";")[0]})
+    assert status == 200 and b"<html" in body.lower()  # viser's client page, through the proxy
     ws_url = f"ws://127.0.0.1:{protected.served.proxy.port}/"
 
     async def talk() -> int:
@@ -252,7 +260,7 @@ def test_ten_clients_connecting_and_leaving_never_disturb_the_stream_or_the_reco
     with BackgroundReplay(
         DEMO_SESSION, loop=False, record=out, duration_s=8.0, extra_sinks=[frames.append]
     ) as bg:
-        url = f"ws://127.0.0.1:{bg.served.proxy.port}/"
+        url = websocket_url(bg.served)
 
         async def churn() -> int:
             opened = 0
@@ -314,7 +322,9 @@ def test_opening_another_recording_from_the_dashboard_replaces_the_replay():
         return Pipeline(source, session.config, lateness_s=source.lateness_s), context
 
     first, context = build(DEMO_SESSION)
-    args = argparse.Namespace(host="127.0.0.1", port=0, token=None, duration=6.0)
+    args = argparse.Namespace(
+        host="127.0.0.1", port=0, token=None, duration=6.0, open=False, allow_host=None, tls=None
+    )
 
     def open_qmt() -> None:
         while not first.handovers:

@@ -122,6 +122,13 @@ def upstream_role(path: str, tokens: Tokens) -> str:
     return VIEWER
 
 
+def header(request: Request, name: str) -> str | None:
+    """The request's one `name` header ("" when absent); None when it came more than once (a
+    second Host or Origin is a request to refuse, not to guess about)."""
+    values = request.headers.get_all(name)
+    return None if len(values) > 1 else (values[0] if values else "")
+
+
 def request_token(request: Request, cookie: str) -> tuple[str | None, bool]:
     """(token, came in the query string) of a request: the query wins over the cookie."""
     query = parse_qs(urlsplit(request.path).query)
@@ -129,7 +136,7 @@ def request_token(request: Request, cookie: str) -> tuple[str | None, bool]:
         return query["token"][0], True
     jar: SimpleCookie = SimpleCookie()
     try:
-        jar.load(request.headers.get("Cookie", ""))
+        jar.load("; ".join(request.headers.get_all("Cookie")))
     except CookieError:  # a malformed cookie header is the same as none
         return None, False
     return (jar[cookie].value if cookie in jar else None), False
@@ -290,7 +297,7 @@ class AccessProxy:
         return connection.respond(status, f"legcap: {text}\n")
 
     async def _admit(self, connection: ServerConnection, request: Request) -> Response | None:
-        host = request.headers.get("Host", "").lower()
+        host = (header(request, "Host") or "").lower()
         if host not in self.allowed:
             return self._refuse(
                 connection, http.HTTPStatus.FORBIDDEN,
@@ -299,7 +306,7 @@ class AccessProxy:
             )  # fmt: skip
         token, in_query = request_token(request, self.cookie)
         role = self.tokens.role_of(token)
-        if "websocket" in request.headers.get("Upgrade", "").lower():
+        if any("websocket" in v.lower() for v in request.headers.get_all("Upgrade")):
             return self._admit_websocket(connection, request, host, role)
         if role is None:
             return self._unauthorized(connection)
@@ -325,11 +332,12 @@ class AccessProxy:
     def _admit_websocket(
         self, connection: ServerConnection, request: Request, host: str, role: str | None
     ) -> Response | None:
-        origin = request.headers.get("Origin")
-        if origin is not None and origin.lower() != f"{self.scheme}://{host}":
+        origin = header(request, "Origin")
+        if origin != "" and (origin or "").lower() != f"{self.scheme}://{host}":
             return self._refuse(
                 connection, http.HTTPStatus.FORBIDDEN, "a page of another site may not connect",
-                f"a websocket from Origin {excerpt(origin)}, not the dashboard's own",
+                f"a websocket from Origin {excerpt(origin) if origin else '(twice)'}, not the "
+                "dashboard's own",
             )  # fmt: skip
         if role is None:
             return self._unauthorized(connection)
@@ -347,7 +355,7 @@ class AccessProxy:
         path = urlsplit(request.path).path or "/"
         reader, writer = await asyncio.open_connection("127.0.0.1", self.upstream_port)
         try:
-            accept = request.headers.get("Accept-Encoding", "identity")
+            accept = header(request, "Accept-Encoding") or "identity"
             writer.write(
                 f"GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nAccept-Encoding: {accept}\r\n"
                 f"{UPSTREAM_HEADER}: {self.tokens.upstream}\r\nConnection: close\r\n\r\n".encode()

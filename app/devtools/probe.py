@@ -8,6 +8,7 @@ value as a browser would, and counts what arrives.
 from __future__ import annotations
 
 import asyncio
+import ssl
 import time
 
 import msgspec
@@ -59,8 +60,11 @@ def websocket_url(served: ServedDashboard, role: str = "operator") -> str:
 class ProbeClient:
     """`async with ProbeClient(url) as c:` — connected, camera sent; `c.received_bytes`."""
 
-    def __init__(self, url: str, headers: dict[str, str] | None = None) -> None:
-        self.url, self.headers = url, headers
+    def __init__(
+        self, url: str, headers: dict[str, str] | None = None, tls: ssl.SSLContext | None = None
+    ) -> None:
+        """`tls`: the client's context for a wss:// URL (one that trusts the server's cert)."""
+        self.url, self.headers, self.tls = url, headers, tls
         self.ws: ClientConnection | None = None
         self.received_bytes = 0
         self.messages = 0
@@ -71,6 +75,7 @@ class ProbeClient:
             self.url,
             subprotocols=[SUBPROTOCOL],
             additional_headers=self.headers,
+            ssl=self.tls,
             compression=None,
             max_size=None,
             open_timeout=10.0,

@@ -57,6 +57,7 @@ def test_demo_page_renders_with_labelled_sliders_and_live_parameters(browser, tm
     with BackgroundReplay(DEMO_SESSION, record=tmp_path / "rec") as bg:
         page = browser.new_page()
         page.goto(bg.served.url())
+        assert "token" not in page.url  # the redirect took it out of the address bar
         canvas = page.locator("canvas").first
         canvas.wait_for(timeout=20_000)
         page.get_by_text("Thigh L_p left (cm)").wait_for(timeout=20_000)

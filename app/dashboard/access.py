@@ -188,6 +188,10 @@ class OneLineLogger(logging.LoggerAdapter):  # type: ignore[type-arg]  # generic
                 exc = sys.exc_info()[1]
             if exc is not None:
                 msg = f"{msg}: {type(exc).__name__}: {excerpt(str(exc))}"
+            if isinstance(exc, websockets.exceptions.InvalidMessage) and isinstance(
+                exc.__cause__, EOFError
+            ):  # a browser's spare connection, closed unused: not worth a line on the terminal
+                level = logging.DEBUG
         kwargs.pop("stack_info", None)
         super().log(level, msg, *args, **kwargs)
 

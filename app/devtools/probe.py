@@ -8,6 +8,7 @@ value as a browser would, and counts what arrives.
 from __future__ import annotations
 
 import asyncio
+import ssl
 import time
 
 import msgspec
@@ -16,6 +17,8 @@ from viser import _messages as vm
 from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed
 from websockets.typing import Subprotocol
+
+from legcap.dashboard import ServedDashboard
 
 SUBPROTOCOL = Subprotocol(f"viser-v{viser.__version__}")
 
@@ -46,11 +49,22 @@ def gui_update(uuid: str, value: object) -> bytes:
     )
 
 
+def websocket_url(served: ServedDashboard, role: str = "operator") -> str:
+    """The dashboard's websocket on loopback with `role`'s token in the query (as a non-browser
+    client sends it; a browser's cookie does the same)."""
+    token = served.tokens.operator if role == "operator" else served.tokens.viewer
+    scheme = "wss" if served.proxy.tls is not None else "ws"
+    return f"{scheme}://127.0.0.1:{served.proxy.port}/?token={token}"
+
+
 class ProbeClient:
     """`async with ProbeClient(url) as c:` — connected, camera sent; `c.received_bytes`."""
 
-    def __init__(self, url: str, headers: dict[str, str] | None = None) -> None:
-        self.url, self.headers = url, headers
+    def __init__(
+        self, url: str, headers: dict[str, str] | None = None, tls: ssl.SSLContext | None = None
+    ) -> None:
+        """`tls`: the client's context for a wss:// URL (one that trusts the server's cert)."""
+        self.url, self.headers, self.tls = url, headers, tls
         self.ws: ClientConnection | None = None
         self.received_bytes = 0
         self.messages = 0
@@ -61,6 +75,7 @@ class ProbeClient:
             self.url,
             subprotocols=[SUBPROTOCOL],
             additional_headers=self.headers,
+            ssl=self.tls,
             compression=None,
             max_size=None,
             open_timeout=10.0,

@@ -39,7 +39,8 @@ def _hostile_session(simulated_session: Path, tmp_path: Path) -> Path:
     doc["calibrations"] = [
         {
             "mounting": {seg: [1.0, 0.0, 0.0, 0.0] for seg in doc["sensors"]},
-            "standing_s": FIELD, "functional_s": FIELD, "forward_from": FIELD, "note": FIELD,
+            "standing_s": [0.5, 3.5], "functional_s": [5.0, 15.0], "forward_from": FIELD,
+            "note": FIELD,
         }
     ]  # fmt: skip
     (folder / "session.yaml").write_text(yaml.safe_dump(doc, allow_unicode=True))

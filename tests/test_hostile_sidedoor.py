@@ -14,7 +14,7 @@ import viser
 import websockets
 
 from legcap.bundled import DEMO_SESSION
-from legcap.dashboard.access import COOKIE, OPERATOR, VIEWER
+from legcap.dashboard.access import OPERATOR, VIEWER, cookie_name
 from legcap.dashboard.upstream_gate import KEY_HEADER, ROLE_HEADER, upstream_headers
 from legcap.devtools.background import BackgroundReplay
 from legcap.devtools.probe import ProbeClient, gui_update
@@ -53,8 +53,11 @@ def test_a_websocket_straight_to_viser_without_the_key_is_refused_before_any_mes
     attempts: list[tuple[str, dict[str, str]]] = [
         (direct, {}),
         (direct, {"Origin": "https://evil.example"}),
-        (direct, {"Cookie": f"{COOKIE}={served.tokens.viewer}"}),  # a stolen viewer cookie
-        (direct, {"Cookie": f"{COOKIE}={served.tokens.operator}"}),
+        (
+            direct,
+            {"Cookie": f"{cookie_name(served.proxy.port)}={served.tokens.viewer}"},
+        ),  # a stolen viewer cookie
+        (direct, {"Cookie": f"{cookie_name(served.proxy.port)}={served.tokens.operator}"}),
         (f"{direct}?token={served.tokens.operator}", {}),
         (f"{direct}?role=operator&key={served.tokens.upstream}", {}),  # the key, not as a header
         (direct, {KEY_HEADER: served.tokens.upstream[:-1], ROLE_HEADER: OPERATOR}),
@@ -78,7 +81,11 @@ def test_a_websocket_straight_to_viser_without_the_key_is_refused_before_any_mes
 
 def test_http_to_viser_without_the_key_gets_403_and_no_page(bg):
     base = f"http://127.0.0.1:{bg.served.viser.get_port()}/"
-    for headers in ({}, {"Cookie": f"{COOKIE}={bg.served.tokens.operator}"}, {KEY_HEADER: "x"}):
+    for headers in (
+        {},
+        {"Cookie": f"{cookie_name(bg.served.proxy.port)}={bg.served.tokens.operator}"},
+        {KEY_HEADER: "x"},
+    ):
         status, body = _get(base, headers)
         assert status == 403 and b"<html" not in body.lower()
     status, body = _get(base, upstream_headers(bg.served.tokens.upstream))

@@ -221,6 +221,11 @@ def test_report_and_export_never_write_over_a_file_of_their_session(
         (["demo", "--no-dashboard", "--speed", "2"], "--speed: does not apply"),
         (["demo", "--no-dashboard", "--duration", "3"], "--duration: does not apply"),
         (["demo", "--config", "{tmp}/c.yaml"], "--config: does not apply"),
+        (["demo", "--no-dashboard", "--data-dir", "{tmp}/d"], "--data-dir: does not apply"),
+        (["demo", "--no-dashboard", "--open"], "--open: does not apply"),
+        (["replay", "{session}", "--no-dashboard", "--port", "9000"], "--port: does not apply"),
+        (["replay", "{session}", "--no-dashboard", "--token", "x" * 20], "--token: does not"),
+        (["live", "--no-dashboard", "--host", "0.0.0.0"], "--host: does not apply"),
         (["import", "{tmp}/new", "--qmt", "q.mat", "--map", "a=pelvis"], "--map: does not apply"),
         (["import", "{tmp}/new", "--qmt", "q.mat", "--mounting", "pelvis=1,0,0,0"], "--mounting"),
         (["import", "{tmp}/new", "--qmt", "q.mat", "--yes"], "--yes: does not apply"),
@@ -368,3 +373,11 @@ def test_the_health_table_escapes_what_a_device_or_the_configuration_says():
     assert table.count("\n") == 0
     assert "\x1b" not in table and "\x9b" not in table and "\r" not in table
     assert "\\x1b[2J" in table and "\\x9b31m" in table
+
+
+def test_without_a_dashboard_the_environments_token_is_not_looked_at(
+    capsys, simulated_session, monkeypatch
+):
+    monkeypatch.setenv("LEGCAP_TOKEN", "short")  # would be refused by a dashboard
+    argv = ["replay", str(simulated_session), "--no-dashboard", "--duration", "0.3", "--quiet"]
+    assert main(argv) == 0, capsys.readouterr().err

@@ -308,6 +308,16 @@ def _unused(args: argparse.Namespace) -> tuple[str, str] | None:
                                 ("--duration", args.duration)):  # fmt: skip
                 if value is not None:
                     return flag, "demo --no-dashboard prints the bundled recording's Table 1"
+    if getattr(args, "no_dashboard", False):
+        served = (("--host", args.host != "127.0.0.1"), ("--port", args.port != 8080),
+                  ("--token", args.token), ("--token-file", args.token_file),
+                  ("--open", args.open), ("--cert", args.cert), ("--key", args.key),
+                  ("--allow-host", args.allow_host))  # fmt: skip
+        for flag, given in served:
+            if given:
+                return flag, "--no-dashboard serves no dashboard"
+        if args.command == "demo" and args.data_dir:
+            return "--data-dir", "demo --no-dashboard writes nothing"
     if args.command == "import" and args.qmt:
         for flag, value in (("--map", args.map), ("--mounting", args.mounting),
                             ("--yes", args.yes), ("--config", args.config)):  # fmt: skip

@@ -29,6 +29,9 @@ def check_door(args: argparse.Namespace) -> None:
     sets `args.token` (from --token, --token-file or LEGCAP_TOKEN) and `args.tls`."""
     from legcap.dashboard import door
 
+    if args.no_dashboard:  # the parser refused the door's options; LEGCAP_TOKEN is not needed
+        args.tls = None
+        return
     door.check_host(args.host)
     door.check_port(args.port)
     for name in args.allow_host or ():

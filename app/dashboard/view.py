@@ -20,6 +20,7 @@ import asyncio
 import logging
 import threading
 import time
+import warnings
 from dataclasses import replace
 from pathlib import Path
 
@@ -48,6 +49,9 @@ from legcap.statistics import RunningStatistics
 from legcap.types import Array
 
 log = logging.getLogger("legcap.dashboard")
+#: viser warns when a message is queued for a browser that has just gone; a panel being built
+#: for a browser that closed at once is ordinary, and the rest of the panel is simply dropped.
+CLOSED_CONNECTION_WARNING = r"Queued a \w+ on a closed connection"
 
 
 class Dashboard:
@@ -81,6 +85,7 @@ class Dashboard:
         self.scene = Scene(server, context.reference is not None)
         self._stop = threading.Event()
         self.attach(pipeline, context)
+        warnings.filterwarnings("ignore", CLOSED_CONNECTION_WARNING, UserWarning)
         server.on_client_connect(self._on_connect)
         server.on_client_disconnect(self._on_disconnect)
         self._thread = threading.Thread(target=self._refresh_loop, name="legcap-dashboard")

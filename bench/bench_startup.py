@@ -32,8 +32,10 @@ class StartFailed(RuntimeError):
 
 
 def _page_answers(url: str) -> bool:
+    """The operator link answers as a browser sees it: a cookie and a redirect, then the page."""
+    opener = urllib.request.build_opener(urllib.request.HTTPCookieProcessor())
     try:
-        with urllib.request.urlopen(url, timeout=5) as response:
+        with opener.open(url, timeout=5) as response:
             body = response.read(4096).decode("utf-8", "replace")
             return response.status == 200 and "<html" in body.lower()
     except OSError:

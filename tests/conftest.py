@@ -9,12 +9,14 @@ with the reason where it is absent — and fails instead when LEGCAP_REQUIRE_ALL
 from __future__ import annotations
 
 import hashlib
+import importlib.util
 import os
 import shutil
 import subprocess
 import sys
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -73,6 +75,20 @@ def require(condition: bool, reason: str) -> None:
     if REQUIRE_ALL:
         pytest.fail(f"required part missing (LEGCAP_REQUIRE_ALL=1): {reason}")
     pytest.skip(reason)
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[Any]:
+    """A headless Chromium page context at 1400×900 (legcap.devtools.browser), one per module."""
+    from legcap.devtools.browser import chromium_path, headless_browser
+
+    require(chromium_path() is not None, "chromium not found (Debian package chromium)")
+    require(
+        importlib.util.find_spec("playwright") is not None,
+        "playwright not installed (pip install -e '.[test]')",
+    )
+    with headless_browser(1400, 900) as ctx:
+        yield ctx
 
 
 def shared_file(relative: str) -> Path:

@@ -1,6 +1,5 @@
 """The dashboard in a real headless Chromium (Debian chromium + Playwright's Python package)."""
 
-import importlib.util
 import io
 import math
 import re
@@ -9,26 +8,11 @@ import time
 import numpy as np
 import pytest
 
-from conftest import require
 from legcap.bundled import DEMO_SESSION
 from legcap.devtools.background import BackgroundReplay
-from legcap.devtools.browser import chromium_path
 from legcap.formats.session import read_session
 
 pytestmark = pytest.mark.browser
-
-
-@pytest.fixture(scope="module")
-def browser():
-    require(chromium_path() is not None, "chromium not found (Debian package chromium)")
-    require(
-        importlib.util.find_spec("playwright") is not None,
-        "playwright not installed (pip install -e '.[test]')",
-    )
-    from legcap.devtools.browser import headless_browser
-
-    with headless_browser(1400, 900) as ctx:
-        yield ctx
 
 
 def _row(page, joint: str) -> list[float]:

@@ -1,7 +1,6 @@
 """A session full of script payloads, opened in the dashboard in a real headless Chromium: nothing
 runs, no element from a payload appears, the text is shown as written (issue 12, "Escaping")."""
 
-import importlib.util
 import shutil
 import time
 from pathlib import Path
@@ -9,9 +8,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from conftest import require
 from legcap.devtools.background import BackgroundReplay
-from legcap.devtools.browser import chromium_path
 
 pytestmark = pytest.mark.browser
 
@@ -45,19 +42,6 @@ def _hostile_session(simulated_session: Path, tmp_path: Path) -> Path:
     ]  # fmt: skip
     (folder / "session.yaml").write_text(yaml.safe_dump(doc, allow_unicode=True))
     return folder
-
-
-@pytest.fixture(scope="module")
-def browser():
-    require(chromium_path() is not None, "chromium not found (Debian package chromium)")
-    require(
-        importlib.util.find_spec("playwright") is not None,
-        "playwright not installed (pip install -e '.[test]')",
-    )
-    from legcap.devtools.browser import headless_browser
-
-    with headless_browser(1400, 900) as ctx:
-        yield ctx
 
 
 def test_script_payloads_in_a_session_are_shown_as_text_and_never_run(

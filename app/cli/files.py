@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -27,14 +28,26 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     out = new_folder(args.out_dir)
     cfg = base_config(args)
     say = progress(args.quiet)
-    make = SimulationSettings.white_noise if args.white_noise else SimulationSettings
+    if args.cycle is not None and args.motion == "pedalling":
+        raise UserError("--cycle: pedalling's cycle is a revolution; give --cadence instead")
+    if args.cadence != 60.0 and args.motion != "pedalling":
+        raise UserError(f"--cadence: only for pedalling (--motion {args.motion} takes --cycle)")
+    make: Callable[..., SimulationSettings] = SimulationSettings
+    if args.white_noise:
+        make = SimulationSettings.white_noise
+    elif args.dot_like:
+        make = SimulationSettings.dot_like
     settings = make(
         seconds=args.seconds, seed=args.seed, loss=args.loss, rate_hz=cfg.rate_hz, body=cfg.body,
         standing_s=args.standing, mounting_error_deg=args.mounting_error,
-        heading_offset_deg=args.heading_offset,
+        heading_offset_deg=args.heading_offset, motion=args.motion, cadence_rpm=args.cadence,
+        cycle_s=args.cycle or 0.0,
     )  # fmt: skip
     sim = simulate(settings)
-    say(f"simulated {args.seconds:g} s of pedalling ({sim.time_us.size} ticks, seed {args.seed})")
+    say(
+        f"simulated {args.seconds:g} s of {args.motion}{' (DOT-like output)' if args.dot_like else ''}"
+        f" ({sim.time_us.size} ticks, seed {args.seed})"
+    )
     with reported(out):
         write_simulation(out, sim, cfg)
     say(f"wrote {out}")

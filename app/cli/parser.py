@@ -24,6 +24,7 @@ from legcap.cli.common import number, whole
 from legcap.cli.files import cmd_import, cmd_inspect, cmd_simulate
 from legcap.cli.serving import cmd_demo, cmd_live, cmd_replay, cmd_scan
 from legcap.errors import UserError
+from legcap.sources.motions import MOTIONS
 
 
 class _Parser(argparse.ArgumentParser):
@@ -159,7 +160,9 @@ def _live(sub: _Subparsers, parents: _Parents) -> None:
 
 def _simulate(sub: _Subparsers, parents: _Parents) -> None:
     s = sub.add_parser(
-        "simulate", parents=[parents.common], help="write a simulated pedalling session"
+        "simulate",
+        parents=[parents.common],
+        help="write a simulated session (pedalling, walking, …)",
     )
     s.add_argument("out_dir", metavar="OUT_DIR", help="session folder to create (must not exist)")
     s.add_argument(
@@ -183,7 +186,24 @@ def _simulate(sub: _Subparsers, parents: _Parents) -> None:
         "--heading-offset", type=_DEGREES, default=0.0, metavar="DEG",
         help="each sensor's own heading off by up to ±DEG° (DOTs without a heading reset)",
     )  # fmt: skip
-    s.add_argument("--white-noise", action="store_true", help="white noise only (known g, r)")
+    s.add_argument(
+        "--motion", choices=MOTIONS, default="pedalling",
+        help="what the subject does after --standing (default pedalling)",
+    )  # fmt: skip
+    s.add_argument(
+        "--cadence", type=number(20, 150, unit=" rpm"), default=60.0, metavar="RPM",
+        help="pedalling cadence, 20–150 rpm (default 60)",
+    )  # fmt: skip
+    s.add_argument(
+        "--cycle", type=number(0.3, 60, unit=" s"), default=None, metavar="S",
+        help="another motion's cycle (a stride, a repetition), 0.3–60 s (default: the motion's)",
+    )  # fmt: skip
+    noise = s.add_mutually_exclusive_group()
+    noise.add_argument("--white-noise", action="store_true", help="white noise only (known g, r)")
+    noise.add_argument(
+        "--dot-like", action="store_true",
+        help="orientation output as a DOT's own fusion gives it (tenths of a degree, ~40 ms lag)",
+    )  # fmt: skip
     s.set_defaults(func=cmd_simulate)
 
 

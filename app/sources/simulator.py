@@ -24,6 +24,7 @@ from legcap import quaternion as quat
 from legcap.config import JOINTS, SEGMENTS, SIDES, BodyModel, Config
 from legcap.formats.session import Reference, SensorSamples, write_session
 from legcap.kinematics import joint_positions, shank_from_knee_angle, thigh_from_hip_angles
+from legcap.sources.motions import DEFAULT_CYCLE_S, GENERATORS, MOTIONS, PedallingRanges, Pose
 from legcap.types import Array, BoolArray, IntArray
 
 
@@ -48,6 +49,10 @@ class SimulationSettings:
     mounting_error_deg: float = 0.0  # each sensor strapped rotated by this angle (random axes)
     heading_offset_deg: float = 0.0  # each sensor's own heading differs by up to ± this (no reset)
     body: BodyModel = field(default_factory=BodyModel)
+    motion: str = "pedalling"  # one of legcap.sources.motions.MOTIONS
+    cycle_s: float = 0.0  # a non-pedalling motion's cycle (s); 0: the motion's DEFAULT_CYCLE_S
+    device_smoothing_s: float = 0.0  # the sensor's own low-pass of its orientation (τ, s; 0: none)
+    output: str = "paper-like"  # which preset made the noise: "white-noise", "dot-like" (a label)
 
     @classmethod
     def white_noise(
@@ -59,20 +64,44 @@ class SimulationSettings:
         return cls(
             orientation_noise_deg=orientation_noise_deg, gyro_noise_rad_s=gyro_noise_rad_s,
             correlated_noise_deg=0.0, heading_drift_deg_per_sqrt_min=0.0, gyro_bias_rad_s=0.0,
-            **other,
+            output="white-noise", **other,
         )  # fmt: skip
+
+    @classmethod
+    def dot_like(cls, **other: Any) -> SimulationSettings:
+        """Orientation output as an Xsens DOT's own sensor fusion gives it (`other`: any other
+        setting, e.g. motion, seconds, mounting_error_deg).
+
+        - white orientation noise 0.25° per axis and a correlated part of 0.3° with τ = 1 s: a
+          fused orientation is steady to a few tenths of a degree and its error wanders slowly
+          (the fusion's own gyro integration and accelerometer corrections), not the 1.5° + 1° of
+          the paper-like default;
+        - the device's smoothing: a first-order low-pass of the orientation with τ = 40 ms (a few
+          tens of ms of lag, the delay real fused output shows against optical truth);
+        - heading drift 0.2°/√min (the DOT's fusion holds its heading well over minutes);
+        - gyroscope white noise 0.002 rad/s (0.11 °/s per sample at 60 Hz: the DOT's noise
+          density with vibration) and a constant bias of 0.003 rad/s (0.17 °/s, 1σ) per axis.
+        """
+        values: dict[str, Any] = dict(
+            orientation_noise_deg=0.25, correlated_noise_deg=0.3, correlated_noise_tau_s=1.0,
+            device_smoothing_s=0.04, heading_drift_deg_per_sqrt_min=0.2,
+            gyro_noise_rad_s=0.002, gyro_bias_rad_s=0.003, output="dot-like",
+        )  # fmt: skip
+        return cls(**(values | other))
 
 
 @dataclass(frozen=True)
 class Simulation:
     """A simulated session. N samples, 5 sensors in SEGMENTS order.
 
-    time_us `(N,)` sensor clock; q_true `(N, 5, 4)` segment orientations; omega_true `(N, 5, 3)`
-    body-frame rate (rad/s); q_meas, gyr_meas: what the sensors send; received `(N, 5)`;
-    positions `(N, 6, 3)` true joint positions in frame C (m); knee_flexion `(N, 2)` rad (left,
-    right); cadence_rpm `(N,)` (0 while standing); mounting `(5, 4)` the true strap rotations
-    (q_segment = q_sensor ⊗ mounting; identity without mounting errors); heading_offset `(5,)`
-    each sensor's navigation frame turned about the vertical (rad; zeros without offsets).
+        time_us `(N,)` sensor clock; q_true `(N, 5, 4)` segment orientations; omega_true `(N, 5, 3)`
+        body-frame rate (rad/s); q_meas, gyr_meas: what the sensors send; received `(N, 5)`;
+        positions `(N, 6, 3)` true joint positions in frame C (m); knee_flexion `(N, 2)` rad (left,
+        right); cadence_rpm `(N,)` (0 while standing); mounting `(5, 4)` the true strap rotations
+        (q_segment = q_sensor ⊗ mounting; identity without mounting errors); heading_offset `(5,)`
+        each sensor's navigation frame turned about the vertical (rad; zeros without offsets); angles:
+    the truth angles (rad, each `(N,)`): pelvis_yaw/pitch/roll and hip_flexion/abduction/rotation,
+    knee_flexion/abduction/rotation per side (keys `<angle>_<side>`).
     """
 
     settings: SimulationSettings
@@ -87,57 +116,86 @@ class Simulation:
     cadence_rpm: Array
     mounting: Array
     heading_offset: Array
+    angles: dict[str, Array] = field(default_factory=dict)
 
 
 def _crank_angle(t: Array, s: SimulationSettings, wander: tuple[float, float]) -> Array:
-    """Crank angle (rad) with a cadence that wanders ±4 % over ~20 s."""
+    """The motion's cycle angle (rad; a crank angle when pedalling), its rate wandering ±4 % over
+    ~20 s: cadence_rpm for pedalling, one cycle per `cycle_s` (or the motion's default) else."""
     amp, phase = wander
-    f = s.cadence_rpm / 60.0
+    f = s.cadence_rpm / 60.0 if s.motion == "pedalling" else 1.0 / _cycle_s(s)
     w = 2 * np.pi / 20.0
     return 2 * np.pi * f * (t + amp * np.sin(w * t + phase) / w)
 
 
+def _cycle_s(s: SimulationSettings) -> float:
+    """One cycle of a non-pedalling motion (s)."""
+    return s.cycle_s if s.cycle_s > 0 else DEFAULT_CYCLE_S[s.motion]
+
+
 def _envelope(t: Array, s: SimulationSettings) -> Array:
-    """0 while standing, a smooth 2 s rise, then 1 (pedalling)."""
+    """0 while standing, a smooth 2 s rise, then 1 (the motion)."""
     if s.standing_s <= 0:
         return np.ones_like(t)
     x = np.clip((t - s.standing_s) / 2.0, 0.0, 1.0)
     return x * x * (3.0 - 2.0 * x)
 
 
+def _joint_angles(t: Array, s: SimulationSettings, motion: dict[str, Any]) -> tuple[Pose, Array]:
+    """The motion's pose at times t (legcap.sources.motions) and the standing envelope."""
+    phi = _crank_angle(t, s, motion["wander"])
+    ranges = PedallingRanges(
+        tuple(np.radians(s.hip_flexion_deg)), tuple(np.radians(s.knee_flexion_deg))
+    )
+    return GENERATORS[s.motion](t, phi, motion["tilt"], ranges), _envelope(t, s)
+
+
 def _orientations(t: Array, s: SimulationSettings, motion: dict[str, Any]) -> tuple[Array, Array]:
     """True segment orientations `(len(t), 5, 4)` and knee flexion `(len(t), 2)` at times t."""
-    phi = _crank_angle(t, s, motion["wander"])
-    e = _envelope(t, s)
-    yaw = motion["heading"] + np.radians(0.5) * np.sin(2 * np.pi * 0.05 * t) * e
-    roll = np.radians(1.0) * np.sin(phi) * e  # pelvis rocks with the pedals
-    pitch = (motion["tilt"] + np.radians(0.5) * np.sin(2 * phi)) * e  # upright while standing
+    q, angles = _orientations_and_angles(t, s, motion)
+    return q, np.stack([angles[f"knee_flexion_{side}"] for side in SIDES], axis=1)
+
+
+def _orientations_and_angles(
+    t: Array, s: SimulationSettings, motion: dict[str, Any]
+) -> tuple[Array, dict[str, Array]]:
+    """True segment orientations `(len(t), 5, 4)` and the truth angles (rad, each `(len(t),)`):
+    pelvis_yaw/pitch/roll and, per side, hip_flexion/abduction/rotation and knee_flexion/
+    abduction/rotation (keys `<angle>_<side>`)."""
+    pose, e = _joint_angles(t, s, motion)
+    yaw = motion["heading"] + pose.pelvis_yaw * e
+    pitch = pose.pelvis_pitch * e  # upright while standing
+    roll = pose.pelvis_roll * e
     ez, ey, ex = np.eye(3)[2], np.eye(3)[1], np.eye(3)[0]
     q_p = quat.multiply(
         quat.multiply(quat.from_axis_angle(ez, yaw), quat.from_axis_angle(ey, pitch)),
         quat.from_axis_angle(ex, roll),
     )
-    hip_lo, hip_hi = np.radians(s.hip_flexion_deg)
-    knee_lo, knee_hi = np.radians(s.knee_flexion_deg)
     q = np.empty((t.size, 5, 4))
     q[:, 0] = q_p
-    flex = np.empty((t.size, 2))
-    for i, side in enumerate(SIDES):
-        a = phi + (0.0 if side == "left" else np.pi)
-        # Hip and knee flex together near the top of the stroke; a harmonic keeps it non-sinusoidal.
-        hip = 0.5 * (hip_lo + hip_hi) + 0.5 * (hip_hi - hip_lo) * (
-            0.92 * np.sin(a) + 0.08 * np.sin(2 * a)
-        )
-        knee = 0.5 * (knee_lo + knee_hi) + 0.5 * (knee_hi - knee_lo) * np.sin(a - np.radians(15))
-        hip, knee = hip * e, knee * e
-        abd = np.radians(3.0) * np.sin(a + 0.5) * e
-        rot = np.radians(4.0) * np.sin(a + 1.0) * e
+    angles = {"pelvis_yaw": yaw, "pelvis_pitch": pitch, "pelvis_roll": roll}
+    for side in SIDES:
+        hip, knee = pose.hip_flexion[side] * e, pose.knee_flexion[side] * e
+        abd = pose.hip_abduction[side] * e
+        rot = pose.hip_rotation[side] * e
         q_t = thigh_from_hip_angles(q_p, hip, abd, rot, side)
-        q_s = shank_from_knee_angle(q_t, knee)
+        if pose.knee_abduction is None or pose.knee_rotation is None:
+            q_s = shank_from_knee_angle(q_t, knee)
+            k_abd, k_rot = np.zeros_like(knee), np.zeros_like(knee)
+        else:  # R_thighᵀ R_shank = R_y(flexion) R_z(ab/adduction) R_x(rotation), as kinematics
+            k_abd, k_rot = pose.knee_abduction[side] * e, pose.knee_rotation[side] * e
+            q_s = quat.multiply(
+                quat.multiply(shank_from_knee_angle(q_t, knee), quat.from_axis_angle(ez, k_abd)),
+                quat.from_axis_angle(ex, k_rot),
+            )
         q[:, SEGMENTS.index(f"thigh_{side}")] = q_t
         q[:, SEGMENTS.index(f"shank_{side}")] = q_s
-        flex[:, i] = knee
-    return q, flex
+        angles |= {
+            f"hip_flexion_{side}": hip, f"hip_abduction_{side}": abd, f"hip_rotation_{side}": rot,
+            f"knee_flexion_{side}": knee, f"knee_abduction_{side}": k_abd,
+            f"knee_rotation_{side}": k_rot,
+        }  # fmt: skip
+    return q, angles
 
 
 def _body_rates(t: Array, s: SimulationSettings, motion: dict[str, Any]) -> Array:
@@ -158,12 +216,35 @@ def _small_rotations(v: Array) -> Array:
     return quat.from_axis_angle(axis, angle)
 
 
+def _device_smoothing(q: Array, tau_s: float, rate_hz: float) -> Array:
+    """A first-order low-pass of orientations q `(N, 5, 4)` along time (time constant tau_s):
+    each output moves a fraction 1 − exp(−1/(rate·τ)) of the way to the new orientation, as a
+    fused sensor's output trails its motion. The identity for tau_s ≤ 0."""
+    if tau_s <= 0:
+        return q
+    alpha = 1.0 - np.exp(-1.0 / (rate_hz * tau_s))
+    out = np.empty_like(q)
+    out[0] = q[0]
+    for i in range(1, q.shape[0]):  # N × 5 quaternions; steps are small, so a normalised lerp
+        prev, cur = out[i - 1], q[i]
+        cur = np.where(np.sum(prev * cur, axis=-1, keepdims=True) < 0, -cur, cur)
+        v = prev + alpha * (cur - prev)
+        out[i] = v / np.linalg.norm(v, axis=-1, keepdims=True)
+    return out
+
+
 def simulate(s: SimulationSettings) -> Simulation:
     """Run the simulator (deterministic for a given `s`)."""
     N = round(s.seconds * s.rate_hz) if math.isfinite(s.seconds * s.rate_hz) else 0
     # Callers with a user's values check them first (legcap.cli.parser); these would break below.
     if N < 2 or not 0.0 <= s.loss < 1.0 or not 0.0 <= s.standing_s < s.seconds:
         raise ValueError("simulate: needs ≥ 2 ticks, loss in [0, 1) and 0 ≤ standing_s < seconds")
+    if s.motion not in MOTIONS or not all(
+        math.isfinite(v) and v >= 0 for v in (s.cycle_s, s.device_smoothing_s)
+    ):
+        raise ValueError(
+            f"simulate: motion one of {', '.join(MOTIONS)}, cycle_s and device_smoothing_s ≥ 0"
+        )
     rng = np.random.default_rng(s.seed)
     t = np.arange(N) / s.rate_hz
     motion = {
@@ -171,7 +252,8 @@ def simulate(s: SimulationSettings) -> Simulation:
         "tilt": np.radians(rng.uniform(-5.0, 5.0)),
         "wander": (0.04 * rng.uniform(0.5, 1.0), rng.uniform(0, 2 * np.pi)),
     }
-    q_true, flex = _orientations(t, s, motion)
+    q_true, angles = _orientations_and_angles(t, s, motion)
+    flex = np.stack([angles[f"knee_flexion_{side}"] for side in SIDES], axis=1)
     omega = _body_rates(t, s, motion)
 
     # Straps: the sensor sits rotated by m⁻¹ on its segment (q_segment = q_sensor ⊗ m).
@@ -181,6 +263,7 @@ def simulate(s: SimulationSettings) -> Simulation:
         axes /= np.linalg.norm(axes, axis=1, keepdims=True)
         mounting = quat.from_axis_angle(axes, np.full(5, np.radians(s.mounting_error_deg)))
     q_sensor = quat.multiply(q_true, quat.conjugate(mounting))
+    q_output = _device_smoothing(q_sensor, s.device_smoothing_s, s.rate_hz)
     omega_sensor = quat.rotate(mounting, omega)  # ω_sensor = R(m) ω_segment
 
     # Orientation errors: heading drift (world frame) and noise (sensor frame).
@@ -198,7 +281,7 @@ def simulate(s: SimulationSettings) -> Simulation:
     if s.heading_offset_deg > 0:  # each DOT's navigation frame turned about the vertical
         offsets = np.radians(rng.uniform(-s.heading_offset_deg, s.heading_offset_deg, 5))
         q_drift = quat.multiply(quat.from_axis_angle(np.array([0.0, 0.0, 1.0]), offsets), q_drift)
-    q_meas = quat.multiply(quat.multiply(q_drift, q_sensor), _small_rotations(corr + white))
+    q_meas = quat.multiply(quat.multiply(q_drift, q_output), _small_rotations(corr + white))
     q_meas = np.where(q_meas[..., :1] < 0, -q_meas, q_meas)  # the w ≥ 0 convention
 
     bias = rng.normal(0.0, s.gyro_bias_rad_s, (1, 5, 3))
@@ -224,6 +307,7 @@ def simulate(s: SimulationSettings) -> Simulation:
         * (_envelope(t, s) >= 1.0),
         mounting=mounting,
         heading_offset=offsets,
+        angles=angles,
     )
 
 

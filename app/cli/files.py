@@ -25,28 +25,30 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             f"--standing: expected at least 1 s less than --seconds ({args.seconds:g} s), "
             f"got {args.standing:g}"
         )
+    if args.cycle is not None and args.motion == "pedalling":
+        raise UserError("--cycle: pedalling's cycle is a revolution; give --cadence instead")
+    if args.cadence is not None and args.motion != "pedalling":
+        raise UserError(f"--cadence: only for pedalling (--motion {args.motion} takes --cycle)")
     out = new_folder(args.out_dir)
     cfg = base_config(args)
     say = progress(args.quiet)
-    if args.cycle is not None and args.motion == "pedalling":
-        raise UserError("--cycle: pedalling's cycle is a revolution; give --cadence instead")
-    if args.cadence != 60.0 and args.motion != "pedalling":
-        raise UserError(f"--cadence: only for pedalling (--motion {args.motion} takes --cycle)")
     make: Callable[..., SimulationSettings] = SimulationSettings
     if args.white_noise:
         make = SimulationSettings.white_noise
     elif args.dot_like:
         make = SimulationSettings.dot_like
+    rates = {"cadence_rpm": args.cadence, "cycle_s": args.cycle}  # given: only the motion's own
     settings = make(
         seconds=args.seconds, seed=args.seed, loss=args.loss, rate_hz=cfg.rate_hz, body=cfg.body,
         standing_s=args.standing, mounting_error_deg=args.mounting_error,
-        heading_offset_deg=args.heading_offset, motion=args.motion, cadence_rpm=args.cadence,
-        cycle_s=args.cycle or 0.0,
+        heading_offset_deg=args.heading_offset, motion=args.motion,
+        **{k: v for k, v in rates.items() if v is not None},
     )  # fmt: skip
     sim = simulate(settings)
+    output = " (DOT-like output)" if args.dot_like else ""
     say(
-        f"simulated {args.seconds:g} s of {args.motion}{' (DOT-like output)' if args.dot_like else ''}"
-        f" ({sim.time_us.size} ticks, seed {args.seed})"
+        f"simulated {args.seconds:g} s of {args.motion}{output} ({sim.time_us.size} ticks, "
+        f"seed {args.seed})"
     )
     with reported(out):
         write_simulation(out, sim, cfg)

@@ -191,7 +191,7 @@ def _simulate(sub: _Subparsers, parents: _Parents) -> None:
         help="what the subject does after --standing (default pedalling)",
     )  # fmt: skip
     s.add_argument(
-        "--cadence", type=number(20, 150, unit=" rpm"), default=60.0, metavar="RPM",
+        "--cadence", type=number(20, 150, unit=" rpm"), default=None, metavar="RPM",
         help="pedalling cadence, 20–150 rpm (default 60)",
     )  # fmt: skip
     s.add_argument(

@@ -169,8 +169,8 @@ def test_dot_like_output_is_a_few_tenths_of_a_degree_and_lags_a_few_tens_of_ms()
     measured = np.degrees(joint_angles(walk.q_meas)["knee_flexion_left"])
     delays = np.arange(0.0, 0.1, 0.002)
     rmse = [np.sqrt(np.mean((np.interp(t - d, t, truth) - measured)[120:] ** 2)) for d in delays]
-    # The device's low-pass (τ = 40 ms) delays slow motion by τ − half a sample (32 ms at 60 Hz).
-    assert 0.02 <= delays[int(np.argmin(rmse))] <= 0.045
+    # The device's low-pass (τ = 30 ms) delays slow motion by τ − half a sample (22 ms at 60 Hz).
+    assert 0.015 <= delays[int(np.argmin(rmse))] <= 0.03
 
     gyro_error = walk.gyr_meas - quat.rotate(walk.mounting, walk.omega_true)
     assert 0.0015 < np.std(gyro_error - gyro_error.mean(axis=0)) < 0.0025  # 0.002 rad/s

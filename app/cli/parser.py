@@ -202,7 +202,7 @@ def _simulate(sub: _Subparsers, parents: _Parents) -> None:
     noise.add_argument("--white-noise", action="store_true", help="white noise only (known g, r)")
     noise.add_argument(
         "--dot-like", action="store_true",
-        help="orientation output as a DOT's own fusion gives it (tenths of a degree, ~40 ms lag)",
+        help="orientation output as a DOT's own fusion gives it (tenths of a degree, ~20 ms lag)",
     )  # fmt: skip
     s.set_defaults(func=cmd_simulate)
 

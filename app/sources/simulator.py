@@ -1,14 +1,20 @@
-"""Semi-physical simulator of rehabilitation-bicycle pedalling with five DOT sensors.
+"""Semi-physical simulator of lower-limb motion with five DOT sensors.
 
-Truth: the crank turns at a cadence that wanders slowly; each leg's hip and knee flexion follow
-the crank angle (legs in anti-phase, hip 20–60°, knee 30–110°, with a little hip ab/adduction and
-rotation); the pelvis is nearly still. Segment orientations come from these angles through the
-inverse of legcap.kinematics' angle definitions; body-frame angular rates are their exact derivatives.
+Truth: a motion (legcap.sources.motions: pedalling by default, walking, seated knee extension,
+sit-to-stand, squats) gives the pelvis's own orientation and each leg's hip and knee angles over
+a cycle angle whose rate wanders slowly (pedalling: the crank at `cadence_rpm`; legs in
+anti-phase, hip 20–60°, knee 30–110°, with a little hip ab/adduction and rotation; the pelvis
+nearly still), optionally after a still standing pose. Segment orientations come from these
+angles through the inverse of legcap.kinematics' angle definitions; body-frame angular rates are
+their exact derivatives.
 
-Sensors, as a DOT would stream them: orientation = slow heading drift ⊗ truth ⊗ noise (white plus
-a correlated part, a few degrees), sign convention w ≥ 0 (so hemispheres flip as real exports do);
-gyroscope = truth + constant bias + white noise; samples at the nominal rate on a µs clock,
-optionally lost at random. Everything is drawn from one seeded generator: same seed, same session.
+Sensors, as a DOT would stream them: orientation = slow heading drift ⊗ (optionally the device's
+own low-pass of) truth ⊗ noise (white plus a correlated part, a few degrees by default, a few
+tenths with `SimulationSettings.dot_like`), sign convention w ≥ 0 (so hemispheres flip as real
+exports do); gyroscope = truth + constant bias + white noise; samples at the nominal rate on a
+µs clock, optionally lost at random. Straps may sit rotated on their segments and each DOT may
+keep its own heading. Everything is drawn from one seeded generator: same seed, same session
+(and the default pedalling draws the same numbers it always did: the bundled demo recording).
 """
 
 from __future__ import annotations
@@ -76,15 +82,18 @@ class SimulationSettings:
           fused orientation is steady to a few tenths of a degree and its error wanders slowly
           (the fusion's own gyro integration and accelerometer corrections), not the 1.5° + 1° of
           the paper-like default;
-        - the device's smoothing: a first-order low-pass of the orientation with τ = 40 ms (a few
-          tens of ms of lag, the delay real fused output shows against optical truth);
+        - the device's smoothing: a first-order low-pass of the orientation with τ = 30 ms,
+          which delays slow motion by τ − half a sample (22 ms at 60 Hz): the few tens of ms real
+          fused output trails optical truth by. On fast motion this lag alone costs degrees:
+          walking's knee flexion 4.1° RMSE raw (1.3° once shifted by the lag), pedalling at
+          90 rpm 5.8° (1.1°), a seated knee extension 1.2° (0.5°);
         - heading drift 0.2°/√min (the DOT's fusion holds its heading well over minutes);
         - gyroscope white noise 0.002 rad/s (0.11 °/s per sample at 60 Hz: the DOT's noise
           density with vibration) and a constant bias of 0.003 rad/s (0.17 °/s, 1σ) per axis.
         """
         values: dict[str, Any] = dict(
             orientation_noise_deg=0.25, correlated_noise_deg=0.3, correlated_noise_tau_s=1.0,
-            device_smoothing_s=0.04, heading_drift_deg_per_sqrt_min=0.2,
+            device_smoothing_s=0.03, heading_drift_deg_per_sqrt_min=0.2,
             gyro_noise_rad_s=0.002, gyro_bias_rad_s=0.003, output="dot-like",
         )  # fmt: skip
         return cls(**(values | other))
@@ -94,14 +103,16 @@ class SimulationSettings:
 class Simulation:
     """A simulated session. N samples, 5 sensors in SEGMENTS order.
 
-        time_us `(N,)` sensor clock; q_true `(N, 5, 4)` segment orientations; omega_true `(N, 5, 3)`
-        body-frame rate (rad/s); q_meas, gyr_meas: what the sensors send; received `(N, 5)`;
-        positions `(N, 6, 3)` true joint positions in frame C (m); knee_flexion `(N, 2)` rad (left,
-        right); cadence_rpm `(N,)` (0 while standing); mounting `(5, 4)` the true strap rotations
-        (q_segment = q_sensor ⊗ mounting; identity without mounting errors); heading_offset `(5,)`
-        each sensor's navigation frame turned about the vertical (rad; zeros without offsets); angles:
-    the truth angles (rad, each `(N,)`): pelvis_yaw/pitch/roll and hip_flexion/abduction/rotation,
-    knee_flexion/abduction/rotation per side (keys `<angle>_<side>`).
+    time_us `(N,)` sensor clock; q_true `(N, 5, 4)` segment orientations; omega_true `(N, 5, 3)`
+    body-frame rate (rad/s); q_meas, gyr_meas: what the sensors send; received `(N, 5)`;
+    positions `(N, 6, 3)` true joint positions in frame C (m); knee_flexion `(N, 2)` rad (left,
+    right); cadence_rpm `(N,)` the motion's cycles per minute (crank revolutions, strides,
+    repetitions; 0 until the motion has fully started); mounting `(5, 4)` the true strap
+    rotations (q_segment = q_sensor ⊗ mounting; identity without mounting errors);
+    heading_offset `(5,)` each sensor's navigation frame turned about the vertical (rad; zeros
+    without offsets); angles: the truth angles (rad, each `(N,)`): pelvis_yaw/pitch/roll and,
+    per side, hip_flexion/abduction/rotation and knee_flexion/abduction/rotation (keys
+    `<angle>_<side>`).
     """
 
     settings: SimulationSettings

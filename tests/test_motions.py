@@ -125,6 +125,25 @@ def test_the_reference_positions_follow_the_truth_angles(sessions, motion):
         np.testing.assert_allclose(sim.knee_flexion[:, i], a[f"knee_flexion_{side}"])
 
 
+@pytest.mark.parametrize("motion", MOTIONS)
+def test_the_true_angular_rate_integrates_to_the_true_orientation(motion):
+    """The gyroscope's truth is the derivative of each motion's orientations (2–3 s: across a
+    knee extension's change of leg and into the motion from the standing pose)."""
+    from legcap.sources import simulator
+
+    settings = SimulationSettings(seconds=4, motion=motion, standing_s=1.5)
+    draws = {"heading": 0.3, "tilt": 0.05, "wander": (0.03, 1.0)}
+    t = 2.0 + np.arange(2001) / 2000  # finer than the sensors: integration error is negligible
+    q_true, _ = simulator._orientations(t, settings, draws)
+    omega = simulator._body_rates(t, settings, draws)
+    q = q_true[0]
+    for i in range(1, t.size):  # exponential map of the midpoint rate
+        w = 0.5 * (omega[i - 1] + omega[i]) / 2000
+        angle = np.linalg.norm(w, axis=1)
+        q = quat.multiply(q, quat.from_axis_angle(w / angle[:, None], angle))
+    assert np.degrees(np.max(quat.angle_between(q, q_true[-1]))) < 0.01
+
+
 def test_the_same_seed_gives_the_same_motion_and_another_seed_another():
     s = SimulationSettings.dot_like(seconds=6, seed=11, motion="walking", mounting_error_deg=15)
     a, b = simulate(s), simulate(s)

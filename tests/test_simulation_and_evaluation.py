@@ -62,23 +62,6 @@ def test_the_simulated_motion_is_pedalling_within_the_stated_ranges():
     assert 55 < sim.cadence_rpm.mean() < 65
 
 
-def test_the_simulated_angular_rate_integrates_to_the_true_orientation():
-    from legcap import quaternion as quat
-    from legcap.sources import simulator
-
-    settings = SimulationSettings(seconds=1, seed=2)
-    motion = {"heading": 0.3, "tilt": 0.05, "wander": (0.03, 1.0)}
-    t = np.arange(2001) / 2000  # finer than the sensors, so integration error is negligible
-    q_true, _ = simulator._orientations(t, settings, motion)
-    omega = simulator._body_rates(t, settings, motion)
-    q = q_true[0]
-    for i in range(1, t.size):  # exponential map of the midpoint rate
-        w = 0.5 * (omega[i - 1] + omega[i]) / 2000
-        angle = np.linalg.norm(w, axis=1)
-        q = quat.multiply(q, quat.from_axis_angle(w / angle[:, None], angle))
-    assert np.degrees(np.max(quat.angle_between(q, q_true[-1]))) < 0.01
-
-
 def test_packet_loss_removes_samples_from_the_files():
     sim = simulate(SimulationSettings(seconds=30, seed=4, loss=0.1))
     lost = 1 - sim.received.mean()

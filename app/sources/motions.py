@@ -49,22 +49,39 @@ MOTIONS = ("pedalling", "walking", "knee-extension", "sit-to-stand", "squats")
 DEFAULT_CYCLE_S = {"walking": 1.0, "knee-extension": 2.5, "sit-to-stand": 5.0, "squats": 3.0}
 
 
+#: Each leg's truth angles, in Pose.legs and Simulation.angles as `<angle>_<side>`.
+LEG_ANGLES = (
+    "hip_flexion", "hip_abduction", "hip_rotation", "knee_flexion", "knee_abduction",
+    "knee_rotation",
+)  # fmt: skip
+
+
 @dataclass(frozen=True)
 class Pose:
     """Truth angles over time (rad), each `(N,)`, before the standing envelope.
 
-    pelvis_yaw is relative to the body's heading; the per-leg dicts are keyed by side ("left",
-    "right"). knee_abduction and knee_rotation None: the knee is a pure hinge."""
+    pelvis_yaw is relative to the body's heading. legs: keyed `<angle>_<side>` for hip_flexion,
+    hip_abduction, hip_rotation and knee_flexion, and knee_abduction and knee_rotation unless the
+    knee is a pure hinge."""
 
     pelvis_yaw: Array
     pelvis_pitch: Array
     pelvis_roll: Array
-    hip_flexion: dict[str, Array]
-    hip_abduction: dict[str, Array]
-    hip_rotation: dict[str, Array]
-    knee_flexion: dict[str, Array]
-    knee_abduction: dict[str, Array] | None = None
-    knee_rotation: dict[str, Array] | None = None
+    legs: dict[str, Array]
+
+
+def _leg(
+    side: str, hip: Array, abd: Array, rot: Array, knee: Array, *knee_off: Array
+) -> dict[str, Array]:
+    """One leg's angles under Pose.legs' keys; knee_off: the knee's ab/adduction and rotation."""
+    values = (hip, abd, rot, knee, *knee_off)
+    return {f"{n}_{side}": v for n, v in zip(LEG_ANGLES, values, strict=False)}
+
+
+def _sway(t: Array) -> Array:
+    """A still subject's slow heading sway (rad): ±0.5° over 20 s."""
+    sway: Array = np.radians(0.5) * np.sin(2 * np.pi * 0.05 * t)
+    return sway
 
 
 MotionFunction = Callable[[Array, Array, float, "PedallingRanges"], Pose]
@@ -97,56 +114,42 @@ def pedalling(t: Array, phi: Array, tilt: float, r: PedallingRanges) -> Pose:
     """The bicycle (the expressions are those the simulator always used: same numbers)."""
     hip_lo, hip_hi = r.hip
     knee_lo, knee_hi = r.knee
-    hip, abd, rot, knee = {}, {}, {}, {}
+    legs: dict[str, Array] = {}
     for side in SIDES:
         a = _leg_phase(phi, side)
         # Hip and knee flex together near the top of the stroke; a harmonic keeps it non-sinusoidal.
-        hip[side] = 0.5 * (hip_lo + hip_hi) + 0.5 * (hip_hi - hip_lo) * (
+        hip = 0.5 * (hip_lo + hip_hi) + 0.5 * (hip_hi - hip_lo) * (
             0.92 * np.sin(a) + 0.08 * np.sin(2 * a)
         )
-        knee[side] = 0.5 * (knee_lo + knee_hi) + 0.5 * (knee_hi - knee_lo) * np.sin(
-            a - np.radians(15)
-        )
-        abd[side] = np.radians(3.0) * np.sin(a + 0.5)
-        rot[side] = np.radians(4.0) * np.sin(a + 1.0)
-    return Pose(
-        pelvis_yaw=np.radians(0.5) * np.sin(2 * np.pi * 0.05 * t),
-        pelvis_pitch=tilt + np.radians(0.5) * np.sin(2 * phi),  # the pelvis rocks with the pedals
-        pelvis_roll=np.radians(1.0) * np.sin(phi),
-        hip_flexion=hip,
-        hip_abduction=abd,
-        hip_rotation=rot,
-        knee_flexion=knee,
-    )
+        knee = 0.5 * (knee_lo + knee_hi) + 0.5 * (knee_hi - knee_lo) * np.sin(a - np.radians(15))
+        abd = np.radians(3.0) * np.sin(a + 0.5)
+        legs |= _leg(side, hip, abd, np.radians(4.0) * np.sin(a + 1.0), knee)
+    pitch = tilt + np.radians(0.5) * np.sin(2 * phi)  # the pelvis rocks with the pedals
+    return Pose(_sway(t), pitch, np.radians(1.0) * np.sin(phi), legs)
 
 
 def walking(t: Array, phi: Array, tilt: float, r: PedallingRanges) -> Pose:
     """One stride per cycle; heel strike of each leg at its phase 0."""
-    hip, abd, rot, knee, k_abd, k_rot = {}, {}, {}, {}, {}, {}
+    legs: dict[str, Array] = {}
     for side in SIDES:
         a = _leg_phase(phi, side)
         sign = 1.0 if side == "left" else -1.0
         # Hip: most flexed at heel strike, most extended late in stance (−10°→+30°).
-        hip[side] = np.radians(10.0 + 20.0 * np.cos(a) + 1.5 * np.sin(2 * a))
+        hip = np.radians(10.0 + 20.0 * np.cos(a) + 1.5 * np.sin(2 * a))
         # Knee: ~5° at heel strike, a loading bump at ~15 % of the stride, ~60° in mid swing.
-        knee[side] = np.radians(
+        knee = np.radians(
             4.0 + 12.0 * _bump(a, 0.15 * 2 * np.pi, 12.0) + 56.0 * _bump(a, 0.72 * 2 * np.pi, 5.0)
         )
-        abd[side] = np.radians(4.0) * np.sin(a + 0.3)  # adducted in stance
-        rot[side] = np.radians(5.0) * np.sin(a + 1.2)
+        abd = np.radians(4.0) * np.sin(a + 0.3)  # adducted in stance
+        rot = np.radians(5.0) * np.sin(a + 1.2)
         # The knee is no perfect hinge: ab/adduction and tibial rotation at twice the stride rate.
-        k_abd[side] = sign * np.radians(5.0) * np.sin(2 * a + 0.4)
-        k_rot[side] = np.radians(12.5) * np.sin(2 * a + 1.1)
+        k_abd = sign * np.radians(5.0) * np.sin(2 * a + 0.4)
+        legs |= _leg(side, hip, abd, rot, knee, k_abd, np.radians(12.5) * np.sin(2 * a + 1.1))
     return Pose(
-        pelvis_yaw=np.radians(4.0) * np.sin(phi),  # the pelvis turns with the leading leg
-        pelvis_pitch=tilt + np.radians(2.0) * np.sin(2 * phi + 0.5),
-        pelvis_roll=np.radians(4.0) * np.sin(phi + 0.2),  # drops toward the swing side
-        hip_flexion=hip,
-        hip_abduction=abd,
-        hip_rotation=rot,
-        knee_flexion=knee,
-        knee_abduction=k_abd,
-        knee_rotation=k_rot,
+        np.radians(4.0) * np.sin(phi),  # the pelvis turns with the leading leg
+        tilt + np.radians(2.0) * np.sin(2 * phi + 0.5),
+        np.radians(4.0) * np.sin(phi + 0.2),  # drops toward the swing side
+        legs,
     )
 
 
@@ -154,26 +157,20 @@ def knee_extension(t: Array, phi: Array, tilt: float, r: PedallingRanges) -> Pos
     """Seated; the left knee extends in even cycles, the right in odd ones."""
     cycle = np.floor(phi / (2 * np.pi))
     u = phi / (2 * np.pi) - cycle
-    hip, abd, rot, knee, k_abd, k_rot = {}, {}, {}, {}, {}, {}
+    legs: dict[str, Array] = {}
     for i, side in enumerate(SIDES):
         ext = np.where(np.mod(cycle, 2) == i, _rise(u), 0.0)  # 0 resting, 1 fully extended
-        hip[side] = np.radians(85.0 + 4.0 * ext)  # the thigh lifts a little with the shank
-        abd[side] = np.radians(2.0 + 1.0 * ext)
-        rot[side] = np.radians(3.0 * ext)
-        knee[side] = np.radians(90.0 - 85.0 * ext)
-        k_abd[side] = np.radians(1.0 * ext)
-        k_rot[side] = np.radians(-4.0 * ext)  # the tibia turns outward near extension
-    return Pose(
-        pelvis_yaw=np.radians(0.5) * np.sin(2 * np.pi * 0.05 * t),
-        pelvis_pitch=tilt - np.radians(5.0) + 0.0 * phi,  # seated: tilted back
-        pelvis_roll=np.radians(0.5) * np.sin(0.5 * phi),
-        hip_flexion=hip,
-        hip_abduction=abd,
-        hip_rotation=rot,
-        knee_flexion=knee,
-        knee_abduction=k_abd,
-        knee_rotation=k_rot,
-    )
+        legs |= _leg(
+            side,
+            np.radians(85.0 + 4.0 * ext),  # the thigh lifts a little with the shank
+            np.radians(2.0 + 1.0 * ext),
+            np.radians(3.0 * ext),
+            np.radians(90.0 - 85.0 * ext),
+            np.radians(1.0 * ext),
+            np.radians(-4.0 * ext),  # the tibia turns outward near extension
+        )
+    seated = tilt - np.radians(5.0) + 0.0 * phi  # tilted back
+    return Pose(_sway(t), seated, np.radians(0.5) * np.sin(0.5 * phi), legs)
 
 
 def sit_to_stand(t: Array, phi: Array, tilt: float, r: PedallingRanges) -> Pose:
@@ -181,45 +178,33 @@ def sit_to_stand(t: Array, phi: Array, tilt: float, r: PedallingRanges) -> Pose:
     stand = _rise(np.mod(phi / (2 * np.pi), 1.0))
     lean = np.sin(np.pi * stand) ** 2  # the trunk and pelvis lean forward to rise
     pitch = tilt - np.radians(5.0) * (1 - stand) + np.radians(20.0) * lean
-    hip, abd, rot, knee = {}, {}, {}, {}
+    legs: dict[str, Array] = {}
     for side in SIDES:
-        hip[side] = np.radians(88.0) * (1 - stand) + pitch - tilt  # thigh horizontal → vertical
-        abd[side] = np.radians(3.0) * (1 - stand)
-        rot[side] = np.radians(2.0) * lean
-        knee[side] = np.radians(3.0 + 87.0 * (1 - stand))
-    return Pose(
-        pelvis_yaw=np.radians(0.5) * np.sin(2 * np.pi * 0.05 * t),
-        pelvis_pitch=pitch,
-        pelvis_roll=np.radians(0.5) * np.sin(phi),
-        hip_flexion=hip,
-        hip_abduction=abd,
-        hip_rotation=rot,
-        knee_flexion=knee,
-    )
+        legs |= _leg(
+            side,
+            np.radians(88.0) * (1 - stand) + pitch - tilt,  # the thigh horizontal → vertical
+            np.radians(3.0) * (1 - stand),
+            np.radians(2.0) * lean,
+            np.radians(3.0 + 87.0 * (1 - stand)),
+        )
+    return Pose(_sway(t), pitch, np.radians(0.5) * np.sin(phi), legs)
 
 
 def squats(t: Array, phi: Array, tilt: float, r: PedallingRanges) -> Pose:
     """Standing at each cycle's start, at the bottom at its middle."""
     depth = _rise(np.mod(phi / (2 * np.pi), 1.0))
-    hip, abd, rot, knee, k_abd, k_rot = {}, {}, {}, {}, {}, {}
+    legs: dict[str, Array] = {}
     for side in SIDES:
-        hip[side] = np.radians(90.0) * depth
-        abd[side] = np.radians(5.0) * depth  # the knees go outward
-        rot[side] = np.radians(3.0) * depth
-        knee[side] = np.radians(5.0 + 85.0 * depth)
-        k_abd[side] = np.radians(1.0) * depth
-        k_rot[side] = np.radians(4.0) * depth
-    return Pose(
-        pelvis_yaw=np.radians(0.5) * np.sin(2 * np.pi * 0.05 * t),
-        pelvis_pitch=tilt + np.radians(20.0) * depth,
-        pelvis_roll=np.radians(0.5) * np.sin(phi),
-        hip_flexion=hip,
-        hip_abduction=abd,
-        hip_rotation=rot,
-        knee_flexion=knee,
-        knee_abduction=k_abd,
-        knee_rotation=k_rot,
-    )
+        legs |= _leg(
+            side,
+            np.radians(90.0) * depth,
+            np.radians(5.0) * depth,  # the knees go outward
+            np.radians(3.0) * depth,
+            np.radians(5.0 + 85.0 * depth),
+            np.radians(1.0) * depth,
+            np.radians(4.0) * depth,
+        )
+    return Pose(_sway(t), tilt + np.radians(20.0) * depth, np.radians(0.5) * np.sin(phi), legs)
 
 
 GENERATORS: dict[str, MotionFunction] = {

@@ -186,26 +186,26 @@ def _orientations_and_angles(
     q[:, 0] = q_p
     angles = {"pelvis_yaw": yaw, "pelvis_pitch": pitch, "pelvis_roll": roll}
     for side in SIDES:
-        hip, knee = pose.hip_flexion[side] * e, pose.knee_flexion[side] * e
-        abd = pose.hip_abduction[side] * e
-        rot = pose.hip_rotation[side] * e
-        q_t = thigh_from_hip_angles(q_p, hip, abd, rot, side)
-        if pose.knee_abduction is None or pose.knee_rotation is None:
+        leg = {k: v * e for k, v in pose.legs.items() if k.endswith(side)}
+        knee = leg[f"knee_flexion_{side}"]
+        q_t = thigh_from_hip_angles(
+            q_p, leg[f"hip_flexion_{side}"], leg[f"hip_abduction_{side}"],
+            leg[f"hip_rotation_{side}"], side,
+        )  # fmt: skip
+        if f"knee_abduction_{side}" not in leg:  # a pure hinge
+            leg[f"knee_abduction_{side}"] = leg[f"knee_rotation_{side}"] = np.zeros_like(knee)
             q_s = shank_from_knee_angle(q_t, knee)
-            k_abd, k_rot = np.zeros_like(knee), np.zeros_like(knee)
         else:  # R_thighᵀ R_shank = R_y(flexion) R_z(ab/adduction) R_x(rotation), as kinematics
-            k_abd, k_rot = pose.knee_abduction[side] * e, pose.knee_rotation[side] * e
             q_s = quat.multiply(
-                quat.multiply(shank_from_knee_angle(q_t, knee), quat.from_axis_angle(ez, k_abd)),
-                quat.from_axis_angle(ex, k_rot),
+                quat.multiply(
+                    shank_from_knee_angle(q_t, knee),
+                    quat.from_axis_angle(ez, leg[f"knee_abduction_{side}"]),
+                ),
+                quat.from_axis_angle(ex, leg[f"knee_rotation_{side}"]),
             )
         q[:, SEGMENTS.index(f"thigh_{side}")] = q_t
         q[:, SEGMENTS.index(f"shank_{side}")] = q_s
-        angles |= {
-            f"hip_flexion_{side}": hip, f"hip_abduction_{side}": abd, f"hip_rotation_{side}": rot,
-            f"knee_flexion_{side}": knee, f"knee_abduction_{side}": k_abd,
-            f"knee_rotation_{side}": k_rot,
-        }  # fmt: skip
+        angles |= leg
     return q, angles
 
 

@@ -242,3 +242,17 @@ def test_simulate_pedals_at_the_cadence_given(tmp_path):
     # One knee-flexion minimum per revolution: 85 rpm over 20 s is ~28 revolutions.
     minima = np.sum((knee[1:-1] < knee[:-2]) & (knee[1:-1] <= knee[2:]))
     assert 26 <= minima <= 30
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        {"motion": "running"},
+        {"cycle_s": float("nan")},
+        {"cycle_s": -1.0},
+        {"device_smoothing_s": -0.1},
+    ],
+)
+def test_the_simulator_refuses_an_unknown_motion_or_a_bad_cycle_or_smoothing(bad):
+    with pytest.raises(ValueError, match="motion one of pedalling, walking"):
+        simulate(SimulationSettings(seconds=2, **bad))

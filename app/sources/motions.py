@@ -138,7 +138,7 @@ def walking(t: Array, phi: Array, tilt: float, r: PedallingRanges) -> Pose:
         hip = np.radians(10.0 + 20.0 * np.cos(a) + 1.5 * np.sin(2 * a))
         # Knee: ~5° at heel strike, a loading bump at ~15 % of the stride, ~60° in mid swing.
         knee = np.radians(
-            4.0 + 12.0 * _bump(a, 0.15 * 2 * np.pi, 12.0) + 56.0 * _bump(a, 0.72 * 2 * np.pi, 5.0)
+            5.0 + 12.0 * _bump(a, 0.15 * 2 * np.pi, 12.0) + 55.0 * _bump(a, 0.72 * 2 * np.pi, 5.0)
         )
         abd = np.radians(4.0) * np.sin(a + 0.3)  # adducted in stance
         rot = np.radians(5.0) * np.sin(a + 1.2)

@@ -85,7 +85,7 @@ class SimulationSettings:
         - the device's smoothing: a first-order low-pass of the orientation with τ = 30 ms,
           which delays slow motion by τ − half a sample (22 ms at 60 Hz): the few tens of ms real
           fused output trails optical truth by. On fast motion this lag alone costs degrees:
-          walking's knee flexion 4.1° RMSE raw (1.3° once shifted by the lag), pedalling at
+          walking's knee flexion 4.0° RMSE raw (1.2° once shifted by the lag), pedalling at
           90 rpm 5.8° (1.1°), a seated knee extension 1.2° (0.5°);
         - heading drift 0.2°/√min (the DOT's fusion holds its heading well over minutes);
         - gyroscope white noise 0.002 rad/s (0.11 °/s per sample at 60 Hz: the DOT's noise

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -89,6 +90,19 @@ def test_walking_moves_the_pelvis_a_few_degrees_and_keeps_the_heading(sessions):
     assert np.corrcoef(left, right)[0, 1] < -0.9
 
 
+def test_walking_turns_the_whole_body_and_leaves_the_joint_angles_alone(sessions):
+    straight = sessions["walking"]
+    turned = simulate(replace(straight.settings, turn_deg=-150.0))
+    x = quat.rotate(turned.q_true[:, 0], np.array([1.0, 0.0, 0.0]))
+    heading = np.degrees(np.unwrap(np.arctan2(x[:, 1], x[:, 0])))
+    before, after = heading[MOVING][:60].mean(), heading[-60:].mean()
+    assert abs(after - before + 150.0) < 3  # in the middle of the motion, 2 s long
+    for name, value in straight.angles.items():
+        if name != "pelvis_yaw":
+            np.testing.assert_allclose(turned.angles[name], value, atol=1e-12)
+    np.testing.assert_allclose(turned.positions, straight.positions, atol=1e-12)
+
+
 def test_knee_extension_is_seated_and_alternates_the_legs(sessions):
     sim = sessions["knee-extension"]
     hip = np.degrees(sim.angles["hip_flexion_left"][MOVING])
@@ -131,7 +145,8 @@ def test_the_true_angular_rate_integrates_to_the_true_orientation(motion):
     knee extension's change of leg and into the motion from the standing pose)."""
     from legcap.sources import simulator
 
-    settings = SimulationSettings(seconds=4, motion=motion, standing_s=1.5)
+    turn = 90.0 if motion == "walking" else 0.0  # from 1.75 s to 3.75 s
+    settings = SimulationSettings(seconds=4, motion=motion, standing_s=1.5, turn_deg=turn)
     draws = {"heading": 0.3, "tilt": 0.05, "wander": (0.03, 1.0)}
     t = 2.0 + np.arange(2001) / 2000  # finer than the sensors: integration error is negligible
     q_true, _ = simulator._orientations(t, settings, draws)
@@ -224,6 +239,8 @@ def test_simulate_writes_the_motion_and_the_output_preset_into_session_yaml(tmp_
         (["--cadence", "inf"], "--cadence: expected a number from 20"),
         (["--motion", "walking", "--cadence", "80"], "--cadence: only for pedalling"),
         (["--cycle", "2"], "--cycle: pedalling's cycle is a revolution"),
+        (["--turn", "90"], "--turn: only for walking"),
+        (["--motion", "walking", "--turn", "400"], "--turn: expected a number from -360 to 360"),
         (["--dot-like", "--white-noise"], "not allowed with argument"),
     ],
 )

@@ -29,6 +29,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         raise UserError("--cycle: pedalling's cycle is a revolution; give --cadence instead")
     if args.cadence is not None and args.motion != "pedalling":
         raise UserError(f"--cadence: only for pedalling (--motion {args.motion} takes --cycle)")
+    if args.turn is not None and args.motion != "walking":
+        raise UserError(f"--turn: only for walking (got --motion {args.motion})")
     out = new_folder(args.out_dir)
     cfg = base_config(args)
     say = progress(args.quiet)
@@ -37,7 +39,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         make = SimulationSettings.white_noise
     elif args.dot_like:
         make = SimulationSettings.dot_like
-    rates = {"cadence_rpm": args.cadence, "cycle_s": args.cycle}  # given: only the motion's own
+    # Each given only for its motion (checked above).
+    rates = {"cadence_rpm": args.cadence, "cycle_s": args.cycle, "turn_deg": args.turn}
     settings = make(
         seconds=args.seconds, seed=args.seed, loss=args.loss, rate_hz=cfg.rate_hz, body=cfg.body,
         standing_s=args.standing, mounting_error_deg=args.mounting_error,

@@ -198,6 +198,10 @@ def _simulate(sub: _Subparsers, parents: _Parents) -> None:
         "--cycle", type=number(0.3, 60, unit=" s"), default=None, metavar="S",
         help="another motion's cycle (a stride, a repetition), 0.3–60 s (default: the motion's)",
     )  # fmt: skip
+    s.add_argument(
+        "--turn", type=number(-360, 360, unit="°"), default=None, metavar="DEG",
+        help="walking: turn by DEG° halfway (left > 0), −360–360",
+    )  # fmt: skip
     noise = s.add_mutually_exclusive_group()
     noise.add_argument("--white-noise", action="store_true", help="white noise only (known g, r)")
     noise.add_argument(

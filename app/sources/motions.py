@@ -19,9 +19,10 @@ The motions:
   the pelvis nearly still, tilted by the seed's `tilt`;
 - walking: one stride per cycle (legs half a cycle apart); hip −10°→+30°, knee ~5° at heel
   strike, a ~15° loading bump, ~60° in swing; the pelvis tilts (±2°, twice per stride), drops
-  (obliquity ±4°) and turns (±4°) with the steps while the body keeps its heading. The knee
-  also ab/adducts (±5°) and rotates (±12.5°) at twice the stride rate, so its relative angular
-  velocity is ~75–80 % about one axis (an imperfect hinge, as real walking knees are);
+  (obliquity ±4°) and turns (±4°) with the steps while the body keeps its heading (the
+  simulator's `turn_deg` turns it once, halfway). The knee also ab/adducts (±5°) and rotates
+  (±12.5°) at twice the stride rate, so its relative angular velocity is ~77 % about one axis
+  (an imperfect hinge, as real walking knees are);
 - knee-extension: seated (pelvis 5° posterior tilt, hips ~85° flexed, thighs near horizontal),
   one knee extends 90°→5° and returns per cycle, the legs alternating; the knee rotates ~4° with
   the extension (screw-home), a near-perfect hinge;

@@ -57,6 +57,7 @@ class SimulationSettings:
     body: BodyModel = field(default_factory=BodyModel)
     motion: str = "pedalling"  # one of legcap.sources.motions.MOTIONS
     cycle_s: float = 0.0  # a non-pedalling motion's cycle (s); 0: the motion's DEFAULT_CYCLE_S
+    turn_deg: float = 0.0  # walking: the body turns by this much (left > 0) halfway, over 2 s
     device_smoothing_s: float = 0.0  # the sensor's own low-pass of its orientation (τ, s; 0: none)
     output: str = "paper-like"  # which preset made the noise: "white-noise", "dot-like" (a label)
 
@@ -152,6 +153,15 @@ def _envelope(t: Array, s: SimulationSettings) -> Array:
     return x * x * (3.0 - 2.0 * x)
 
 
+def _turn(t: Array, s: SimulationSettings) -> Array:
+    """The body's heading change (rad) at times t: `turn_deg` over 2 s (a smooth step) centred
+    halfway through the motion."""
+    middle = s.standing_s + 0.5 * (s.seconds - s.standing_s)
+    x = np.clip((t - middle + 1.0) / 2.0, 0.0, 1.0)
+    turn: Array = np.radians(s.turn_deg) * x * x * (3.0 - 2.0 * x)
+    return turn
+
+
 def _joint_angles(t: Array, s: SimulationSettings, motion: dict[str, Any]) -> tuple[Pose, Array]:
     """The motion's pose at times t (legcap.sources.motions) and the standing envelope."""
     phi = _crank_angle(t, s, motion["wander"])
@@ -175,6 +185,8 @@ def _orientations_and_angles(
     abduction/rotation (keys `<angle>_<side>`)."""
     pose, e = _joint_angles(t, s, motion)
     yaw = motion["heading"] + pose.pelvis_yaw * e
+    if s.turn_deg != 0:
+        yaw = yaw + _turn(t, s)
     pitch = pose.pelvis_pitch * e  # upright while standing
     roll = pose.pelvis_roll * e
     ez, ey, ex = np.eye(3)[2], np.eye(3)[1], np.eye(3)[0]
@@ -256,6 +268,8 @@ def simulate(s: SimulationSettings) -> Simulation:
         raise ValueError(
             f"simulate: motion one of {', '.join(MOTIONS)}, cycle_s and device_smoothing_s ≥ 0"
         )
+    if not math.isfinite(s.turn_deg) or (s.turn_deg != 0 and s.motion != "walking"):
+        raise ValueError("simulate: turn_deg is finite, and only walking turns")
     rng = np.random.default_rng(s.seed)
     t = np.arange(N) / s.rate_hz
     motion = {

@@ -4,8 +4,6 @@ gives the same session, the DOT-like noise is as documented, and pedalling is wh
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -14,6 +12,7 @@ import pytest
 import yaml
 
 from legcap import quaternion as quat
+from legcap.cli import main
 from legcap.config import JOINTS, SEGMENTS, SIDES
 from legcap.kinematics import joint_angles
 from legcap.sources.motions import MOTIONS
@@ -210,20 +209,14 @@ def test_dot_like_output_is_a_few_tenths_of_a_degree_and_lags_a_few_tens_of_ms()
     assert 0.0015 < np.std(gyro_error - gyro_error.mean(axis=0)) < 0.0025  # 0.002 rad/s
 
 
-def legcap(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "legcap", *args], capture_output=True, text=True, cwd=ROOT,
-        timeout=300,
-    )  # fmt: skip
-
-
-def test_simulate_writes_the_motion_and_the_output_preset_into_session_yaml(tmp_path):
-    out = legcap(
+def test_simulate_writes_the_motion_and_the_output_preset_into_session_yaml(tmp_path, capsys):
+    status = main([
         "simulate", str(tmp_path / "s"), "--seconds", "8", "--standing", "3", "--motion",
         "knee-extension", "--dot-like", "--mounting-error", "20", "--cycle", "3",
-    )  # fmt: skip
-    assert out.returncode == 0, out.stderr
-    assert "8 s of knee-extension (DOT-like output)" in out.stderr  # the progress line
+    ])  # fmt: skip
+    err = capsys.readouterr().err
+    assert status == 0, err
+    assert "8 s of knee-extension (DOT-like output)" in err  # the progress line
     rec = yaml.safe_load((tmp_path / "s" / "session.yaml").read_text())["recording"]
     assert rec["simulation"]["motion"] == "knee-extension"
     assert rec["simulation"]["output"] == "dot-like" and rec["simulation"]["cycle_s"] == 3.0
@@ -237,22 +230,25 @@ def test_simulate_writes_the_motion_and_the_output_preset_into_session_yaml(tmp_
         (["--motion", "walking", "--cycle", "nan"], "--cycle: expected a number"),
         (["--motion", "walking", "--cycle", "0.1"], "--cycle: expected a number from 0.3"),
         (["--cadence", "inf"], "--cadence: expected a number from 20"),
-        (["--motion", "walking", "--cadence", "80"], "--cadence: only for pedalling"),
-        (["--cycle", "2"], "--cycle: pedalling's cycle is a revolution"),
-        (["--turn", "90"], "--turn: only for walking"),
+        (["--motion", "walking", "--cadence", "80"], "--cadence: does not apply here"),
+        (["--cycle", "2"], "--cycle: does not apply here (pedalling's pace is --cadence)"),
+        (["--turn", "90"], "--turn: does not apply here (only walking turns)"),
         (["--motion", "walking", "--turn", "400"], "--turn: expected a number from -360 to 360"),
         (["--dot-like", "--white-noise"], "not allowed with argument"),
     ],
 )
-def test_simulate_refuses_a_wrong_motion_option_in_one_line(tmp_path, args, message):
-    out = legcap("simulate", str(tmp_path / "s"), "--seconds", "3", *args)
-    assert out.returncode == 2 and message in out.stderr and len(out.stderr.splitlines()) == 1
+def test_simulate_refuses_a_wrong_motion_option_in_one_line(tmp_path, capsys, args, message):
+    status = main(["simulate", str(tmp_path / "s"), "--seconds", "3", "--quiet", *args])
+    err = capsys.readouterr().err
+    assert status == 2 and message in err and len(err.splitlines()) == 1, err
     assert not (tmp_path / "s").exists()
 
 
 def test_simulate_pedals_at_the_cadence_given(tmp_path):
-    out = legcap("simulate", str(tmp_path / "s"), "--seconds", "20", "--cadence", "85")
-    assert out.returncode == 0, out.stderr
+    assert (
+        main(["simulate", str(tmp_path / "s"), "--seconds", "20", "--cadence", "85", "--quiet"])
+        == 0
+    )
     reference = np.loadtxt(tmp_path / "s" / "reference.csv", delimiter=",", skiprows=1)
     header = (tmp_path / "s" / "reference.csv").read_text().splitlines()[0].split(",")
     knee = reference[:, header.index("knee_flexion_left_deg")]

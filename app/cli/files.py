@@ -25,12 +25,6 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             f"--standing: expected at least 1 s less than --seconds ({args.seconds:g} s), "
             f"got {args.standing:g}"
         )
-    if args.cycle is not None and args.motion == "pedalling":
-        raise UserError("--cycle: pedalling's cycle is a revolution; give --cadence instead")
-    if args.cadence is not None and args.motion != "pedalling":
-        raise UserError(f"--cadence: only for pedalling (--motion {args.motion} takes --cycle)")
-    if args.turn is not None and args.motion != "walking":
-        raise UserError(f"--turn: only for walking (got --motion {args.motion})")
     out = new_folder(args.out_dir)
     cfg = base_config(args)
     say = progress(args.quiet)
@@ -39,7 +33,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         make = SimulationSettings.white_noise
     elif args.dot_like:
         make = SimulationSettings.dot_like
-    # Each given only for its motion (checked above).
+    # Each given only for its own motion (legcap.cli.parser.refuse_unused).
     rates = {"cadence_rpm": args.cadence, "cycle_s": args.cycle, "turn_deg": args.turn}
     settings = make(
         seconds=args.seconds, seed=args.seed, loss=args.loss, rate_hz=cfg.rate_hz, body=cfg.body,

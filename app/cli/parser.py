@@ -347,6 +347,17 @@ def _unused(args: argparse.Namespace) -> tuple[str, str] | None:
                             ("--yes", args.yes), ("--config", args.config)):  # fmt: skip
             if value:
                 return flag, "--qmt imports the recording with the qmt file's own layout"
+    if args.command == "simulate":
+        paces = (
+            ("--cadence", args.cadence is not None and args.motion != "pedalling",
+             f"--motion {args.motion} has no cadence: its pace is --cycle"),
+            ("--cycle", args.cycle is not None and args.motion == "pedalling",
+             "pedalling's pace is --cadence"),
+            ("--turn", args.turn is not None and args.motion != "walking", "only walking turns"),
+        )  # fmt: skip
+        for flag, given, why in paces:
+            if given:
+                return flag, why
     if args.command == "inspect" and args.config and Path(args.path).is_file():
         return "--config", "a single CSV file is described without a configuration"
     return None

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -27,14 +28,25 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     out = new_folder(args.out_dir)
     cfg = base_config(args)
     say = progress(args.quiet)
-    make = SimulationSettings.white_noise if args.white_noise else SimulationSettings
+    make: Callable[..., SimulationSettings] = SimulationSettings
+    if args.white_noise:
+        make = SimulationSettings.white_noise
+    elif args.dot_like:
+        make = SimulationSettings.dot_like
+    # Each given only for its own motion (legcap.cli.parser.refuse_unused).
+    rates = {"cadence_rpm": args.cadence, "cycle_s": args.cycle, "turn_deg": args.turn}
     settings = make(
         seconds=args.seconds, seed=args.seed, loss=args.loss, rate_hz=cfg.rate_hz, body=cfg.body,
         standing_s=args.standing, mounting_error_deg=args.mounting_error,
-        heading_offset_deg=args.heading_offset,
+        heading_offset_deg=args.heading_offset, motion=args.motion,
+        **{k: v for k, v in rates.items() if v is not None},
     )  # fmt: skip
     sim = simulate(settings)
-    say(f"simulated {args.seconds:g} s of pedalling ({sim.time_us.size} ticks, seed {args.seed})")
+    output = " (DOT-like output)" if args.dot_like else ""
+    say(
+        f"simulated {args.seconds:g} s of {args.motion}{output} ({sim.time_us.size} ticks, "
+        f"seed {args.seed})"
+    )
     with reported(out):
         write_simulation(out, sim, cfg)
     say(f"wrote {out}")

@@ -492,3 +492,161 @@ def warm_up(
     probe = FilterSettings(G=(1e-6, 1e-6, 1e-6, 2e-6) if full else 1e-6)
     with announced_if_slow(notice):
         FilterBank(1, probe).step([[1.0, 0, 0, 0]], [[0.0, 0, 0]], [True], 1 / 60)
+
+
+# ------------------------------------------------------------------------------------------------
+# The Rauch–Tung–Striebel backward pass over the same model (recorded sessions: no lag).
+# ------------------------------------------------------------------------------------------------
+
+
+def prediction_rates(
+    Z: ArrayLike, omega: ArrayLike, valid: ArrayLike, result: FilterResult, max_norm_error: float
+) -> Array:
+    """`(N, n, 3)` the body rate (rad/s) each tick's state carries into the next prediction.
+
+    Replays the forward pass's rule (`_keep_rate`): a fused or restarting sample with a finite
+    gyroscope sets the rate, a restart without one sets zero, anything else keeps the last.
+    """
+    Z = np.asarray(Z, dtype=float)
+    N, n = Z.shape[:2]
+    W = np.asarray(omega, dtype=float).reshape(N, n, 3)
+    accepted = accepted_samples(Z, np.asarray(valid, bool).reshape(N, n), max_norm_error)
+    restart = accepted & ~result.updated
+    finite = np.all(np.isfinite(W), axis=-1)
+    sets = (result.updated & finite) | restart
+    value = np.where((finite & sets)[..., None], W, 0.0)
+    # Index of the last tick ≤ t that set the rate (−1: none yet, the initial zero).
+    idx = np.where(sets, np.arange(N)[:, None], -1)
+    idx = np.maximum.accumulate(idx, axis=0)
+    rates = np.take_along_axis(value, np.maximum(idx, 0)[..., None], axis=0)
+    rates[idx < 0] = 0.0
+    out: Array = rates
+    return out
+
+
+def smooth(
+    Z: ArrayLike,
+    omega: ArrayLike,
+    valid: ArrayLike,
+    T: ArrayLike,
+    result: FilterResult,
+    settings: FilterSettings | None = None,
+) -> FilterResult:
+    """The RTS smoother over a `run_batch` result of the same inputs and settings.
+
+    Backward from the last tick of each segment (a segment runs from a (re)start to the last tick
+    before the sensor is lost or restarts — the forward pass's own segmentation), with the forward
+    pass's F (eq. 1, the rate of `prediction_rates`), G and its P:
+    `C = P_t Fᵀ (P⁻_{t+1})⁻¹`, `Q̂_t = Q_t + C (Q̂_{t+1} − F Q_t)`, `P̂_t = P_t + C (P̂_{t+1} − P⁻_{t+1}) Cᵀ`,
+    with `Q̂_{t+1}` moved to the hemisphere of `F Q_t` and `Q̂_t` renormalised (as the forward pass).
+    Returns `result` with Q and P replaced by the smoothed ones (the same shapes and NaNs); K,
+    innovation, S and the counts stay the forward pass's. Cost: one pass, linear in N.
+    """
+    cfg = settings or FilterSettings()
+    Z = np.asarray(Z, dtype=float)
+    N, n = Z.shape[:2]
+    Tn = np.asarray(T, dtype=float)
+    Tn = np.ascontiguousarray(np.broadcast_to(Tn[:, None] if Tn.ndim == 1 else Tn, (N, n)))
+    rates = prediction_rates(Z, omega, valid, result, cfg.max_norm_error)
+    accepted = accepted_samples(Z, np.asarray(valid, bool).reshape(N, n), cfg.max_norm_error)
+    restart = np.ascontiguousarray(accepted & ~result.updated)
+    Qs, Ps = result.Q.copy(), result.P.copy()
+    G = noise_diagonal(cfg.G, n, "G")
+    if result.isotropic:
+        _smooth_isotropic(Tn, rates, restart, G[:, 0].copy(), result.Q, result.P, Qs, Ps)
+    else:
+        _smooth_full(Tn, rates, restart, G, result.Q, result.P, Qs, Ps)
+    return FilterResult(
+        Q=Qs, P=Ps, K=result.K, innovation=result.innovation, S=result.S, updated=result.updated,
+        missing=result.missing, rejected=result.rejected, restarts=result.restarts,
+    )  # fmt: skip
+
+
+@njit(cache=True, inline="always")
+def _linked(Q: Array, restart: BoolArray, t: int, j: int) -> bool:
+    """Tick t+1 follows from tick t by a prediction (both estimated, t+1 not a restart)."""
+    return not (restart[t + 1, j] or math.isnan(Q[t, j, 0]) or math.isnan(Q[t + 1, j, 0]))
+
+
+@njit(cache=True, inline="always")
+def _smoothed_step(
+    Q: Array, Qs: Array, t: int, j: int, h: tuple[float, float, float], C: Array, m: Array
+) -> None:
+    """Qs[t] = Q[t] + C (Qs[t+1] − F Q[t]) with Qs[t+1] sign-aligned to m = F Q[t]; renormalised."""
+    hx, hy, hz = h
+    w, x, y, z = Q[t, j, 0], Q[t, j, 1], Q[t, j, 2], Q[t, j, 3]
+    m[0] = w - x * hx - y * hy - z * hz
+    m[1] = x + w * hx + y * hz - z * hy
+    m[2] = y - x * hz + w * hy + z * hx
+    m[3] = z + x * hy - y * hx + w * hz
+    s = Qs[t + 1, j]
+    sign = -1.0 if s[0] * m[0] + s[1] * m[1] + s[2] * m[2] + s[3] * m[3] < 0.0 else 1.0
+    d = np.empty(4)
+    for i in range(4):
+        d[i] = sign * s[i] - m[i]
+    norm = 0.0
+    for i in range(4):
+        v = Q[t, j, i] + C[i, 0] * d[0] + C[i, 1] * d[1] + C[i, 2] * d[2] + C[i, 3] * d[3]
+        m[i] = v
+        norm += v * v
+    norm = math.sqrt(norm)
+    for i in range(4):
+        Qs[t, j, i] = m[i] / norm
+
+
+@njit(cache=True, inline="always")
+def _transition(T: Array, rates: Array, t: int, j: int, F: Array) -> tuple[float, float, float]:
+    """F of the prediction into tick t+1 (eq. 1) from the rate tick t carries."""
+    hx = 0.5 * T[t + 1, j] * rates[t, j, 0]
+    hy = 0.5 * T[t + 1, j] * rates[t, j, 1]
+    hz = 0.5 * T[t + 1, j] * rates[t, j, 2]
+    F[0, 0], F[0, 1], F[0, 2], F[0, 3] = 1.0, -hx, -hy, -hz
+    F[1, 0], F[1, 1], F[1, 2], F[1, 3] = hx, 1.0, hz, -hy
+    F[2, 0], F[2, 1], F[2, 2], F[2, 3] = hy, -hz, 1.0, hx
+    F[3, 0], F[3, 1], F[3, 2], F[3, 3] = hz, hy, -hx, 1.0
+    return hx, hy, hz
+
+
+@njit(cache=True)
+def _smooth_isotropic(
+    T: Array, rates: Array, restart: BoolArray, g: Array, Q: Array, p: Array, Qs: Array,
+    ps: Array,
+) -> None:  # fmt: skip
+    """Scalar covariances: FᵀF = FFᵀ = c·I (c = 1 + |h|²), so C = (p/p⁻) Fᵀ and
+    p̂_t = p_t + (p_t/p⁻)² c (p̂_{t+1} − p⁻)."""
+    N, n = p.shape
+    F, C, m = np.empty((4, 4)), np.empty((4, 4)), np.empty(4)
+    for j in range(n):
+        for t in range(N - 2, -1, -1):
+            if not _linked(Q, restart, t, j):
+                continue
+            hx, hy, hz = _transition(T, rates, t, j, F)
+            c = 1.0 + hx * hx + hy * hy + hz * hz
+            pm = p[t, j] * c + g[j]
+            a = p[t, j] / pm
+            for r_ in range(4):
+                for k_ in range(4):
+                    C[r_, k_] = a * F[k_, r_]
+            _smoothed_step(Q, Qs, t, j, (hx, hy, hz), C, m)
+            ps[t, j] = p[t, j] + a * a * c * (ps[t + 1, j] - pm)
+
+
+@njit(cache=True)
+def _smooth_full(
+    T: Array, rates: Array, restart: BoolArray, G: Array, Q: Array, P: Array, Qs: Array,
+    Ps: Array,
+) -> None:  # fmt: skip
+    """4×4 covariances (diagonal G): C = P Fᵀ (P⁻)⁻¹, P̂ = P + C (P̂_{t+1} − P⁻) Cᵀ."""
+    N, n = P.shape[:2]
+    F, m = np.empty((4, 4)), np.empty(4)
+    for j in range(n):
+        for t in range(N - 2, -1, -1):
+            if not _linked(Q, restart, t, j):
+                continue
+            h = _transition(T, rates, t, j, F)
+            Pt = P[t, j]
+            Pm = F @ Pt @ F.T + np.diag(G[j])
+            C = np.linalg.solve(Pm, F @ Pt).T  # P Fᵀ P⁻⁻¹ (P, P⁻ symmetric)
+            _smoothed_step(Q, Qs, t, j, h, C, m)
+            Pn = Pt + C @ (Ps[t + 1, j] - Pm) @ C.T
+            Ps[t, j] = 0.5 * (Pn + Pn.T)

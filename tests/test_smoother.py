@@ -1,0 +1,122 @@
+"""The Rauch–Tung–Striebel smoother over the paper's filter (legcap.qkf.smooth): exact against a
+plain backward pass written from the RTS equations, and more accurate than the filter where the
+filter's model holds."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_qkf import T60, random_session
+
+from legcap import quaternion as quat
+from legcap.qkf import FilterSettings, run_batch, smooth
+
+
+def reference_rts(Z, omega, valid, T, G, R, max_gap_s=0.5, max_norm_error=0.1):
+    """One sensor, 4×4 matrices: the forward filter (eqs. 1–8, conventions.md) storing Q, P and
+    each prediction's F and P⁻, then x̂_t = x_t + C (x̂_{t+1} − F x_t), C = P_t Fᵀ (P⁻)⁻¹,
+    within each run of ticks linked by a prediction (a restart or a lost tick cuts the run)."""
+    N = len(Z)
+    G, R = np.diag(G), np.diag(R)
+    Q = P = None
+    w_last, since = np.zeros(3), np.inf
+    Qs, Ps = np.full((N, 4), np.nan), np.full((N, 4, 4), np.nan)
+    Fs, Pms = np.zeros((N, 4, 4)), np.zeros((N, 4, 4))
+    linked = np.zeros(N, bool)  # tick t follows from t − 1 by a prediction
+    for t in range(N):
+        z = Z[t]
+        ok = bool(valid[t]) and np.all(np.isfinite(z))
+        ok = ok and abs(np.linalg.norm(z) - 1) <= max_norm_error
+        since += T[t]
+        fresh = since <= max_gap_s + 1e-9
+        if ok and not fresh:
+            Q, P = z / np.linalg.norm(z), R.copy()
+            w_last = omega[t] if np.all(np.isfinite(omega[t])) else np.zeros(3)
+            since = 0.0
+            Qs[t], Ps[t] = Q, P
+            continue
+        if Q is None:
+            continue
+        wx, wy, wz = 0.5 * T[t] * w_last
+        F = np.array([[1, -wx, -wy, -wz], [wx, 1, wz, -wy], [wy, -wz, 1, wx], [wz, wy, -wx, 1]])
+        Qm, Pm = F @ Q, F @ P @ F.T + G
+        if ok:
+            if z @ Qm < 0:
+                z = -z
+            K = Pm @ np.linalg.inv(R + Pm)
+            Q, P = Qm + K @ (z - Qm), (np.eye(4) - K) @ Pm
+            if np.all(np.isfinite(omega[t])):
+                w_last = omega[t]
+            since = 0.0
+        else:
+            Q, P = Qm, Pm
+        Q = Q / np.linalg.norm(Q)
+        if fresh or ok:
+            Qs[t], Ps[t] = Q, P
+            Fs[t], Pms[t] = F, Pm
+            linked[t] = not np.isnan(Qs[t - 1, 0])
+    out = Qs.copy()
+    for t in range(N - 2, -1, -1):
+        if not linked[t + 1]:
+            continue
+        F, Pm = Fs[t + 1], Pms[t + 1]
+        C = Ps[t] @ F.T @ np.linalg.inv(Pm)
+        m = F @ Qs[t]
+        nxt = out[t + 1] if out[t + 1] @ m >= 0 else -out[t + 1]
+        x = Qs[t] + C @ (nxt - m)
+        out[t] = x / np.linalg.norm(x)
+    return out
+
+
+@pytest.mark.parametrize(
+    ("G", "R"),
+    [(1e-6, 4e-4), (np.array([1e-6, 2e-6, 1e-6, 3e-6]), np.array([4e-4, 1e-4, 2e-4, 4e-4]))],
+    ids=["isotropic", "diagonal"],
+)
+def test_smoother_follows_the_rts_equations_through_losses_gaps_and_restarts(G, R):
+    N, n = 3000, 3
+    Z, W, valid = random_session(N, n, 7, gap=(1200, 40, 1))
+    W[::97, 2] = np.nan  # gyroscope gaps: the last rate is kept, as the forward pass does
+    T = np.full(N, T60)
+    settings = FilterSettings(G=G, R=R)
+    forward = run_batch(Z, W, valid, T, settings)
+    smoothed = smooth(Z, W, valid, T, forward, settings)
+    assert forward.restarts.tolist() == [1, 2, 1]
+    for j in range(n):
+        Gd, Rd = np.broadcast_to(G, (4,)), np.broadcast_to(R, (4,))
+        ref = reference_rts(Z[:, j], W[:, j], valid[:, j], T, Gd, Rd)
+        np.testing.assert_allclose(smoothed.Q[:, j], ref, atol=1e-9, rtol=0, equal_nan=True)
+    # The forward pass is untouched, the NaNs (not started, lost) are the same.
+    np.testing.assert_array_equal(np.isnan(smoothed.Q), np.isnan(forward.Q))
+    assert smoothed.P.shape == forward.P.shape
+
+
+def test_smoothed_quaternions_are_sign_continuous_and_unit():
+    Z, W, valid = random_session(2000, 2, 11)
+    settings = FilterSettings()
+    res = smooth(Z, W, valid, T60, run_batch(Z, W, valid, T60, settings), settings)
+    q = res.Q
+    ok = np.isfinite(q[1:, :, 0]) & np.isfinite(q[:-1, :, 0])
+    assert np.all(np.sum(q[1:] * q[:-1], axis=-1)[ok] > 0.9)
+    np.testing.assert_allclose(np.linalg.norm(q[np.isfinite(q[..., 0])], axis=-1), 1.0, atol=1e-12)
+
+
+def test_smoother_error_is_below_the_filters_on_white_noise():
+    from legcap.sources.simulator import SimulationSettings, simulate
+    from legcap.tuning import white_noise_truth
+
+    sim = simulate(SimulationSettings.white_noise(seconds=30, seed=3))
+    s = sim.settings
+    g, r = white_noise_truth(np.radians(s.orientation_noise_deg), s.gyro_noise_rad_s, s.rate_hz)
+    settings = FilterSettings(G=g, R=r)
+    Z, W, valid = sim.q_meas, sim.gyr_meas, sim.received
+    forward = run_batch(Z, W, valid, T60, settings)
+    smoothed = smooth(Z, W, valid, T60, forward, settings)
+
+    def error_deg(q):
+        d = np.abs(np.sum(q * sim.q_true, axis=-1)).clip(max=1)
+        return np.degrees(np.sqrt(np.nanmean((2 * np.arccos(d)) ** 2)))
+
+    raw = error_deg(quat.normalize(Z))
+    filtered, smooth_err = error_deg(forward.Q), error_deg(smoothed.Q)
+    assert smooth_err < 0.85 * filtered < 0.85 * raw, (raw, filtered, smooth_err)

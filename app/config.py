@@ -80,11 +80,13 @@ class BodyModel:
 
 @dataclass(frozen=True)
 class FilterConfig:
-    """Filter noise: G, R per-tick variances (a scalar or four diagonal values); gap limit (s)."""
+    """Filter noise: G, R per-tick variances (a scalar or four diagonal values); gap limit (s);
+    smoother: recorded sessions get the forward–backward pass (False: the paper's causal filter)."""
 
     G: Noise = 1e-6
     R: Noise = 4e-4
     max_gap_s: float = 0.5
+    smoother: bool = True
 
 
 @dataclass(frozen=True)
@@ -325,7 +327,7 @@ def parse_config_mapping(
         cfg = replace(cfg, body=body)
     if "filter" in data:
         f_at = at / "filter"
-        raw = _mapping(data["filter"], f_at, ("G", "R", "max_gap_s"), "filter settings")
+        raw = _mapping(data["filter"], f_at, ("G", "R", "max_gap_s", "smoother"), "filter settings")
         flt = cfg.filter
         if "G" in raw:
             flt = replace(flt, G=_parse_noise(raw["G"], f_at / "G"))
@@ -340,6 +342,10 @@ def parse_config_mapping(
                 high=3600,
             )
             flt = replace(flt, max_gap_s=gap)
+        if "smoother" in raw:
+            if not isinstance(raw["smoother"], bool):
+                raise (f_at / "smoother").fail("true or false", raw["smoother"])
+            flt = replace(flt, smoother=raw["smoother"])
         cfg = replace(cfg, filter=flt)
     return cfg
 
@@ -392,6 +398,7 @@ def config_to_mapping(cfg: Config, *, in_session: bool = False) -> dict[str, Any
             "G": noise(cfg.filter.G),
             "R": noise(cfg.filter.R),
             "max_gap_s": float(cfg.filter.max_gap_s),
+            "smoother": bool(cfg.filter.smoother),
         },
     }
 

@@ -2,7 +2,8 @@
 
 `evaluate` runs the batch data path (`legcap.processing`) and gives the paper's Table 1 against
 the session's reference: per joint and axis RMSE (cm) before (raw quaternions) and after
-filtering, the 90th percentile of the 3-D error, and knee flexion RMSE (degrees).
+filtering — smoothed or causal as the config says (`Evaluation.estimate`) — the 90th percentile of
+the 3-D error, and knee flexion RMSE (degrees).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from legcap.config import JOINTS, SEGMENTS, SIDES, Config, Noise
 from legcap.formats.dotcsv import SensorRecording
 from legcap.formats.session import REFERENCE_JOINTS, Reference, Session
 from legcap.kinematics import knee_flexion
-from legcap.processing import Progress, process_session, read_recordings
+from legcap.processing import CAUSAL, Progress, process_session, read_recordings
 from legcap.statistics import percentile_error, rmse, rmse_per_axis
 from legcap.stream import near_origin
 from legcap.types import IntArray
@@ -49,6 +50,7 @@ class Evaluation:
     rmse_cm: dict[str, dict[str, list[float]]]
     p90_cm: dict[str, dict[str, float]]
     knee_flexion_rmse_deg: dict[str, dict[str, float]] | None
+    estimate: str = CAUSAL  # "after" is this estimate (legcap.processing.SMOOTHED / CAUSAL)
 
     def to_json(self) -> dict[str, Any]:
         def noise(v: Noise) -> float | list[float]:
@@ -56,6 +58,7 @@ class Evaluation:
 
         out: dict[str, Any] = {
             "samples": self.samples,
+            "estimate": self.estimate,
             "G": noise(self.G),
             "R": noise(self.R),
             "frames_scored": self.frames_scored,
@@ -77,6 +80,7 @@ class Evaluation:
             head += f"   {'paper: before → after':>22}"
         lines = [
             "Three-dimensional joint position RMSE before and after filtering (cm)",
+            f"after: {self.estimate}",
             head,
             "-" * len(head),
         ]
@@ -179,4 +183,5 @@ def evaluate(
         rmse_cm=rmse_cm,
         p90_cm=p90,
         knee_flexion_rmse_deg=flex,
+        estimate=run.estimate,
     )

@@ -1,8 +1,10 @@
 """The batch data path every command uses: a session's files → alignment → filter → kinematics.
 
 `read_recordings` reads a session's sensor files, `process_session` aligns them on the tick grid,
-runs the filter bank over the whole session (`legcap.qkf.run_batch`) and the kinematics on the raw
-and the filtered orientations. Evaluation, calibration, pedalling metrics, tuning, the report, the
+runs the filter bank over the whole session (`legcap.qkf.run_batch`) — followed by its zero-lag
+Rauch–Tung–Striebel backward pass (`legcap.qkf.smooth`) unless the config says `filter.smoother:
+false` (`--causal`) — and the kinematics on the raw and the estimated orientations. The live path
+(`legcap.qkf.FilterBank.step`) is always causal: a smoother needs the samples after the tick. Evaluation, calibration, pedalling metrics, tuning, the report, the
 exports and the dashboard's whole-session statistics all start from its `ProcessedSession`.
 """
 
@@ -20,20 +22,25 @@ from legcap.config import SEGMENTS, Config
 from legcap.formats.dotcsv import SensorRecording
 from legcap.formats.session import Session
 from legcap.kinematics import joint_positions, segment_orientations
-from legcap.qkf import FilterResult, FilterSettings, accepted_samples, run_batch, warm_up
+from legcap.qkf import FilterResult, FilterSettings, accepted_samples, run_batch, smooth, warm_up
 from legcap.types import Array, BoolArray
 
 #: Receives one line of progress or warning text.
 Progress = Callable[[str], None]
+
+#: How each estimate is named in every output.
+SMOOTHED = "smoothed (forward–backward)"
+CAUSAL = "filtered (causal, as the paper)"
 
 
 @dataclass(frozen=True)
 class ProcessedSession:
     """A session through the data path. N ticks; arrays in SEGMENTS / JOINTS order.
 
+    filtered: the filter's result, its Q and P the smoothed ones when `smoothed`.
     accepted `(N, 5)`: a usable sample at the tick; q_raw / q_filtered `(N, 5, 4)` segment
-    orientations from the raw and the filtered quaternions; positions_raw / positions_filtered
-    `(N, 6, 3)` joint positions in frame C (m).
+    orientations from the raw and the estimated (filtered or smoothed) quaternions;
+    positions_raw / positions_filtered `(N, 6, 3)` joint positions in frame C (m).
     """
 
     config: Config
@@ -44,6 +51,12 @@ class ProcessedSession:
     q_filtered: Array
     positions_raw: Array
     positions_filtered: Array
+    smoothed: bool = False
+
+    @property
+    def estimate(self) -> str:
+        """Which estimate `filtered` holds, in the words every output uses."""
+        return SMOOTHED if self.smoothed else CAUSAL
 
 
 def filter_settings(config: Config) -> FilterSettings:
@@ -53,7 +66,8 @@ def filter_settings(config: Config) -> FilterSettings:
 def process_session(
     recordings: dict[str, SensorRecording], config: Config, progress: Progress | None = None
 ) -> ProcessedSession:
-    """Align, filter (batch) and run the kinematics on raw and filtered orientations."""
+    """Align, filter (batch; smoothed when `config.filter.smoother`) and run the kinematics on the
+    raw and the estimated orientations."""
     say = progress or (lambda _msg: None)
     aligned = align(recordings, config)
     say(f"aligned {aligned.n_ticks} ticks at {config.rate_hz:g} Hz")
@@ -61,8 +75,13 @@ def process_session(
     warm_up(settings, notice=progress)  # says so when it compiles (the first run after an install)
     t = time.perf_counter()
     filtered = run_batch(aligned.Z, aligned.omega, aligned.valid, aligned.T, settings)
+    smoothed = config.filter.smoother
+    if smoothed:
+        filtered = smooth(aligned.Z, aligned.omega, aligned.valid, aligned.T, filtered, settings)
+    what = "filtered and smoothed" if smoothed else "filtered"
     say(
-        f"filtered {aligned.n_ticks} ticks × {len(SEGMENTS)} sensors in {time.perf_counter() - t:.2f} s"
+        f"{what} {aligned.n_ticks} ticks × {len(SEGMENTS)} sensors "
+        f"in {time.perf_counter() - t:.2f} s"
     )
     accepted = accepted_samples(aligned.Z, aligned.valid, settings.max_norm_error)
     mounting, heading = config.mountings(), config.headings()
@@ -78,6 +97,7 @@ def process_session(
         q_filtered=q_filtered,
         positions_raw=joint_positions(q_raw, config.body),
         positions_filtered=joint_positions(q_filtered, config.body),
+        smoothed=smoothed,
     )
 
 

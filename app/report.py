@@ -161,7 +161,7 @@ def _session_section(session: Session, run: ProcessedSession) -> list[str]:
         ["source", str(rec.get("source", "–"))],
         ["started / ended", f"{rec.get('started', '–')} / {rec.get('ended', '–')}"],
         ["time base", str(rec.get("time_base", "–"))],
-        ["filter", f"G = {cfg.filter.G}, R = {cfg.filter.R} (per-tick variances)"],
+        ["filter", f"G = {cfg.filter.G}, R = {cfg.filter.R} (per-tick variances); {run.estimate}"],
         [
             "thigh L_p left / right",
             f"{cfg.body.thigh_length_m['left']:.3f} / {cfg.body.thigh_length_m['right']:.3f} m",

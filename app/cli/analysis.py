@@ -24,7 +24,15 @@ from legcap.escaping import excerpt
 from legcap.writing import check_target, reported
 
 if TYPE_CHECKING:
+    from legcap.config import Config
     from legcap.formats.session import Session
+
+
+def _estimator(cfg: Config, args: argparse.Namespace) -> Config:
+    """`--causal` wins over the config's `filter.smoother`."""
+    if not getattr(args, "causal", False):
+        return cfg
+    return replace(cfg, filter=replace(cfg.filter, smoother=False))
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
@@ -32,12 +40,15 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from legcap.formats.session import read_session
 
     session = read_session(Path(args.session), base_config(args))
-    cfg = noise_overrides(session.config, args)
+    cfg = _estimator(noise_overrides(session.config, args), args)
     result = evaluate(session, cfg, progress=progress(args.quiet or args.json), warn=warn)
     if args.json:
         print(json.dumps(result.to_json()))
     else:
-        show(f"Session {session.path}: {result.samples} ticks; {describe_noise(cfg)}\n")
+        show(
+            f"Session {session.path}: {result.samples} ticks; {describe_noise(cfg)}; "
+            f"{result.estimate}\n"
+        )
         show(result.table())
     return 0
 
@@ -49,12 +60,16 @@ def cmd_pedalling(args: argparse.Namespace) -> int:
     from legcap.processing import process_session, read_recordings
 
     session = read_session(Path(args.session), base_config(args))
-    cfg = noise_overrides(session.config, args)
+    cfg = _estimator(noise_overrides(session.config, args), args)
     say = progress(args.quiet or args.json)
     run = process_session(read_recordings(session, say, warn), cfg, say)
     check, revs = pedalling_metrics(joint_angles(run.q_filtered), cfg.rate_hz)
     if args.json:
-        out: dict[str, Any] = {"cycling": check.cycling, "reason": check.reason}
+        out: dict[str, Any] = {
+            "estimate": run.estimate,
+            "cycling": check.cycling,
+            "reason": check.reason,
+        }
         if revs is not None:
             out["summary"] = revs.summary()
             out["revolutions"] = revs.per_revolution(cfg.rate_hz)
@@ -62,7 +77,9 @@ def cmd_pedalling(args: argparse.Namespace) -> int:
     elif revs is None:
         show(f"{session.path}: not cycling ({check.reason}); no pedalling metrics")
     else:
-        show(f"{session.path}: {check.reason}, {revs.cadence_rpm.size} revolutions")
+        show(
+            f"{session.path}: {check.reason}, {revs.cadence_rpm.size} revolutions ({run.estimate})"
+        )
         show(revs.table())
     return 0
 
@@ -181,7 +198,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     keep = session_files(session)
     out = _out(args.out, session.path / "exports" / "report.html")
     check_target(out, force=args.force, keep=keep)  # before the work, not only after it
-    cfg = session.config
+    cfg = _estimator(session.config, args)
     say = progress(args.quiet)
     recordings = read_recordings(session, say, warn)
     run = process_session(recordings, cfg, say)
@@ -225,7 +242,9 @@ def cmd_export(args: argparse.Namespace) -> int:
     out = _out(args.out, session.path / "exports" / default)
     check_target(out, force=args.force, keep=keep)  # before the work, not only after it
     say = progress(args.quiet)
-    run = process_session(read_recordings(session, say, warn), session.config, say)
+    run = process_session(
+        read_recordings(session, say, warn), _estimator(session.config, args), say
+    )
     standing = _calibrated_standing(session, run.aligned.n_ticks)
     written = export(run, args.to, out, force=args.force, standing_ticks=standing, keep=keep)
     if args.to == "sto" and standing is None:
@@ -233,5 +252,5 @@ def cmd_export(args: argparse.Namespace) -> int:
             f"{session.path}: no calibration, so the first row is the first sample; OpenSense's "
             "IMU placer expects the subject standing there (run legcap calibrate first)"
         )
-    show(written)
+    show(f"{written} ({run.estimate})")
     return 0

@@ -98,7 +98,17 @@ def _parents() -> _Parents:
         "--R", metavar="r", help="measurement noise: a number or four comma-separated"
     )
     scored.add_argument("--json", action="store_true", help="print one JSON object")
+    _causal(scored)
     return _Parents(common, web, scored)
+
+
+def _causal(p: argparse.ArgumentParser) -> None:
+    """`--causal`: a recorded session through the paper's causal filter, not the smoother."""
+    p.add_argument(
+        "--causal", action="store_true",
+        help="the paper's causal filter instead of the forward–backward smoother (the config's "
+        "filter.smoother: false)",
+    )  # fmt: skip
 
 
 # -- streaming: demo, replay, live, scan -----------------------------------------------------------
@@ -255,6 +265,7 @@ def _report(sub: _Subparsers, parents: _Parents) -> None:
         "--out", metavar="FILE", help="file to write (default SESSION/exports/report.html)"
     )
     rp.add_argument("--force", action="store_true", help="replace an existing file")
+    _causal(rp)
     rp.set_defaults(func=cmd_report)
 
 
@@ -267,6 +278,7 @@ def _export(sub: _Subparsers, parents: _Parents) -> None:
     ex.add_argument("--to", required=True, choices=["csv", "sto"], help="what to write")
     ex.add_argument("--out", metavar="PATH", help="file to write (default SESSION/exports/…)")
     ex.add_argument("--force", action="store_true", help="replace an existing file")
+    _causal(ex)
     ex.set_defaults(func=cmd_export)
 
 

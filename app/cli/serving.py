@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import os
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -55,11 +56,13 @@ def cmd_demo(args: argparse.Namespace) -> int:
     check_door(args)
     session = read_session(DEMO_SESSION, load_config())
     if args.no_dashboard:
-        result = evaluate(session, progress=progress(args.quiet), warn=warn)
+        # The paper's Table 1 is the causal filter's: the comparison stays reproducible.
+        causal = replace(session.config, filter=replace(session.config.filter, smoother=False))
+        result = evaluate(session, causal, progress=progress(args.quiet), warn=warn)
         print(
             f"legcap demo: the bundled simulated pedalling session ({DEMO_SESSION.name}, "
             f"{result.samples} ticks at {session.config.rate_hz:g} Hz)\n"
-            f"filter: {describe_noise(session.config)}\n"
+            f"filter: {describe_noise(session.config)}; {result.estimate}\n"
         )
         print(result.table(with_paper=True))
         print(

@@ -1,6 +1,7 @@
 """The simulator and the Table-1 evaluation: determinism, truth, and the paper's effect."""
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +11,7 @@ from legcap.config import SEGMENTS, load_config
 from legcap.evaluation import PAPER_TABLE1, evaluate
 from legcap.formats.session import read_session
 from legcap.kinematics import joint_angles
+from legcap.processing import CAUSAL
 from legcap.sources.simulator import SimulationSettings, simulate, write_simulation
 
 JOINTS4 = ("knee_left", "knee_right", "ankle_left", "ankle_right")
@@ -86,7 +88,10 @@ def test_packet_loss_removes_samples_from_the_files():
 
 
 def test_filtering_lowers_every_joint_and_axis_error_like_the_papers_table_1(sixty_seconds):
-    result = evaluate(read_session(sixty_seconds))
+    session = read_session(sixty_seconds)
+    causal = replace(session.config, filter=replace(session.config.filter, smoother=False))
+    result = evaluate(session, causal)  # the paper's causal filter
+    assert result.estimate == CAUSAL
     ours, paper = [], []
     for joint in JOINTS4:
         before = np.array(result.rmse_cm[joint]["before"])
@@ -120,6 +125,7 @@ def test_evaluation_scores_only_frames_whose_sensors_all_reported(tmp_path):
     assert json.loads(json.dumps(data)) == data
     assert set(data) == {
         "samples",
+        "estimate",
         "G",
         "R",
         "frames_scored",

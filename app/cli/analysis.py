@@ -252,5 +252,6 @@ def cmd_export(args: argparse.Namespace) -> int:
             f"{session.path}: no calibration, so the first row is the first sample; OpenSense's "
             "IMU placer expects the subject standing there (run legcap calibrate first)"
         )
-    show(f"{written} ({run.estimate})")
+    say(f"exported the {run.estimate} estimate")  # stdout stays the path alone
+    show(written)
     return 0

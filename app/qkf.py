@@ -509,19 +509,32 @@ def prediction_rates(
     """
     Z = np.asarray(Z, dtype=float)
     N, n = Z.shape[:2]
-    W = np.asarray(omega, dtype=float).reshape(N, n, 3)
+    W = np.ascontiguousarray(omega, dtype=float).reshape(N, n, 3)
     accepted = accepted_samples(Z, np.asarray(valid, bool).reshape(N, n), max_norm_error)
-    restart = accepted & ~result.updated
-    finite = np.all(np.isfinite(W), axis=-1)
-    sets = (result.updated & finite) | restart
-    value = np.where((finite & sets)[..., None], W, 0.0)
-    # Index of the last tick ≤ t that set the rate (−1: none yet, the initial zero).
-    idx = np.where(sets, np.arange(N)[:, None], -1)
-    idx = np.maximum.accumulate(idx, axis=0)
-    rates = np.take_along_axis(value, np.maximum(idx, 0)[..., None], axis=0)
-    rates[idx < 0] = 0.0
-    out: Array = rates
-    return out
+    rates = np.empty((N, n, 3))
+    _replay_rates(W, accepted & ~result.updated, result.updated, rates)
+    return rates
+
+
+@njit(cache=True)
+def _replay_rates(W: Array, restart: BoolArray, updated: BoolArray, out: Array) -> None:
+    """out[t] = the rate after tick t (`_keep_rate` at restarts and updates; zero at first)."""
+    N, n = updated.shape
+    w = np.zeros(3)
+    for j in range(n):
+        w[:] = 0.0
+        for t in range(N):
+            if restart[t, j] or updated[t, j]:
+                finite = True
+                for i in range(3):
+                    finite = finite and math.isfinite(W[t, j, i])
+                if finite:
+                    for i in range(3):
+                        w[i] = W[t, j, i]
+                elif restart[t, j]:
+                    w[:] = 0.0
+            for i in range(3):
+                out[t, j, i] = w[i]
 
 
 def smooth(
@@ -581,12 +594,11 @@ def _smoothed_step(
     m[3] = z + x * hy - y * hx + w * hz
     s = Qs[t + 1, j]
     sign = -1.0 if s[0] * m[0] + s[1] * m[1] + s[2] * m[2] + s[3] * m[3] < 0.0 else 1.0
-    d = np.empty(4)
-    for i in range(4):
-        d[i] = sign * s[i] - m[i]
+    d0, d1 = sign * s[0] - m[0], sign * s[1] - m[1]
+    d2, d3 = sign * s[2] - m[2], sign * s[3] - m[3]
     norm = 0.0
     for i in range(4):
-        v = Q[t, j, i] + C[i, 0] * d[0] + C[i, 1] * d[1] + C[i, 2] * d[2] + C[i, 3] * d[3]
+        v = Q[t, j, i] + C[i, 0] * d0 + C[i, 1] * d1 + C[i, 2] * d2 + C[i, 3] * d3
         m[i] = v
         norm += v * v
     norm = math.sqrt(norm)

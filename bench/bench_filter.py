@@ -12,7 +12,9 @@ default, i.e. 36000 ticks × 5 = 180000 sensor-samples):
 4. the live path as the pipeline runs it: `FilterBank.step` + `frame_kinematics` (raw and
    filtered poses), tick by tick,
    CPU time per tick (`time.process_time`) → mean and p99 per tick and the share of one core at
-   60 Hz.
+   60 Hz;
+5. the zero-lag smoother of recorded sessions (`run_batch` + `legcap.qkf.smooth`) against the
+   filter alone, at half the session and the whole (its cost: ≤ 2× the filter's, and linear).
 
 Throughputs are the best wall time of `--repeats` runs. Before any timing the script checks that
 the timed `run_batch` output agrees with stepping `FilterBank` and that the filterpy loop computes
@@ -46,7 +48,7 @@ from scipy.spatial.transform import Rotation
 
 from legcap.config import SEGMENTS, Config
 from legcap.kinematics import frame_kinematics
-from legcap.qkf import FilterBank, FilterSettings, run_batch
+from legcap.qkf import FilterBank, FilterSettings, run_batch, smooth
 from legcap.sources.simulator import Simulation, SimulationSettings, simulate
 
 Array = NDArray[np.float64]
@@ -59,6 +61,7 @@ AGREEMENT_TOLERANCE = 1e-9
 TARGET_VS_VQF = 1.5
 TARGET_VS_FILTERPY = 50.0
 TARGET_LIVE_CPU_PERCENT = 2.0
+TARGET_SMOOTHER_RATIO = 2.0  # filter + backward pass over the filter alone, same session
 GRAVITY_WORLD = np.array([0.0, 0.0, 9.81])  # m/s², ENU: at rest the accelerometer reads +g up
 MAG_WORLD = np.array([20.0, 0.0, -40.0])  # µT: a mid-latitude field, north and down components
 ACC_NOISE = 0.05  # m/s², 1σ per axis
@@ -208,6 +211,26 @@ def time_batch(sim: Simulation, repeats: int) -> Throughput:
         return lambda: batch_Q(sim)
 
     return Throughput("legcap run_batch", sim.received.size, best_time(make_run, repeats))
+
+
+def _filter_run(Z: Array, W: Array, ok: Array) -> Callable[[], object]:
+    return lambda: run_batch(Z, W, ok, T_S, SETTINGS)
+
+
+def _smoother_run(Z: Array, W: Array, ok: Array) -> Callable[[], object]:
+    return lambda: smooth(Z, W, ok, T_S, run_batch(Z, W, ok, T_S, SETTINGS), SETTINGS)
+
+
+def time_smoother(sim: Simulation, repeats: int) -> list[dict[str, float]]:
+    """Filter alone vs filter + backward pass, best wall times, at half the session and all of it."""
+    out = []
+    N = sim.received.shape[0]
+    for ticks in (N // 2, N):
+        data = (sim.q_meas[:ticks], sim.gyr_meas[:ticks], sim.received[:ticks])
+        f = best_time(lambda d=data: _filter_run(*d), repeats)
+        s = best_time(lambda d=data: _smoother_run(*d), repeats)
+        out.append({"ticks": ticks, "filter_s": f, "smoother_s": s, "ratio": s / f})
+    return out
 
 
 def live_cost(sim: Simulation, ticks: int, config: Config) -> LiveCost:
@@ -376,8 +399,10 @@ def figures(
     checks: Checks,
     contenders: list[Throughput],
     live: LiveCost,
+    smoother: list[dict[str, float]],
 ) -> dict[str, Any]:
     batch, vqf, fp = contenders
+    half, whole = smoother
     return {
         "machine": machine_info(),
         "session": {
@@ -413,6 +438,14 @@ def figures(
             "core_percent": live.core_percent,
             "target_percent": TARGET_LIVE_CPU_PERCENT,
             "met": bool(live.core_percent < TARGET_LIVE_CPU_PERCENT),
+        },
+        "smoother": {
+            "runs": smoother,
+            "target_ratio": TARGET_SMOOTHER_RATIO,
+            "met": bool(max(r["ratio"] for r in smoother) <= TARGET_SMOOTHER_RATIO),
+            # time per tick at the whole length over that at half: 1 when linear
+            "per_tick_growth": (whole["smoother_s"] / whole["ticks"])
+            / (half["smoother_s"] / half["ticks"]),
         },
     }
 
@@ -459,6 +492,15 @@ def print_table(fig: dict[str, Any]) -> None:
         f"CPU per tick mean {live['mean_us_per_tick']:.0f} µs, p99 {live['p99_us_per_tick']:.0f} µs "
         f"over {live['ticks']} ticks of 5 sensors"
     )
+    sm = fig["smoother"]
+    print()
+    for r in sm["runs"]:
+        print(
+            f"smoother (filter + backward pass), {r['ticks']} ticks: {r['smoother_s']:.4f} s, "
+            f"filter alone {r['filter_s']:.4f} s: {r['ratio']:.2f}× (target ≤ "
+            f"{sm['target_ratio']:g}×: {'met' if r['ratio'] <= sm['target_ratio'] else 'NOT met'})"
+        )
+    print(f"smoother time per tick, whole / half session: {sm['per_tick_growth']:.2f} (1 = linear)")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -486,8 +528,10 @@ def main(argv: list[str] | None = None) -> int:
     ]
     progress("measuring the live path …")
     live = live_cost(sim, ticks_in(args.live_seconds, N), Config())
+    progress("timing the smoother against the filter …")
+    smoother = time_smoother(sim, args.repeats)
 
-    fig = figures(args, sim, checks, contenders, live)
+    fig = figures(args, sim, checks, contenders, live, smoother)
     if args.json:
         print(json.dumps(fig, indent=2))
     else:

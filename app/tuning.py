@@ -73,7 +73,7 @@ from scipy.optimize import minimize, minimize_scalar, nnls
 from legcap import quaternion as quat
 from legcap.alignment import AlignedStreams
 from legcap.compiled import njit
-from legcap.qkf import FilterSettings, accepted_samples, run_batch
+from legcap.qkf import FilterSettings, accepted_samples, run_batch, steady_gain
 from legcap.types import Array, BoolArray, IntArray
 
 #: The search range (per-tick variances), the same as the dashboard's sliders.
@@ -93,6 +93,11 @@ MIN_CORRELATED_FRACTION = 0.05
 
 #: The horizon is where the correlated noise's autocorrelation has fallen to this.
 RESIDUAL_CORRELATION = 1e-3
+
+#: Steady gains at or above this mean "do not filter" (the output is within ~1 tick of the samples);
+#: at or below the other, the filter runs on the gyroscope alone for many seconds.
+NO_FILTERING_GAIN = 0.5
+GYRO_ONLY_GAIN = 0.005
 
 #: The reference sensor of the kinematics (frame C).
 REFERENCE_SEGMENT = "pelvis"
@@ -125,9 +130,10 @@ class TuneResult:
         fields = asdict(self)
         return {"G": fields.pop("g"), "R": fields.pop("r")} | fields
 
-    def summary(self, tuned_noise: str) -> str:
+    def summary(self, tuned_noise: str, rate_hz: float = 60.0) -> str:
         """How G and R were chosen, the tuned noise (`tuned_noise`: G = g, R = r in the caller's
-        words), ℓ at the start → at the end, and a note for a value at the search range's edge."""
+        words), ℓ at the start → at the end, and a note in words a user can act on when a value
+        is at the search range's edge or the gain says "do not filter" / "gyroscope only"."""
         if self.criterion == "likelihood":
             lines = [
                 "the measurement noise looks white: G and R maximise the innovation likelihood"
@@ -143,13 +149,39 @@ class TuneResult:
         lines.append(
             f"innovation log-likelihood {self.start_log_likelihood:.1f} → {self.log_likelihood:.1f}"
         )
-        for name, value, (lo, hi) in (("G", self.g, LOG10_G_RANGE), ("R", self.r, LOG10_R_RANGE)):
-            if min(abs(math.log10(value) - lo), abs(math.log10(value) - hi)) < 0.05:
-                lines.append(
-                    f"note: {name} is at the edge of the search range (1e{lo:g}–1e{hi:g}): "
-                    "not plausible"
-                )
+        edges = [
+            f"{name} at the edge of its search range (1e{lo:g}–1e{hi:g})"
+            for name, value, (lo, hi) in (
+                ("G", self.g, LOG10_G_RANGE),
+                ("R", self.r, LOG10_R_RANGE),
+            )
+            if min(abs(math.log10(value) - lo), abs(math.log10(value) - hi)) < 0.05
+        ]
+        k = steady_gain(self.g / self.r, T_s=1.0 / rate_hz)
+        if edges or not GYRO_ONLY_GAIN < k < NO_FILTERING_GAIN:
+            lines.append(f"note: {''.join(e + '; ' for e in edges)}{self.advice(rate_hz)}")
         return "\n".join(lines)
+
+    def advice(self, rate_hz: float = 60.0) -> str:
+        """What the tuned ratio g/r means for the user, in words they can act on."""
+        k = steady_gain(self.g / self.r, T_s=1.0 / rate_hz)
+        tau = 1.0 / (rate_hz * k)
+        if k >= NO_FILTERING_GAIN:
+            return (
+                f"the measurements are cleaner than the filter's model: filtering would only add "
+                f"lag (steady gain k ≈ {k:.2f}, the output follows each sample); use these values "
+                "or any larger G/R, and compare with the raw error (`legcap evaluate`)"
+            )
+        if k <= GYRO_ONLY_GAIN:
+            return (
+                f"the measurements are far noisier than the gyroscope's prediction: the filter "
+                f"follows the gyroscope and corrects over ≈ {tau:.0f} s; check that the session "
+                "has its gyroscope data, or cap the time constant with a larger G"
+            )
+        return (
+            f"only G/R shapes the estimate (steady gain k ≈ {k:.3f}, time constant "
+            f"≈ {tau:.2f} s), so the edge itself does no harm"
+        )
 
 
 @dataclass(frozen=True)

@@ -83,7 +83,7 @@ def test_the_tuned_filter_is_within_five_percent_of_the_best_grid_value(realisti
     result = tune(align(recordings, cfg))
 
     def mean_after(g: float, r: float) -> float:
-        c = replace(cfg, filter=replace(cfg.filter, G=g, R=r))
+        c = replace(cfg, filter=replace(cfg.filter, G=g, R=r, smoother=False))  # what tune fits
         e = evaluate(session, c, recordings=recordings).rmse_cm
         return float(np.mean([v for joint in e.values() for v in joint["after"]]))
 
@@ -99,3 +99,14 @@ def test_tuning_a_real_recording_gives_plausible_values():
     assert 1e-10 <= result.g <= 1e-2 and 1e-8 <= result.r <= 1e-1
     ll, _ = innovation_log_likelihood(aligned, result.g, result.r)
     assert ll == pytest.approx(result.log_likelihood)
+
+
+def test_tune_says_in_plain_words_when_the_data_ask_for_no_filtering(tmp_path):
+    # Orientation output far cleaner than the gyroscope's prediction (0.02° against 0.5 rad/s):
+    # the best filter follows the samples, and the summary says what that means for the user.
+    settings = SimulationSettings.white_noise(0.02, 0.5, seconds=20, seed=5)
+    session, recordings = _session(tmp_path, settings)
+    result = tune(align(recordings, session.config))
+    text = result.summary("tuned noise", 60.0)
+    assert "filtering would only add lag" in text, text
+    assert "not plausible" not in text

@@ -170,7 +170,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
         return 0
     tuned = replace(cfg, filter=replace(cfg.filter, G=result.g, R=result.r))
     show(f"{session.path}: {result.updates} updates, {result.evaluations} filter runs")
-    show(result.summary(describe_noise(tuned)))
+    show(result.summary(describe_noise(tuned), cfg.rate_hz))
     show(f"use it: legcap evaluate {session.path} --G {result.g:.3g} --R {result.r:.3g}")
     return 0
 

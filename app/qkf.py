@@ -499,42 +499,27 @@ def warm_up(
 # ------------------------------------------------------------------------------------------------
 
 
-def prediction_rates(
-    Z: ArrayLike, omega: ArrayLike, valid: ArrayLike, result: FilterResult, max_norm_error: float
-) -> Array:
-    """`(N, n, 3)` the body rate (rad/s) each tick's state carries into the next prediction.
-
-    Replays the forward pass's rule (`_keep_rate`): a fused or restarting sample with a finite
-    gyroscope sets the rate, a restart without one sets zero, anything else keeps the last.
-    """
-    Z = np.asarray(Z, dtype=float)
-    N, n = Z.shape[:2]
-    W = np.ascontiguousarray(omega, dtype=float).reshape(N, n, 3)
-    accepted = accepted_samples(Z, np.asarray(valid, bool).reshape(N, n), max_norm_error)
-    rates = np.empty((N, n, 3))
-    _replay_rates(W, accepted & ~result.updated, result.updated, rates)
-    return rates
-
-
 @njit(cache=True)
 def _replay_rates(W: Array, restart: BoolArray, updated: BoolArray, out: Array) -> None:
-    """out[t] = the rate after tick t (`_keep_rate` at restarts and updates; zero at first)."""
+    """out[t] = the body rate (rad/s) tick t carries into the next prediction, replaying the
+    forward pass's rule (`_keep_rate`): a fused or restarting sample with a finite gyroscope sets
+    it, a restart without one sets zero, anything else keeps the last."""
     N, n = updated.shape
-    w = np.zeros(3)
-    for j in range(n):
-        w[:] = 0.0
-        for t in range(N):
+    w = np.zeros((n, 3))
+    for t in range(N):  # ticks outer, sensors inner: the arrays' memory order
+        for j in range(n):
             if restart[t, j] or updated[t, j]:
                 finite = True
                 for i in range(3):
                     finite = finite and math.isfinite(W[t, j, i])
                 if finite:
                     for i in range(3):
-                        w[i] = W[t, j, i]
+                        w[j, i] = W[t, j, i]
                 elif restart[t, j]:
-                    w[:] = 0.0
+                    for i in range(3):
+                        w[j, i] = 0.0
             for i in range(3):
-                out[t, j, i] = w[i]
+                out[t, j, i] = w[j, i]
 
 
 def smooth(
@@ -549,7 +534,7 @@ def smooth(
 
     Backward from the last tick of each segment (a segment runs from a (re)start to the last tick
     before the sensor is lost or restarts — the forward pass's own segmentation), with the forward
-    pass's F (eq. 1, the rate of `prediction_rates`), G and its P:
+    pass's F (eq. 1, the rate of `_replay_rates`), G and its P:
     `C = P_t Fᵀ (P⁻_{t+1})⁻¹`, `Q̂_t = Q_t + C (Q̂_{t+1} − F Q_t)`, `P̂_t = P_t + C (P̂_{t+1} − P⁻_{t+1}) Cᵀ`,
     with `Q̂_{t+1}` moved to the hemisphere of `F Q_t` and `Q̂_t` renormalised (as the forward pass).
     Returns `result` with Q and P replaced by the smoothed ones (the same shapes and NaNs); K,
@@ -560,9 +545,11 @@ def smooth(
     N, n = Z.shape[:2]
     Tn = np.asarray(T, dtype=float)
     Tn = np.ascontiguousarray(np.broadcast_to(Tn[:, None] if Tn.ndim == 1 else Tn, (N, n)))
-    rates = prediction_rates(Z, omega, valid, result, cfg.max_norm_error)
     accepted = accepted_samples(Z, np.asarray(valid, bool).reshape(N, n), cfg.max_norm_error)
-    restart = np.ascontiguousarray(accepted & ~result.updated)
+    restart = np.ascontiguousarray(accepted & ~result.updated)  # a sample taken but not fused
+    rates = np.empty((N, n, 3))
+    W = np.ascontiguousarray(omega, dtype=float).reshape(N, n, 3)
+    _replay_rates(W, restart, np.ascontiguousarray(result.updated), rates)
     Qs, Ps = result.Q.copy(), result.P.copy()
     G = noise_diagonal(cfg.G, n, "G")
     if result.isotropic:
@@ -628,8 +615,8 @@ def _smooth_isotropic(
     p̂_t = p_t + (p_t/p⁻)² c (p̂_{t+1} − p⁻)."""
     N, n = p.shape
     F, C, m = np.empty((4, 4)), np.empty((4, 4)), np.empty(4)
-    for j in range(n):
-        for t in range(N - 2, -1, -1):
+    for t in range(N - 2, -1, -1):  # ticks outer, sensors inner: the arrays' memory order
+        for j in range(n):
             if not _linked(Q, restart, t, j):
                 continue
             hx, hy, hz = _transition(T, rates, t, j, F)
@@ -651,8 +638,8 @@ def _smooth_full(
     """4×4 covariances (diagonal G): C = P Fᵀ (P⁻)⁻¹, P̂ = P + C (P̂_{t+1} − P⁻) Cᵀ."""
     N, n = P.shape[:2]
     F, m = np.empty((4, 4)), np.empty(4)
-    for j in range(n):
-        for t in range(N - 2, -1, -1):
+    for t in range(N - 2, -1, -1):
+        for j in range(n):
             if not _linked(Q, restart, t, j):
                 continue
             h = _transition(T, rates, t, j, F)

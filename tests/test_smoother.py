@@ -196,3 +196,36 @@ def test_on_the_demo_session_both_estimates_remove_at_least_30_percent_of_the_po
         for joint, v in e.rmse_cm.items():
             before, after = np.linalg.norm(v["before"]), np.linalg.norm(v["after"])
             assert after <= 0.7 * before, (smoother, joint, before, after)
+
+
+def test_the_config_key_takes_true_or_false_only():
+    from legcap.config import Config, parse_config_mapping
+    from legcap.errors import UserError
+
+    cfg = parse_config_mapping({"filter": {"smoother": False}}, "test.yaml", Config())
+    assert cfg.filter.smoother is False and Config().filter.smoother is True
+    for bad in ("yes", 1, None, [True]):
+        with pytest.raises(UserError, match=r"test.yaml: filter.smoother: expected true or false"):
+            parse_config_mapping({"filter": {"smoother": bad}}, "test.yaml", Config())
+
+
+def test_legcap_evaluate_names_its_estimate_and_causal_gives_the_papers_filter(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    from legcap.sources.simulator import SimulationSettings, simulate, write_simulation
+
+    path = write_simulation(tmp_path / "s", simulate(SimulationSettings(seconds=20, seed=2)))
+    runs = {}
+    for extra in ([], ["--causal"]):
+        out = subprocess.run(
+            [sys.executable, "-m", "legcap", "evaluate", str(path), "--json", *extra],
+            capture_output=True, text=True, check=True,
+        )  # fmt: skip
+        runs[bool(extra)] = json.loads(out.stdout)
+    assert runs[False]["estimate"] == "smoothed (forward–backward)"
+    assert runs[True]["estimate"] == "filtered (causal, as the paper)"
+    assert (
+        runs[False]["rmse_cm"]["knee_left"]["after"] != runs[True]["rmse_cm"]["knee_left"]["after"]
+    )

@@ -150,7 +150,7 @@ class TuneResult:
             f"innovation log-likelihood {self.start_log_likelihood:.1f} → {self.log_likelihood:.1f}"
         )
         edges = [
-            f"{name} at the edge of its search range (1e{lo:g}–1e{hi:g})"
+            f"{name} is at the edge of the search range (1e{lo:g}–1e{hi:g})"
             for name, value, (lo, hi) in (
                 ("G", self.g, LOG10_G_RANGE),
                 ("R", self.r, LOG10_R_RANGE),

@@ -3,8 +3,10 @@
 The dashboard shows them (Table 1 so far and over the last window, the error CDF) and the
 report prints them.
 
-A replay with a reference is scored from the batch data path (`process_session`, which equals the
-live per-tick filter to 1e-9): per tick and joint the position error before and after filtering,
+A replay with a reference is scored from the batch data path (`process_session`): the whole
+session is known, so "after" is the zero-lag smoothed estimate unless the config says
+`filter.smoother: false` (then it equals the live per-tick filter to 1e-9; `SessionScores.estimate`
+says which). Per tick and joint the position error before and after filtering,
 kept as cumulative sums so that the Table-1 RMSE over the session so far and over the last N
 seconds cost O(1) per screen update. Recomputed whenever G, R or the body model change.
 """
@@ -39,6 +41,11 @@ class SessionScores:
     reference_positions: Array
     _cum_sq: dict[str, Array]  # (N + 1, 4, 3) cumulative squared error
     _cum_n: Array  # (N + 1, 4) cumulative count of scored ticks
+
+    @property
+    def estimate(self) -> str:
+        """What "after" is: "smoothed (forward–backward)" or "filtered (causal, as the paper)"."""
+        return self.run.estimate
 
     @property
     def n_ticks(self) -> int:

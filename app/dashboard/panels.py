@@ -447,7 +447,8 @@ def statistics_text(d: PanelState, window_s: float) -> str:
         lines = [
             f"Joint position RMSE against the reference (cm), G = {d.parameters.g:.3g}, "
             f"R = {d.parameters.r:.3g}; mean after filtering **{_fmt(after, 3)} cm** (whole "
-            f"session recomputed in {1e3 * d.parameters.last_rescore_s:.0f} ms)", "",
+            f"session recomputed in {1e3 * d.parameters.last_rescore_s:.0f} ms; after = "
+            f"{s.estimate})", "",
             _table1("Whole session (the paper's Table 1)", whole), "",
             f"**3-D RMSE (cm): so far ({k / d.rate_hz:.0f} s) and the last {window_s:g} s**", "",
             "| Joint | So far, before | So far, after | Last, before | Last, after |",

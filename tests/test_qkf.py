@@ -14,9 +14,17 @@ from legcap.qkf import FilterBank, FilterSettings, noise_diagonal, run_batch, st
 T60 = 1 / 60
 
 
-def reference_loop(Z, omega, valid, T, G, R, max_gap_s=0.5, max_norm_error=0.1):
-    """The filter written straight from eqs. 1–8 and conventions.md, one sensor, 4×4 matrices."""
+def reference_loop(Z, omega, valid, T, G, R, max_gap_s=0.5, max_norm_error=0.1, record=None):
+    """The filter written straight from eqs. 1–8 and conventions.md, one sensor, 4×4 matrices.
+
+    `record` (a dict), when given, receives per tick P, the prediction's F and P⁻ (zeros at a
+    (re)start) and `linked` (the tick follows from the previous one by a prediction)."""
     N = len(Z)
+    if record is not None:
+        record.update(
+            P=np.full((N, 4, 4), np.nan), F=np.zeros((N, 4, 4)), Pm=np.zeros((N, 4, 4)),
+            linked=np.zeros(N, bool),
+        )  # fmt: skip
     G, R = np.diag(G), np.diag(R)
     Q = P = None
     w_last = np.zeros(3)
@@ -36,6 +44,8 @@ def reference_loop(Z, omega, valid, T, G, R, max_gap_s=0.5, max_norm_error=0.1):
             w_last = omega[t] if np.all(np.isfinite(omega[t])) else np.zeros(3)
             since = 0.0
             out[t] = Q
+            if record is not None:
+                record["P"][t] = P
             continue
         if Q is None:
             continue
@@ -59,6 +69,9 @@ def reference_loop(Z, omega, valid, T, G, R, max_gap_s=0.5, max_norm_error=0.1):
         Q = Q / np.linalg.norm(Q)
         if fresh or ok:
             out[t] = Q
+            if record is not None:
+                record["P"][t], record["F"][t], record["Pm"][t] = P, F, Pm
+                record["linked"][t] = t > 0 and not np.isnan(out[t - 1, 0])
     return out
 
 

@@ -6,61 +6,25 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_qkf import T60, random_session
+from test_qkf import T60, random_session, reference_loop
 
 from legcap import quaternion as quat
 from legcap.qkf import FilterSettings, run_batch, smooth
 
 
-def reference_rts(Z, omega, valid, T, G, R, max_gap_s=0.5, max_norm_error=0.1):
-    """One sensor, 4×4 matrices: the forward filter (eqs. 1–8, conventions.md) storing Q, P and
-    each prediction's F and P⁻, then x̂_t = x_t + C (x̂_{t+1} − F x_t), C = P_t Fᵀ (P⁻)⁻¹,
-    within each run of ticks linked by a prediction (a restart or a lost tick cuts the run)."""
-    N = len(Z)
-    G, R = np.diag(G), np.diag(R)
-    Q = P = None
-    w_last, since = np.zeros(3), np.inf
-    Qs, Ps = np.full((N, 4), np.nan), np.full((N, 4, 4), np.nan)
-    Fs, Pms = np.zeros((N, 4, 4)), np.zeros((N, 4, 4))
-    linked = np.zeros(N, bool)  # tick t follows from t − 1 by a prediction
-    for t in range(N):
-        z = Z[t]
-        ok = bool(valid[t]) and np.all(np.isfinite(z))
-        ok = ok and abs(np.linalg.norm(z) - 1) <= max_norm_error
-        since += T[t]
-        fresh = since <= max_gap_s + 1e-9
-        if ok and not fresh:
-            Q, P = z / np.linalg.norm(z), R.copy()
-            w_last = omega[t] if np.all(np.isfinite(omega[t])) else np.zeros(3)
-            since = 0.0
-            Qs[t], Ps[t] = Q, P
-            continue
-        if Q is None:
-            continue
-        wx, wy, wz = 0.5 * T[t] * w_last
-        F = np.array([[1, -wx, -wy, -wz], [wx, 1, wz, -wy], [wy, -wz, 1, wx], [wz, wy, -wx, 1]])
-        Qm, Pm = F @ Q, F @ P @ F.T + G
-        if ok:
-            if z @ Qm < 0:
-                z = -z
-            K = Pm @ np.linalg.inv(R + Pm)
-            Q, P = Qm + K @ (z - Qm), (np.eye(4) - K) @ Pm
-            if np.all(np.isfinite(omega[t])):
-                w_last = omega[t]
-            since = 0.0
-        else:
-            Q, P = Qm, Pm
-        Q = Q / np.linalg.norm(Q)
-        if fresh or ok:
-            Qs[t], Ps[t] = Q, P
-            Fs[t], Pms[t] = F, Pm
-            linked[t] = not np.isnan(Qs[t - 1, 0])
+def reference_rts(Z, omega, valid, T, G, R):
+    """One sensor, 4×4 matrices: the forward filter of test_qkf (eqs. 1–8, conventions.md) with
+    each tick's P and its prediction's F and P⁻, then x̂_t = x_t + C (x̂_{t+1} − F x_t),
+    C = P_t Fᵀ (P⁻)⁻¹, within each run of ticks linked by a prediction (a restart or a lost tick
+    cuts the run)."""
+    rec = {}
+    Qs = reference_loop(Z, omega, valid, T, G, R, record=rec)
     out = Qs.copy()
-    for t in range(N - 2, -1, -1):
-        if not linked[t + 1]:
+    for t in range(len(Z) - 2, -1, -1):
+        if not rec["linked"][t + 1]:
             continue
-        F, Pm = Fs[t + 1], Pms[t + 1]
-        C = Ps[t] @ F.T @ np.linalg.inv(Pm)
+        F, Pm = rec["F"][t + 1], rec["Pm"][t + 1]
+        C = rec["P"][t] @ F.T @ np.linalg.inv(Pm)
         m = F @ Qs[t]
         nxt = out[t + 1] if out[t + 1] @ m >= 0 else -out[t + 1]
         x = Qs[t] + C @ (nxt - m)

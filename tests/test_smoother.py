@@ -136,9 +136,9 @@ def test_on_dot_like_output_smoothed_knee_flexion_is_never_worse_than_filtered_o
         filtered, smoothed = s["filtered"][1][side], s["smoothed"][1][side]
         assert filtered <= raw and smoothed <= raw, (motion, side, raw, filtered, smoothed)
         if motion.startswith("walking") and smoothed > filtered:
-            # Measured: left 1.95° smoothed vs 1.88° filtered (raw 5.45°). Both inherit the
-            # forward model's one-tick lag (the rate of tick t drives the step t → t+1); the
-            # smoothed knee is best one tick later (1.51°). Open: README, "The smoother".
+            # Measured: left 1.95° smoothed vs 1.88° filtered (raw 5.45°). Both share the
+            # model's error at fast motion (the rate of tick t drives the whole step t → t+1);
+            # the smoothed knee is best one tick later (1.51°). Open: README, "The smoother".
             pytest.xfail(
                 f"walking: smoothed knee flexion {smoothed:.2f}° > filtered {filtered:.2f}°"
             )

@@ -201,18 +201,22 @@ def _simulate(sub: _Subparsers, parents: _Parents) -> None:
         help="what the subject does after --standing (default pedalling)",
     )  # fmt: skip
     s.add_argument(
-        "--cadence", type=number(20, 150, unit=" rpm"), default=60.0, metavar="RPM",
+        "--cadence", type=number(20, 150, unit=" rpm"), default=None, metavar="RPM",
         help="pedalling cadence, 20–150 rpm (default 60)",
     )  # fmt: skip
     s.add_argument(
         "--cycle", type=number(0.3, 60, unit=" s"), default=None, metavar="S",
         help="another motion's cycle (a stride, a repetition), 0.3–60 s (default: the motion's)",
     )  # fmt: skip
+    s.add_argument(
+        "--turn", type=number(-360, 360, unit="°"), default=None, metavar="DEG",
+        help="walking: turn by DEG° halfway (left > 0), −360–360",
+    )  # fmt: skip
     noise = s.add_mutually_exclusive_group()
     noise.add_argument("--white-noise", action="store_true", help="white noise only (known g, r)")
     noise.add_argument(
         "--dot-like", action="store_true",
-        help="orientation output as a DOT's own fusion gives it (tenths of a degree, ~40 ms lag)",
+        help="orientation output as a DOT's own fusion gives it (tenths of a degree, ~20 ms lag)",
     )  # fmt: skip
     s.set_defaults(func=cmd_simulate)
 
@@ -355,6 +359,17 @@ def _unused(args: argparse.Namespace) -> tuple[str, str] | None:
                             ("--yes", args.yes), ("--config", args.config)):  # fmt: skip
             if value:
                 return flag, "--qmt imports the recording with the qmt file's own layout"
+    if args.command == "simulate":
+        paces = (
+            ("--cadence", args.cadence is not None and args.motion != "pedalling",
+             f"--motion {args.motion} has no cadence: its pace is --cycle"),
+            ("--cycle", args.cycle is not None and args.motion == "pedalling",
+             "pedalling's pace is --cadence"),
+            ("--turn", args.turn is not None and args.motion != "walking", "only walking turns"),
+        )  # fmt: skip
+        for flag, given, why in paces:
+            if given:
+                return flag, why
     if args.command == "inspect" and args.config and Path(args.path).is_file():
         return "--config", "a single CSV file is described without a configuration"
     return None

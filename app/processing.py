@@ -63,6 +63,19 @@ def filter_settings(config: Config) -> FilterSettings:
     return FilterSettings(G=config.filter.G, R=config.filter.R, max_gap_s=config.filter.max_gap_s)
 
 
+def interval_rates(omega: Array) -> Array:
+    """`(N, n, 3)` the body rate (rad/s) over each step t → t+1: the mean of the gyroscope samples
+    at t and t+1 where both are finite, else the sample at t.
+
+    The paper's filter steps t → t+1 with the rate sampled at t, off by about ½αT² per tick at
+    angular acceleration α; on DOT-like walking at 1 Hz that costs ~1.2° of knee flexion, more
+    than the measurement noise (README, "The smoother")."""
+    out = omega.copy()
+    both = np.all(np.isfinite(omega[:-1]), axis=-1) & np.all(np.isfinite(omega[1:]), axis=-1)
+    out[:-1][both] = 0.5 * (omega[:-1][both] + omega[1:][both])
+    return out
+
+
 def process_session(
     recordings: dict[str, SensorRecording], config: Config, progress: Progress | None = None
 ) -> ProcessedSession:
@@ -74,10 +87,13 @@ def process_session(
     settings = filter_settings(config)
     warm_up(settings, notice=progress)  # says so when it compiles (the first run after an install)
     t = time.perf_counter()
-    filtered = run_batch(aligned.Z, aligned.omega, aligned.valid, aligned.T, settings)
     smoothed = config.filter.smoother
+    # Offline the next gyroscope sample is known: the smoother's pass steps with each interval's
+    # rate, the causal filter (the paper's, the live path's) with the rate of the tick before.
+    omega = interval_rates(aligned.omega) if smoothed else aligned.omega
+    filtered = run_batch(aligned.Z, omega, aligned.valid, aligned.T, settings)
     if smoothed:
-        filtered = smooth(aligned.Z, aligned.omega, aligned.valid, aligned.T, filtered, settings)
+        filtered = smooth(aligned.Z, omega, aligned.valid, aligned.T, filtered, settings)
     what = "filtered and smoothed" if smoothed else "filtered"
     say(
         f"{what} {aligned.n_ticks} ticks × {len(SEGMENTS)} sensors "

@@ -135,13 +135,6 @@ def test_on_dot_like_output_smoothed_knee_flexion_is_never_worse_than_filtered_o
     for side, raw in s["raw"][1].items():
         filtered, smoothed = s["filtered"][1][side], s["smoothed"][1][side]
         assert filtered <= raw and smoothed <= raw, (motion, side, raw, filtered, smoothed)
-        if motion.startswith("walking") and smoothed > filtered:
-            # Measured: left 1.95° smoothed vs 1.88° filtered (raw 5.45°). Both share the
-            # model's error at fast motion (the rate of tick t drives the whole step t → t+1);
-            # the smoothed knee is best one tick later (1.51°). Open: README, "The smoother".
-            pytest.xfail(
-                f"walking: smoothed knee flexion {smoothed:.2f}° > filtered {filtered:.2f}°"
-            )
         assert smoothed <= filtered, (motion, side, raw, filtered, smoothed)
 
 
@@ -160,6 +153,14 @@ def test_on_the_demo_session_both_estimates_remove_at_least_30_percent_of_the_po
         for joint, v in e.rmse_cm.items():
             before, after = np.linalg.norm(v["before"]), np.linalg.norm(v["after"])
             assert after <= 0.7 * before, (smoother, joint, before, after)
+
+
+def test_interval_rates_average_each_step_and_keep_the_tick_rate_next_to_a_gap():
+    from legcap.processing import interval_rates
+
+    w = np.array([[1.0, 0, 0], [3.0, 0, 0], [np.nan] * 3, [5.0, 0, 0], [7.0, 0, 0]])[:, None]
+    got = interval_rates(w)[:, 0, 0]
+    np.testing.assert_array_equal(got, [2.0, 3.0, np.nan, 6.0, 7.0])
 
 
 def test_the_config_key_takes_true_or_false_only():

@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -191,7 +192,8 @@ def test_the_streamed_filter_equals_the_batch_pass_on_the_same_session(simulated
     pipe = Pipeline(src, sess.config, **extra)
     pipe.add_sink(frames.append, maxsize=100_000)
     asyncio.run(pipe.run())
-    batch = process_session(recs, sess.config)
+    causal = replace(sess.config, filter=replace(sess.config.filter, smoother=False))
+    batch = process_session(recs, causal)  # the live path is the causal filter
     assert len(frames) == batch.aligned.n_ticks
     q = np.stack([f.q_filtered for f in frames])
     np.testing.assert_allclose(q, batch.q_filtered, atol=1e-12, equal_nan=True)

@@ -2,10 +2,12 @@
 
 `read_recordings` reads a session's sensor files, `process_session` aligns them on the tick grid,
 runs the filter bank over the whole session (`legcap.qkf.run_batch`) — followed by its zero-lag
-Rauch–Tung–Striebel backward pass (`legcap.qkf.smooth`) unless the config says `filter.smoother:
-false` (`--causal`) — and the kinematics on the raw and the estimated orientations. The live path
-(`legcap.qkf.FilterBank.step`) is always causal: a smoother needs the samples after the tick. Evaluation, calibration, pedalling metrics, tuning, the report, the
-exports and the dashboard's whole-session statistics all start from its `ProcessedSession`.
+Rauch–Tung–Striebel backward pass (`legcap.qkf.smooth`), both stepping with each interval's rate
+(`interval_rates`), unless the config says `filter.smoother: false` (`--causal`: the paper's
+filter) — and the kinematics on the raw and the estimated orientations. The live path
+(`legcap.qkf.FilterBank.step`) is always causal: a smoother needs the samples after the tick.
+Evaluation, pedalling metrics, the report, the exports and the dashboard's whole-session
+statistics start from its `ProcessedSession`.
 """
 
 from __future__ import annotations

@@ -21,6 +21,9 @@ Two entry points return the same `FilterResult`: `FilterBank.step` for live use 
 `run_batch` for a whole session. Both run the same per-tick recursion, compiled with numba: the
 filter is sequential in time, and a compiled loop is 3–4× faster than the fastest exact numpy
 formulation we found (README, "Dependencies"). Without numba the same code runs as plain Python.
+
+`smooth` is the Rauch–Tung–Striebel backward pass over a `run_batch` result (recorded sessions,
+`legcap.processing`): the same model, no lag, linear in the length.
 """
 
 from __future__ import annotations

@@ -1,5 +1,6 @@
 """Sensor-to-segment calibration (pure numerics): each sensor's `mounting` from a standing pose,
-with the body's forward direction from the pelvis sensor or, better, from a short pedalling bout,
+with the body's forward direction from the pelvis sensor or, better, from a short functional bout
+(pedalling, walking, seated knee extensions: any motion in which the knees bend like hinges),
 which also finds and removes heading differences between the DOTs.
 
 Standing still with straight legs, every segment's orientation in the (shared) navigation frame is
@@ -9,13 +10,13 @@ and that target q*, the mounting is m = q̄⁻¹ ⊗ q* (so that q_segment = q_s
 
 The forward direction F (horizontal) is the one thing a static pose cannot give: the pelvis
 sensor's own x-axis is used unless a functional step is available. The functional step fits each
-knee as a hinge from the thigh's and shank's angular velocities during pedalling: the hinge axis
+knee as a hinge from the thigh's and shank's angular velocities during that bout: the hinge axis
 is the body's left–right axis L, and F = L × up. Cycling studies find this more accurate than a
 pose alone (Cordillet et al. 2019).
 
 Headings. DOTs without a common heading reset each report orientation in their own navigation
 frame, turned about the vertical by an unknown angle. A standing pose cannot tell such a turn from
-a strap rotated about the vertical segment, but pedalling can: the knee hinge only stays a hinge
+a strap rotated about the vertical segment, but a functional bout can: the knee hinge only stays a hinge
 with the right shank-to-thigh turn, and both knees' axes point left. Each sensor then gets a
 `heading` (rad), the turn applied first: q_segment = R_z(heading) ⊗ q_sensor ⊗ m. It is applied
 only when the sensors' headings differ by more than HEADINGS_SHARED_DEG; below that they are
@@ -45,39 +46,41 @@ UP = np.array([0.0, 0.0, 1.0])
 MAX_STILL_RATE_RAD_S = 0.15
 #: … or, without a gyroscope, when its orientation spreads more than this (95th percentile, °).
 MAX_STILL_SPREAD_DEG = 8.0
-#: Apparent knee ab/adduction while pedalling above which a calibration is flagged (°).
+#: Apparent knee ab/adduction during a functional bout above which a calibration is flagged (°).
 KNEE_SIDEWAYS_WARN_DEG = 4.0
 #: Heading differences the knees show below this are noise or anatomy, not the DOTs (°).
 HEADINGS_SHARED_DEG = 3.0
-#: A functional bout is refused when less of a knee's relative rotation is about one axis.
-MIN_HINGE_SHARE = 0.9
 
 
 @dataclass(frozen=True)
 class Calibration:
     """mounting `(5, 4)` in SEGMENTS order; forward `(3,)` the body's forward direction in the
     shared navigation frame; how it was found; the motion seen during the pose (rad/s, or ° of
-    spread); heading `(5,)` the turns applied (rad, module docstring) and, with a pedalling bout,
+    spread); heading `(5,)` the turns applied (rad, module docstring) and, with a functional bout,
     the turns found (applied only when they exceed HEADINGS_SHARED_DEG)."""
 
     mounting: Array
     forward: Array
     forward_from: str
     motion: dict[str, float]
-    #: With a pedalling bout: the knees' apparent ab/adduction RMS (°) with these mountings. A
+    #: With a functional bout: the knees' apparent ab/adduction RMS (°) with these mountings. A
     #: hinge-like knee shows ~2–3° (noise); sensors whose headings differ show more.
     knee_sideways_deg: float | None = None
     heading: Array = field(default_factory=lambda: np.zeros(5))
     heading_found: Array | None = None
     #: Says how heading differences were removed, when there were any.
     heading_note: str | None = None
+    #: With a functional bout: the motion it looked like (`classify_motion`) and the knee axes'
+    #: larger angular standard error (°, `_hinge_fit`).
+    functional_motion: str | None = None
+    axis_se_deg: float | None = None
 
     @property
     def warning(self) -> str | None:
         if self.knee_sideways_deg is not None and self.knee_sideways_deg > KNEE_SIDEWAYS_WARN_DEG:
             return (
                 f"the knees seem to bend sideways by {self.knee_sideways_deg:.1f}° RMS while "
-                f"pedalling (a hinge shows under {KNEE_SIDEWAYS_WARN_DEG:.0f}°): a sensor may have "
+                f"the functional bout (a hinge shows under {KNEE_SIDEWAYS_WARN_DEG:.0f}°): a sensor may have "
                 "slipped or turned on its strap — check the straps, do a heading reset of the DOTs "
                 "and calibrate again"
             )
@@ -86,6 +89,8 @@ class Calibration:
     def summary(self) -> str:
         """Where the forward direction came from and, if any, how headings were turned."""
         lines = [f"forward direction from {self.forward_from}"]
+        if self.functional_motion is not None:
+            lines.append(f"functional motion seen: {self.functional_motion}")
         if self.heading_note:
             lines.append(self.heading_note)
         return "\n".join(lines)
@@ -135,6 +140,10 @@ class Calibration:
                 for j, seg in enumerate(SEGMENTS)
             },
             "heading_note": self.heading_note,
+            "motion": self.functional_motion,
+            "axis_uncertainty_deg": None
+            if self.axis_se_deg is None
+            else round(self.axis_se_deg, 2),
             "heading_rad": {
                 seg: round(float(self.heading[j]), 6) for j, seg in enumerate(SEGMENTS)
             },
@@ -214,7 +223,7 @@ def _pelvis_forward(q_pelvis_mean: Array) -> Array:
     if np.linalg.norm(x - np.dot(x, UP) * UP) < 0.2:
         raise UserError(
             "calibration: the pelvis sensor's x-axis is nearly vertical, so it cannot say where "
-            "forward is; add a pedalling bout (--pedalling START,END, needs the gyroscope)"
+            "forward is; add a functional bout (--functional START,END, needs the gyroscope)"
         )
     return _horizontal(x)
 
@@ -241,16 +250,54 @@ def _yaw(v: Array) -> float:
 
 @dataclass(frozen=True)
 class _KneeHinge:
-    """One knee seen by its two sensors while pedalling.
+    """One knee seen by its two sensors during a functional bout.
 
     turn: the rotation about the vertical (rad) that takes the shank sensor's navigation frame
     into the thigh sensor's (0 when the two DOTs share a heading); axis `(3,)`: the flexion axis
     in the thigh sensor's frame, signed so that flexion is a positive turn about it (it points to
-    the subject's left); share: the fraction of the relative rotation about that axis (0–1)."""
+    the subject's left); share: the weighted fraction of the relative rotation about that axis
+    (0–1, `_hinge_fit`); axis_se_deg: the axis's angular standard error (°); flexion `(M,)`: the
+    knee's bend since the standing pose about the axis (rad)."""
 
     turn: float
     axis: Array
     share: float
+    axis_se_deg: float
+    flexion: Array
+
+
+#: Relative rates (rad/s) below this carry noise rather than flexion: they get (nearly) no weight.
+HINGE_RATE_FLOOR_RAD_S = 0.5
+#: Samples of a functional bout taken as independent per second (the motion's own smoothness).
+INDEPENDENT_PER_S = 10.0
+
+
+def _hinge_weights(w: Array) -> Array:
+    """Weights `(..., M)` of relative rates `(..., M, 3)` (rad/s): the samples that carry the
+    flexion count (|w|² above HINGE_RATE_FLOOR_RAD_S, fading below it); noise, near-still knees
+    and the slow sideways wobble of an imperfect hinge count little."""
+    r2 = np.sum(w * w, axis=-1)
+    weight: Array = r2 * r2 / (r2 + HINGE_RATE_FLOOR_RAD_S**2)
+    return weight
+
+
+def _hinge_fit(w: Array, rate_hz: float) -> tuple[Array, float, float]:
+    """The hinge axis of relative rates `(M, 3)` (rad/s): the main direction of the weighted
+    scatter of their unit vectors, S = Σ gᵢ ûᵢûᵢᵀ / Σ gᵢ (gᵢ `_hinge_weights`).
+
+    Returns (axis `(3,)`, share λ₁/ΣΛ (0–1), angular standard error (°)). The error is that of a
+    principal axis from n independent samples, √(λ₁λₖ / (n (λ₁ − λₖ)²)) summed over the two other
+    directions, with n the weights' effective count (Σg)²/Σg², at most INDEPENDENT_PER_S a
+    second (neighbouring samples at 60 Hz are not independent)."""
+    g = _hinge_weights(w)
+    r2 = np.maximum(np.sum(w * w, axis=-1), 1e-300)
+    scatter = np.einsum("m,mi,mj->ij", g / r2, w, w) / max(float(g.sum()), 1e-300)
+    vals, vecs = np.linalg.eigh(scatter)
+    l1 = vals[-1]
+    n_eff = float(g.sum() ** 2 / max(float(np.sum(g * g)), 1e-300))
+    n_eff = max(1.0, min(n_eff, INDEPENDENT_PER_S * w.shape[0] / rate_hz))
+    var = sum(l1 * vals[k] / max((l1 - vals[k]) ** 2, 1e-12) for k in (0, 1)) / n_eff
+    return vecs[:, -1], float(l1 / max(vals.sum(), 1e-300)), float(np.degrees(np.sqrt(var)))
 
 
 def _knee_hinge(
@@ -260,15 +307,18 @@ def _knee_hinge(
     omega_shank: Array,
     q_thigh_standing: Array,
     q_shank_standing: Array,
+    rate_hz: float,
 ) -> _KneeHinge:
     """Fit the knee as a hinge: q `(M, 4)` sensor orientations and omega `(M, 3)` body-frame
-    rates (rad/s, bias removed) of one leg's thigh and shank during pedalling, and their mean
-    orientations `(4,)` in the standing pose (to sign the axis).
+    rates (rad/s, bias removed) of one leg's thigh and shank during a functional bout sampled at
+    `rate_hz`, and their mean orientations `(4,)` in the standing pose (to sign the axis).
 
     With the right turn, the shank's angular velocity relative to the thigh, in the thigh's frame,
     keeps one direction (the hinge axis). A wrong turn adds the shank's velocity turned about the
     vertical, which changes direction in the thigh's frame as the thigh flexes — so the turn that
-    makes the relative velocity most one-dimensional is the heading difference of the two DOTs."""
+    makes the weighted relative velocity most one-dimensional is the heading difference of the
+    two DOTs (when the thigh hardly moves, as in a seated knee extension, the turn is weakly
+    seen and barely matters)."""
     u = quat.rotate(q_shank, omega_shank)  # the shank's rate in its own navigation frame
     to_thigh = quat.as_matrix(quat.conjugate(q_thigh))  # (M, 3, 3)
 
@@ -277,9 +327,10 @@ def _knee_hinge(
         w: Array = np.einsum("mij,gmj->gmi", to_thigh, v) - omega_thigh[None]
         return w
 
-    def off_axis(turn: Array) -> Array:  # the share of the rotation not about the main axis
+    def off_axis(turn: Array) -> Array:  # the weighted share not about the main axis
         w = relative(turn)
-        vals = np.linalg.eigvalsh(np.einsum("gmi,gmj->gij", w, w))
+        g = _hinge_weights(w) / np.maximum(np.sum(w * w, axis=-1), 1e-300)
+        vals = np.linalg.eigvalsh(np.einsum("gm,gmi,gmj->gij", g, w, w))
         share: Array = 1.0 - vals[:, -1] / vals.sum(axis=-1)
         return share
 
@@ -292,19 +343,17 @@ def _knee_hinge(
         options={"xatol": 1e-5},
     )
     turn = float(wrap_angle(found.x))
-    w = relative(np.array([turn]))[0]
-    vals, vecs = np.linalg.eigh(w.T @ w)
-    axis = vecs[:, -1]
+    axis, share, se_deg = _hinge_fit(relative(np.array([turn]))[0], rate_hz)
     # Sign: the knee only bends one way from straight; its flexion since the standing pose is a
     # positive turn about the axis (a hinge's angle, from the relative rotation's vector).
     standing = quat.multiply(
         quat.conjugate(q_thigh_standing), _turn_quaternion(turn, q_shank_standing)
     )
     now = quat.multiply(quat.conjugate(q_thigh), _turn_quaternion(turn, q_shank))
-    bend = quat.to_rotation(quat.multiply(now, quat.conjugate(standing))).as_rotvec()
-    if np.nanmean(bend @ axis) < 0:
-        axis = -axis
-    return _KneeHinge(turn, axis, float(vals[-1] / vals.sum()))
+    bend = quat.to_rotation(quat.multiply(now, quat.conjugate(standing))).as_rotvec() @ axis
+    if np.nanmean(bend) < 0:
+        axis, bend = -axis, -bend
+    return _KneeHinge(turn, axis, share, se_deg, bend)
 
 
 def _turn_quaternion(turn: Array | float, q: Array) -> Array:
@@ -312,80 +361,155 @@ def _turn_quaternion(turn: Array | float, q: Array) -> Array:
     return quat.multiply(quat.from_axis_angle(UP, np.asarray(turn)), q)
 
 
+@dataclass(frozen=True)
+class FunctionalBout:
+    """What a functional bout gave: turn `(5,)` the heading turns found (rad; turn[0] = 0),
+    left the body's left direction's heading in the shared frame (rad), share the weaker knee's
+    weighted hinge share (0–1), axis_se_deg the larger knee-axis standard error (°), motion the
+    motion seen (`classify_motion`)."""
+
+    turn: Array
+    left: float
+    share: float
+    axis_se_deg: float
+    motion: str
+
+
 def _functional_headings(
-    q: Array, omega: Array, means: Array, bias: Array | None = None
-) -> tuple[Array, float, float]:
-    """The DOTs' heading offsets and the body's lateral direction from a pedalling bout: q
-    `(M, 5, 4)` sensor orientations, omega `(M, 5, 3)` body-frame rates (rad/s), means `(5, 4)`
-    the standing pose's mean orientations, bias `(5, 3)` the gyroscopes' standing-still rates.
+    q: Array, omega: Array, means: Array, bias: Array | None = None, rate_hz: float = 60.0
+) -> FunctionalBout:
+    """The DOTs' heading offsets and the body's lateral direction from a functional bout (any
+    motion in which the knees bend like hinges): q `(M, 5, 4)` sensor orientations, omega
+    `(M, 5, 3)` body-frame rates (rad/s) at `rate_hz`, means `(5, 4)` the standing pose's mean
+    orientations, bias `(5, 3)` the gyroscopes' standing-still rates.
 
-    Returns (turn `(5,)`: rotation about the vertical (rad) taking each sensor's navigation frame
-    into the shared one (the pelvis sensor's, so turn[0] = 0); the left direction's heading in
-    the shared frame (rad); the weaker knee's hinge share, 0–1).
-
-    The knees' axes fix the shank-to-thigh turns exactly (a hinge, `_knee_hinge`) and, standing
+    The knees' axes fix the shank-to-thigh turns (a hinge, `_knee_hinge`) and, standing
     straight, both point to the left: the thighs are turned so that they agree, half each way.
-    The pelvis sensor's own heading against the thighs' cannot be seen (the pelvis hardly turns
-    while pedalling): turn[0] stays 0 here, and `calibrate` takes it from the pelvis sensor's
-    x-axis when the headings differ."""
+    The pelvis sensor's own heading against the thighs' cannot be seen this way (turns about the
+    vertical commute with the legs'): turn[0] stays 0 here, and `calibrate` takes it from the
+    pelvis sensor's x-axis when the headings differ. Raises, with the reason, when a knee did
+    not move like a hinge (`check_hinge`)."""
     w = omega if bias is None else omega - bias
     turn = np.zeros(5)
-    lateral, shares = [], []
+    lateral, hinges = [], []
     for side in ("left", "right"):
         t, s = SEGMENTS.index(f"thigh_{side}"), SEGMENTS.index(f"shank_{side}")
         ok = np.all(np.isfinite(q[:, [t, s]]), axis=(-2, -1))
         ok &= np.all(np.isfinite(w[:, [t, s]]), axis=(-2, -1))
         if ok.sum() < 60:
             raise UserError(
-                f"calibration: too few {side}-leg samples with a gyroscope while pedalling"
+                f"calibration: too few {side}-leg samples with a gyroscope in the functional window"
             )
-        hinge = _knee_hinge(q[ok, t], w[ok, t], q[ok, s], w[ok, s], means[t], means[s])
-        if hinge.share < MIN_HINGE_SHARE:
-            raise UserError(
-                f"calibration: the {side} knee did not turn like a hinge in the pedalling window "
-                f"({100 * hinge.share:.0f} % of its rotation about one axis; pedalling gives over "
-                f"{100 * MIN_HINGE_SHARE:.0f} %): choose a window of steady pedalling, or "
-                "calibrate from the standing pose alone"
-            )
+        hinge = _knee_hinge(q[ok, t], w[ok, t], q[ok, s], w[ok, s], means[t], means[s], rate_hz)
+        check_hinge(side, hinge)
         turn[s] = hinge.turn
         lateral.append(_yaw(quat.rotate(means[t], hinge.axis)))
-        shares.append(hinge.share)
+        hinges.append(hinge)
     left = float(np.angle(np.exp(1j * lateral[0]) + np.exp(1j * lateral[1])))
     for side, heading in zip(("left", "right"), lateral, strict=True):
         t, s = SEGMENTS.index(f"thigh_{side}"), SEGMENTS.index(f"shank_{side}")
         turn[t] = wrap_angle(left - heading)
         turn[s] = wrap_angle(turn[t] + turn[s])
-    return turn, left, float(min(shares))
+    motion = classify_motion(q, hinges[0].flexion, hinges[1].flexion)
+    share = min(h.share for h in hinges)
+    return FunctionalBout(turn, left, share, max(h.axis_se_deg for h in hinges), motion)
+
+
+#: A functional bout is refused when a knee bends less than this (5th–95th percentile, °) …
+MIN_FLEXION_RANGE_DEG = 15.0
+#: … or less of its weighted rotation is about one axis (walking gives ~0.75 unweighted) …
+MIN_HINGE_SHARE = 0.6
+#: … or its axis is less certain than this (angular standard error, °).
+MAX_AXIS_SE_DEG = 3.0
+
+
+def check_hinge(side: str, hinge: _KneeHinge) -> None:
+    """Refuses, with the reason, a knee that did not move like a hinge in the functional bout."""
+    bend = np.degrees(hinge.flexion[np.isfinite(hinge.flexion)])
+    span = float(np.percentile(bend, 95) - np.percentile(bend, 5)) if bend.size else 0.0
+    where = f"calibration: the {side} knee"
+    advice = (
+        "choose a window where the knees bend and straighten again (pedalling, walking, seated "
+        "knee extensions, squats), or calibrate from the standing pose alone"
+    )
+    if span < MIN_FLEXION_RANGE_DEG:
+        raise UserError(
+            f"{where} hardly bent in the functional window ({span:.0f}° of flexion, at least "
+            f"{MIN_FLEXION_RANGE_DEG:.0f}° needed): {advice}"
+        )
+    if hinge.share < MIN_HINGE_SHARE or hinge.axis_se_deg > MAX_AXIS_SE_DEG:
+        raise UserError(
+            f"{where} did not turn like a hinge in the functional window "
+            f"({100 * hinge.share:.0f} % of its weighted rotation about one axis, axis uncertain "
+            f"by {hinge.axis_se_deg:.1f}°; a hinge-like bout gives over "
+            f"{100 * MIN_HINGE_SHARE:.0f} % and under {MAX_AXIS_SE_DEG:.0f}°): {advice}"
+        )
+
+
+def classify_motion(q: Array, flexion_left: Array, flexion_right: Array) -> str:
+    """The motion a functional bout looks like, from q `(M, 5, 4)` sensor orientations and the
+    knees' flexion since the standing pose `(M',)` (rad): "knee extension" when the thighs stay
+    still (seated) while the knees move, "squats or sit-to-stand" when both knees bend together,
+    "pedalling" when the knees alternate and never straighten, "walking" when they alternate and
+    do; otherwise "hinge-like motion of both knees"."""
+    thigh_spread = 0.0
+    for side in SIDES:
+        qt = q[:, SEGMENTS.index(f"thigh_{side}")]
+        qt = qt[np.all(np.isfinite(qt), axis=-1)]
+        spread = np.degrees(quat.angle_between(qt, mean_orientation(qt)))
+        thigh_spread = max(thigh_spread, float(np.percentile(spread, 95)))
+    n = min(flexion_left.size, flexion_right.size)
+    fl, fr = np.degrees(flexion_left[:n]), np.degrees(flexion_right[:n])
+    together = float(np.corrcoef(fl, fr)[0, 1]) if n > 2 else 0.0
+    lowest = min(float(np.percentile(fl, 5)), float(np.percentile(fr, 5)))
+    if thigh_spread < 12.0:
+        return "knee extension"
+    if together > 0.5:
+        return "squats or sit-to-stand"
+    if together < -0.2:
+        return "pedalling" if lowest > 20.0 else "walking"
+    return "hinge-like motion of both knees"
 
 
 def calibrate(
     q_standing: Array,
     omega_standing: Array | None,
     *,
+    q_functional: Array | None = None,
+    omega_functional: Array | None = None,
+    rate_hz: float = 60.0,
     q_pedalling: Array | None = None,
     omega_pedalling: Array | None = None,
 ) -> Calibration:
     """Mountings from a standing window (`(M, 5, 4)` sensor quaternions, `(M, 5, 3)` rad/s or
-    None) and optionally a pedalling window for the forward direction and the DOTs' headings."""
+    None) and optionally a functional bout (any hinge-like knee motion, sampled at `rate_hz`;
+    `q_pedalling`/`omega_pedalling` are older names for it) for the forward direction and the
+    DOTs' headings."""
+    q_fn = q_functional if q_functional is not None else q_pedalling
+    w_fn = omega_functional if omega_functional is not None else omega_pedalling
     motion = {}
     means = np.empty((5, 4))
     for j, seg in enumerate(SEGMENTS):
         om = None if omega_standing is None else omega_standing[:, j]
         motion[seg] = _check_still(seg, q_standing[:, j], om)
         means[j] = mean_orientation(q_standing[:, j])
-    heading, found, note = np.zeros(5), None, None
-    if q_pedalling is not None and omega_pedalling is not None:
+    heading, found, note, bout = np.zeros(5), None, None, None
+    if q_fn is not None and w_fn is not None:
         bias = None
         if omega_standing is not None and np.isfinite(omega_standing).any():
             bias = np.nanmedian(omega_standing, axis=0)  # still: the gyroscopes' own offsets
-        found, left, share = _functional_headings(q_pedalling, omega_pedalling, means, bias)
-        forward = np.array([np.sin(left), -np.cos(left), 0.0])  # left × up
-        source = f"the knees' flexion axis while pedalling ({100 * share:.1f} % of the rotation)"
+        bout = _functional_headings(q_fn, w_fn, means, bias, rate_hz)
+        found = bout.turn
+        forward = np.array([np.sin(bout.left), -np.cos(bout.left), 0.0])  # left × up
+        source = (
+            f"the knees' flexion axis during {bout.motion} ({100 * bout.share:.0f} % of the "
+            f"weighted rotation, axis within ±{bout.axis_se_deg:.1f}°)"
+        )
         spread = _heading_spread_deg(found)
         if spread > HEADINGS_SHARED_DEG:
             heading = found.copy()
-            # The pelvis hardly turns on a bicycle, so only its x-axis (forward when strapped
-            # as by default) can say how its DOT's heading sits against the legs'.
+            # Turns about the vertical hide the pelvis DOT's heading from the legs', so only its
+            # x-axis (forward when strapped as by default) can say how it sits against theirs.
             px = _pelvis_forward(means[0])
             heading[0] = wrap_angle(_yaw(forward) - _yaw(px))
             note = (
@@ -399,10 +523,14 @@ def calibrate(
     mounting = quat.multiply(quat.conjugate(aligned), standing_targets(forward))
     mounting = np.where(mounting[:, :1] < 0, -mounting, mounting)
     sideways = None
-    if q_pedalling is not None:
-        q = _turn_quaternion(heading, q_pedalling)
+    if q_fn is not None and bout is not None:
+        q = _turn_quaternion(heading, q_fn)
         sideways = knee_sideways_rms_deg(quat.multiply(q, mounting))
-    return Calibration(mounting, forward, source, motion, sideways, heading, found, note)
+    return Calibration(
+        mounting, forward, source, motion, sideways, heading, found, note,
+        functional_motion=None if bout is None else bout.motion,
+        axis_se_deg=None if bout is None else bout.axis_se_deg,
+    )  # fmt: skip
 
 
 def _heading_spread_deg(turn: Array) -> float:

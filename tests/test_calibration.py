@@ -101,16 +101,23 @@ def test_calibrations_are_appended_and_the_latest_one_is_applied(tmp_path):
     out = run("calibrate", str(session.path), "--standing", "0.5,4.8", "--quiet")
     assert out.returncode == 0, out.stderr
     out = run(
-        "calibrate", str(session.path), "--standing", "0.5,4.8", "--pedalling", "10,25", "--quiet"
+        "calibrate", str(session.path), "--standing", "0.5,4.8", "--functional", "10,25", "--quiet"
     )
     assert out.returncode == 0 and "calibration 1 appended" in out.stdout
+    assert "functional motion seen: pedalling" in out.stdout
+    assert "axis within ±" in out.stdout
     back = read_session(session.path)
     assert len(back.calibrations) == 2 and back.calibrations[0]["functional_s"] is None
+    assert back.calibrations[1]["motion"] == "pedalling"
+    assert 0 < back.calibrations[1]["axis_uncertainty_deg"] < 3.0
     applied = np.array([back.config.sensors[s].mounting for s in SEGMENTS])
     assert np.degrees(quat.angle_between(applied, sim.mounting)).max() < 2.0
     out = run("calibrate", str(session.path), "--standing", "10,25", "--quiet")  # pedalling
     assert out.returncode == 2 and "moved during the standing pose" in out.stderr
     assert len(read_session(session.path).calibrations) == 2  # nothing appended
+    out = run("calibrate", str(session.path), "--standing", "0.5,4.8", "--pedalling", "0.5,4.8")
+    assert out.returncode == 2 and "knee hardly bent" in out.stderr  # the older name, still
+    assert len(read_session(session.path).calibrations) == 2
 
 
 def test_calibration_runs_on_the_real_qmt_recording_and_reports_plausible_mountings():

@@ -48,12 +48,12 @@ def _run_step(run: GuidedCalibration, clock: FakeClock, sim, start_s: float) -> 
     run.tick()
 
 
-def test_standing_then_pedalling_finds_the_straps_and_applies_both_windows(crooked):
+def test_standing_then_a_functional_bout_finds_the_straps_and_applies_both_windows(crooked):
     clock = FakeClock()
     run = GuidedCalibration(clock)
     run.timing = (1.0, 3.0, 8.0)
     with pytest.raises(UserError, match="standing pose first"):
-        run.start("pedalling")
+        run.start("functional")
     with pytest.raises(UserError, match="unknown step"):
         run.start("jumping")
     assert "starting in 1 s" in run.start("standing")
@@ -61,12 +61,13 @@ def test_standing_then_pedalling_finds_the_straps_and_applies_both_windows(crook
     assert run.q == []  # the countdown records nothing
     _run_step(run, clock, crooked, start_s=1.0)
     assert run.phase == "idle" and "Passed" in run.status, run.status
-    assert "the pedalling step refines the heading" in run.status
+    assert "the functional step refines the heading" in run.status
     assert run.standing is not None and run.standing.q.shape == (180, 5, 4)
 
-    run.start("pedalling")
+    run.start("pedalling")  # the older name of the functional step
     _run_step(run, clock, crooked, start_s=9.0)
     assert "Passed" in run.status and "headings differed" in run.status, run.status
+    assert "Motion seen: pedalling" in run.status
     legs = slice(1, 5)  # the pelvis's heading comes from its x-axis: its strap's yaw stays
     found = run.result.mounting
     assert np.degrees(quat.angle_between(found[legs], crooked.mounting[legs])).max() < 2.0

@@ -107,20 +107,22 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     from legcap.processing import read_recordings
 
     standing = _window(args.standing, "--standing")
-    pedalling = None if args.pedalling is None else _window(args.pedalling, "--pedalling")
+    functional = None if args.functional is None else _window(args.functional, "--functional")
     session = read_session(Path(args.session), base_config(args))
     aligned = align(read_recordings(session, progress(args.quiet), warn), session.config)
     rate, n = session.config.rate_hz, aligned.n_ticks
     st = _ticks(standing, "--standing", rate, n)
-    pd = None if pedalling is None else _ticks(pedalling, "--pedalling", rate, n)
+    fn = None if functional is None else _ticks(functional, "--functional", rate, n)
     has_gyro = bool(np.isfinite(aligned.omega).any())
+    if fn is not None and not has_gyro:
+        raise UserError("--functional: the session has no gyroscope data, which the step needs")
     result = calibrate(
         aligned.Z[st], aligned.omega[st] if has_gyro else None,
-        q_pedalling=None if pd is None else aligned.Z[pd],
-        omega_pedalling=None if pd is None or not has_gyro else aligned.omega[pd],
+        q_functional=None if fn is None else aligned.Z[fn],
+        omega_functional=None if fn is None else aligned.omega[fn], rate_hz=rate,
     )  # fmt: skip
     with reported(session.path / "session.yaml"):
-        index = append_calibration(session.path, result.to_mapping(standing, pedalling))
+        index = append_calibration(session.path, result.to_mapping(standing, functional))
     show(
         f"{session.path}: calibration {index} appended (earlier ones kept; replays use the latest)"
     )

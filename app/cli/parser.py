@@ -238,13 +238,15 @@ def _pedalling(sub: _Subparsers, parents: _Parents) -> None:
 def _calibrate(sub: _Subparsers, parents: _Parents) -> None:
     cb = sub.add_parser(
         "calibrate", parents=[parents.common],
-        help="sensor mountings from a standing pose (and pedalling)",
+        help="sensor mountings from a standing pose (and a functional motion)",
     )  # fmt: skip
     cb.add_argument("session", metavar="SESSION", help="session folder (its calibrations grow)")
     cb.add_argument("--standing", required=True, metavar="START,END", help="still standing, s")
     cb.add_argument(
-        "--pedalling", metavar="START,END", help="a pedalling bout, s: the forward direction"
-    )
+        "--functional", "--pedalling", dest="functional", metavar="START,END",
+        help="a bout of hinge-like knee motion (pedalling, walking, knee extensions), s: the "
+        "forward direction and the DOTs' headings (--pedalling: the older name)",
+    )  # fmt: skip
     cb.set_defaults(func=cmd_calibrate)
 
 

@@ -1,6 +1,6 @@
 """The guided calibration an operator runs from the dashboard, as a state machine fed frames.
 
-    idle → countdown → standing (record) → computed → [countdown → pedalling (record) → computed]
+    idle → countdown → standing (record) → computed → [countdown → functional (record) → computed]
          → applied
 
 Start a step with `start`; every frame goes to `feed` (only recorded while a step records);
@@ -23,11 +23,14 @@ from legcap.calibration import Calibration, calibrate
 from legcap.errors import UserError
 from legcap.types import Array
 
-#: Seconds: the countdown before a step, the standing pose, the pedalling bout.
-COUNTDOWN_S, STANDING_S, PEDALLING_S = 3.0, 3.0, 10.0
+#: Seconds: the countdown before a step, the standing pose, the functional bout (pedalling,
+#: walking, seated knee extensions: any motion in which the knees bend like hinges).
+COUNTDOWN_S, STANDING_S, FUNCTIONAL_S = 3.0, 3.0, 10.0
 #: A step with fewer frames than this fails (half a second at 60 Hz).
 MIN_FRAMES = 30
-STEPS = ("standing", "pedalling")
+STEPS = ("standing", "functional")
+#: Older names of the steps.
+_ALIASES = {"pedalling": "functional"}
 
 
 class CalibrationFrame(Protocol):
@@ -58,33 +61,37 @@ class RecordedStep:
 
 
 class GuidedCalibration:
-    """A countdown, then the frames of a standing pose and, optionally, of a pedalling bout; the
+    """A countdown, then the frames of a standing pose and, optionally, of a functional bout; the
     result waits for `apply`."""
 
     def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
         self.clock = clock
-        self.timing = (COUNTDOWN_S, STANDING_S, PEDALLING_S)  # s: countdown, standing, pedalling
+        self.timing = (COUNTDOWN_S, STANDING_S, FUNCTIONAL_S)  # s: countdown, standing, functional
         self.phase = (
-            "idle"  # idle | countdown-standing | standing | countdown-pedalling | pedalling
+            "idle"  # idle | countdown-standing | standing | countdown-functional | functional
         )
         self.until = 0.0
         self.q: list[Array] = []
         self.w: list[Array] = []
         self.t: list[float] = []
         self.standing: RecordedStep | None = None
-        self.pedalling: RecordedStep | None = None
+        self.functional: RecordedStep | None = None
         self.result: Calibration | None = None
         self.status = "Not calibrated in this run."
 
     def start(self, step: str) -> str:
-        """Begin the countdown of "standing" or "pedalling" (after a standing pose)."""
+        """Begin the countdown of "standing" or "functional" (after a standing pose; "pedalling"
+        is its older name)."""
+        step = _ALIASES.get(step, step)
         if step not in STEPS:
             raise UserError(f"calibration: unknown step {step!r}")
-        if step == "pedalling" and self.standing is None:
+        if step == "functional" and self.standing is None:
             raise UserError("calibration: do the standing pose first")
         self.phase, self.until = f"countdown-{step}", self.clock() + self.timing[0]
         what = (
-            "Stand still, legs straight, facing forward" if step == "standing" else "Pedal steadily"
+            "Stand still, legs straight, facing forward"
+            if step == "standing"
+            else "Bend and straighten the knees (pedal, walk or extend them)"
         )
         self.status = f"{what}: starting in {self.timing[0]:.0f} s …"
         return self.status
@@ -107,7 +114,7 @@ class GuidedCalibration:
             self.phase = step
             self.until = now + self.timing[1 if step == "standing" else 2]
             self.q, self.w, self.t = [], [], []
-            self.status = f"{'Standing still' if step == 'standing' else 'Pedalling'}: recording …"
+            self.status = f"{'Standing still' if step == 'standing' else 'Moving'}: recording …"
         elif self.phase in STEPS and now >= self.until:
             step, self.phase = self.phase, "idle"
             if len(self.q) < MIN_FRAMES:
@@ -115,9 +122,9 @@ class GuidedCalibration:
                 return
             data = RecordedStep(np.array(self.q), np.array(self.w), (self.t[0], self.t[-1]))
             if step == "standing":
-                self.standing, self.pedalling = data, None
+                self.standing, self.functional = data, None
             else:
-                self.pedalling = data
+                self.functional = data
             self._compute()
         elif self.phase in STEPS:
             self.status = f"{self.phase.capitalize()}: recording, {self.until - now:.0f} s left …"
@@ -127,9 +134,12 @@ class GuidedCalibration:
         q, w = self.standing.q, self.standing.omega
         gyro = w if np.isfinite(w).any() else None
         try:
-            if self.pedalling is not None:
-                qp, wp = self.pedalling.q, self.pedalling.omega
-                self.result = calibrate(q, gyro, q_pedalling=qp, omega_pedalling=wp)
+            if self.functional is not None:
+                fn = self.functional
+                self.result = calibrate(
+                    q, gyro, q_functional=fn.q, omega_functional=fn.omega,
+                    rate_hz=_rate_hz(fn),
+                )  # fmt: skip
             else:
                 self.result = calibrate(q, gyro)
         except UserError as exc:
@@ -143,8 +153,13 @@ class GuidedCalibration:
         self.status = (
             f"✓ Passed: forward from {self.result.forward_from}; the straps sit up to {worst:.0f}° "
             "off their segments. Press Apply."
-            + ("" if self.pedalling else " (Optional: the pedalling step refines the heading.)")
+            + ("" if self.functional else " (Optional: the functional step refines the heading.)")
         )
+        if self.result.functional_motion:
+            self.status += (
+                f" Motion seen: {self.result.functional_motion} (knee axes within "
+                f"±{self.result.axis_se_deg:.1f}°)."
+            )
         if self.result.heading_note:
             self.status += f" Note: {self.result.heading_note}."
         if self.result.warning:
@@ -155,10 +170,17 @@ class GuidedCalibration:
         into a recording's calibrations."""
         if self.result is None or self.standing is None:
             raise UserError("calibration: nothing to apply (calibrate first)")
-        functional = self.pedalling.span_s if self.pedalling else None
+        functional = self.functional.span_s if self.functional else None
         set_calibration(self.result.to_mapping(self.standing.span_s, functional))
         kept = (
             "into the recording's calibrations" if recording else "to this run (record to keep it)"
         )
         self.status = f"Applied {kept}."
         return self.status
+
+
+def _rate_hz(step: RecordedStep) -> float:
+    """The frames' rate (Hz) from their span; 60 Hz when the span says nothing."""
+    first, last = step.span_s
+    n = step.q.shape[0]
+    return (n - 1) / (last - first) if last > first and n > 1 else 60.0

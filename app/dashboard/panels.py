@@ -180,7 +180,7 @@ def _session(d: PanelState, p: ClientPanel, viewer: bool) -> None:
         h["calibration"] = gui.add_markdown(escaping.markdown(d.calibration.status))
         for label, step in (
             ("1. Stand still (3 s)", "standing"),
-            ("2. Pedal (10 s, optional)", "pedalling"),
+            ("2. Move: pedal, walk or extend the knees (10 s, optional)", "functional"),
         ):
             b = gui.add_button(label, disabled=viewer)
             b.on_click(_notifying(p, "Calibration", functools.partial(d.calibration.start, step)))

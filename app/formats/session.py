@@ -258,11 +258,12 @@ def _check_calibration(entry: Any, at: Where) -> None:
         _interval(entry["standing_s"], at / "standing_s")
     if entry.get("functional_s") is not None:
         _interval(entry["functional_s"], at / "functional_s")
-    for key in ("forward_from", "heading_note"):
+    for key in ("forward_from", "heading_note", "motion"):
         if entry.get(key) is not None:
             _text(entry[key], at / key)
-    if entry.get("knee_sideways_deg") is not None:
-        number(entry["knee_sideways_deg"], at / "knee_sideways_deg", "an angle in degrees")
+    for key in ("knee_sideways_deg", "axis_uncertainty_deg"):
+        if entry.get(key) is not None:
+            number(entry[key], at / key, "an angle in degrees")
     found = entry.get("heading_found_deg")
     if found is not None:
         for seg, v in _mapping_of(found, at / "heading_found_deg").items():

@@ -415,6 +415,50 @@ def _functional_headings(
     return FunctionalBout(turn, left, share, max(h.axis_se_deg for h in hinges), motion)
 
 
+#: The pelvis's heading is taken from the hips when the hips' off-axis share changes by at least
+#: this much over the turns tried (else the pelvis's own motion cannot show it).
+MIN_PELVIS_CONTRAST = 0.01
+
+
+def _pelvis_heading(q: Array, w: Array, turn: Array) -> float | None:
+    """The turn (rad) taking the pelvis DOT's navigation frame into the legs' shared one, from
+    both hips during a functional bout (q `(M, 5, 4)`, w `(M, 5, 3)` rad/s with the bias
+    removed, turn `(5,)` the legs' turns), or None when the bout cannot show it.
+
+    Both thighs flex mostly about the pelvis's one left–right axis. Turns about the vertical
+    commute, so a wrong pelvis turn shows only through the pelvis's own tilt and obliquity (which
+    it then mixes into the hips' rotation): the turn that keeps both hips' weighted relative
+    rotation, in the pelvis sensor's frame, closest to one axis is taken. It beats the pelvis
+    sensor's x-axis, which points wherever its strap does."""
+    ok = np.all(np.isfinite(q[:, :3]), axis=(-2, -1)) & np.all(np.isfinite(w[:, :3]), axis=(-2, -1))
+    if ok.sum() < 60:
+        return None
+    to_pelvis = quat.as_matrix(quat.conjugate(q[ok, 0]))
+    thighs = [_turn_about_up(quat.rotate(q[ok, t], w[ok, t]), turn[t]) for t in (1, 2)]
+
+    def off_axis(h: Array) -> Array:  # (G,) for G turns of the pelvis
+        u = _turn_about_up(np.stack(thighs)[None], -np.asarray(h)[:, None, None])
+        r = np.einsum("mij,gkmj->gkmi", to_pelvis, u) - w[ok, 0][None, None]
+        r = r.reshape(len(h), -1, 3)
+        g = _hinge_weights(r) / np.maximum(np.sum(r * r, axis=-1), 1e-300)
+        vals = np.linalg.eigvalsh(np.einsum("gm,gmi,gmj->gij", g, r, r))
+        share: Array = 1.0 - vals[:, -1] / vals.sum(axis=-1)
+        return share
+
+    grid = np.radians(np.arange(-180.0, 180.0, 4.0))
+    values = off_axis(grid)
+    if float(values.max() - values.min()) < MIN_PELVIS_CONTRAST:
+        return None
+    best = float(grid[np.argmin(values)])
+    found = minimize_scalar(
+        lambda x: float(off_axis(np.array([x]))[0]),
+        bounds=(best - np.radians(4.0), best + np.radians(4.0)),
+        method="bounded",
+        options={"xatol": 1e-4},
+    )
+    return float(wrap_angle(found.x))
+
+
 #: A functional bout is refused when a knee bends less than this (5th–95th percentile, °) …
 MIN_FLEXION_RANGE_DEG = 15.0
 #: … or less of its weighted rotation is about one axis (walking gives ~0.75 unweighted) …
@@ -508,14 +552,16 @@ def calibrate(
         spread = _heading_spread_deg(found)
         if spread > HEADINGS_SHARED_DEG:
             heading = found.copy()
-            # Turns about the vertical hide the pelvis DOT's heading from the legs', so only its
-            # x-axis (forward when strapped as by default) can say how it sits against theirs.
-            px = _pelvis_forward(means[0])
-            heading[0] = wrap_angle(_yaw(forward) - _yaw(px))
+            pelvis = _pelvis_heading(q_fn, w_fn if bias is None else w_fn - bias, found)
+            if pelvis is None:  # the pelvis did not tilt: its x-axis, taken as pointing forward
+                heading[0] = wrap_angle(_yaw(forward) - _yaw(_pelvis_forward(means[0])))
+            else:
+                heading[0] = pelvis
+            how = "its x-axis, taken as pointing forward" if pelvis is None else "the hips"
             note = (
                 f"the DOTs' headings differed by up to {spread:.0f}°: turned into one frame "
-                "(the legs' from their knees, the pelvis sensor's from its x-axis, taken as "
-                "pointing forward); a heading reset of the DOTs before calibrating avoids this"
+                f"(the legs' from their knees, the pelvis sensor's from {how}); a heading reset "
+                "of the DOTs before calibrating avoids this"
             )
     else:
         forward, source = _pelvis_forward(means[0]), "the pelvis sensor's x-axis"

@@ -281,6 +281,24 @@ def _hinge_weights(w: Array) -> Array:
     return weight
 
 
+def _principal_axis(v: Array, g: Array, rate_hz: float) -> tuple[Array, float]:
+    """The main direction of vectors `(M, 3)` with weights `(M,)`, S = Σ gᵢ ûᵢûᵢᵀ / Σ gᵢ, and
+    its angular standard error (°): that of a principal axis from n independent samples,
+    √(Σₖ λ₁λₖ / (n (λ₁ − λₖ)²)) over the two other directions, with n the weights' effective
+    count (Σg)²/Σg², at most INDEPENDENT_PER_S a second (neighbouring samples at 60 Hz are
+    not independent)."""
+    ok = np.all(np.isfinite(v), axis=-1) & np.isfinite(g)
+    v, g = v[ok], g[ok]
+    r2 = np.maximum(np.sum(v * v, axis=-1), 1e-300)
+    scatter = np.einsum("m,mi,mj->ij", g / r2, v, v) / max(float(g.sum()), 1e-300)
+    vals, vecs = np.linalg.eigh(scatter)
+    l1 = vals[-1]
+    n_eff = float(g.sum() ** 2 / max(float(np.sum(g * g)), 1e-300))
+    n_eff = max(1.0, min(n_eff, INDEPENDENT_PER_S * v.shape[0] / rate_hz))
+    var = sum(l1 * vals[k] / max((l1 - vals[k]) ** 2, 1e-12) for k in (0, 1)) / n_eff
+    return vecs[:, -1], float(np.degrees(np.sqrt(max(var, 0.0))))
+
+
 def _hinge_fit(w: Array, rate_hz: float) -> tuple[Array, float, float]:
     """The hinge axis of relative rates `(M, 3)` (rad/s): the main direction of the weighted
     scatter of their unit vectors, S = Σ gᵢ ûᵢûᵢᵀ / Σ gᵢ (gᵢ `_hinge_weights`).
@@ -327,33 +345,89 @@ def _knee_hinge(
         w: Array = np.einsum("mij,gmj->gmi", to_thigh, v) - omega_thigh[None]
         return w
 
+    def bends(turn: Array) -> Array:  # (G, M, 3) rotation vectors since the standing pose
+        t = np.asarray(turn)[:, None]
+        standing = quat.multiply(
+            quat.conjugate(q_thigh_standing), _turn_quaternion(t[:, 0], q_shank_standing)
+        )
+        now = quat.multiply(quat.conjugate(q_thigh)[None], _turn_quaternion(t, q_shank[None]))
+        return _rotation_vectors(quat.multiply(now, quat.conjugate(standing)[:, None]))
+
     def off_axis(turn: Array) -> Array:  # the weighted share not about the main axis
         w = relative(turn)
         g = _hinge_weights(w) / np.maximum(np.sum(w * w, axis=-1), 1e-300)
-        vals = np.linalg.eigvalsh(np.einsum("gm,gmi,gmj->gij", g, w, w))
-        share: Array = 1.0 - vals[:, -1] / vals.sum(axis=-1)
+        vals, vecs = np.linalg.eigh(np.einsum("gm,gmi,gmj->gij", g, w, w))
+        # The bend since the standing pose is about that same axis: it sees the turn even when
+        # the thigh hardly moves during the bout (seated), and keeps an imperfect hinge's
+        # sideways wobble from pulling the turn off.
+        r = bends(turn)
+        along = np.einsum("gmi,gi->gm", r, vecs[:, :, -1])
+        bent = np.sum(along**2, axis=-1) / np.maximum(np.sum(r * r, axis=(-2, -1)), 1e-300)
+        share: Array = 2.0 - vals[:, -1] / vals.sum(axis=-1) - bent
         return share
 
+    def refined(around: float) -> float:
+        found = minimize_scalar(
+            lambda x: float(off_axis(np.array([x]))[0]),
+            bounds=(around - np.radians(2.0), around + np.radians(2.0)),
+            method="bounded",
+            options={"xatol": 1e-5},
+        )
+        return float(wrap_angle(found.x))
+
+    def fitted(turn: float) -> tuple[Array, float, float, Array]:
+        _, share, _ = _hinge_fit(relative(np.array([turn]))[0], rate_hz)
+        # The axis from the bend since the standing pose: an imperfect hinge's sideways wobble
+        # and axial twist are fast (large rates) but small angles beside the flexion.
+        r = bends(np.array([turn]))[0]
+        axis, se_deg = _principal_axis(r, np.sum(r * r, axis=-1), rate_hz)
+        # Sign: the knee only bends one way from straight; its flexion since the standing pose
+        # is a positive turn about the axis.
+        bend = bends(np.array([turn]))[0] @ axis
+        if np.nanmean(bend) < 0:
+            axis, bend = -axis, -bend
+        return axis, share, se_deg, bend
+
     grid = np.radians(np.arange(-180.0, 180.0, 2.0))
-    best = float(grid[np.argmin(off_axis(grid))])
-    found = minimize_scalar(
-        lambda x: float(off_axis(np.array([x]))[0]),
-        bounds=(best - np.radians(2.0), best + np.radians(2.0)),
-        method="bounded",
-        options={"xatol": 1e-5},
+    values = off_axis(grid)
+    best = float(grid[np.argmin(values)])
+    # A turn by half a revolution is a second hinge when the thigh stays near one inclination
+    # (standing legs, a walking or seated thigh): the knee then seems to bend backwards (past
+    # −15°) or beyond 150°. Of the two, the plausible one is kept.
+    other = float(wrap_angle(best + np.pi))
+    near = np.abs(wrap_angle(grid - other)) <= np.radians(30.0)
+    other = float(grid[near][np.argmin(values[near])])
+    thigh_swing = _rotation_vectors(quat.multiply(q_thigh, quat.conjugate(q_thigh_standing)))
+    swing = np.nanmean(thigh_swing - np.outer(thigh_swing @ UP, UP), axis=0)  # (3,) rad
+
+    def implausible(fit: tuple[Array, float, float, Array]) -> int:
+        axis, _, _, bend = fit
+        low, high = np.nanpercentile(bend, [5.0, 95.0])
+        beyond = bool(high > np.radians(150.0) or low < np.radians(-15.0))
+        # The hip flexes the thigh forward (about the body's right) while the knee flexes
+        # about the left: a thigh that swung forward on average says which way is left.
+        backwards = (
+            np.linalg.norm(swing) > np.radians(5.0)
+            and float(quat.rotate(q_thigh_standing, axis) @ swing) > 0
+        )
+        return int(beyond) + int(backwards)
+
+    fits = [(t, fitted(t)) for t in (refined(best), refined(other))]
+    turn, (axis, share, se_deg, bend) = min(
+        fits, key=lambda f: (implausible(f[1]), float(off_axis(np.array([f[0]]))[0]))
     )
-    turn = float(wrap_angle(found.x))
-    axis, share, se_deg = _hinge_fit(relative(np.array([turn]))[0], rate_hz)
-    # Sign: the knee only bends one way from straight; its flexion since the standing pose is a
-    # positive turn about the axis (a hinge's angle, from the relative rotation's vector).
-    standing = quat.multiply(
-        quat.conjugate(q_thigh_standing), _turn_quaternion(turn, q_shank_standing)
-    )
-    now = quat.multiply(quat.conjugate(q_thigh), _turn_quaternion(turn, q_shank))
-    bend = quat.to_rotation(quat.multiply(now, quat.conjugate(standing))).as_rotvec() @ axis
-    if np.nanmean(bend) < 0:
-        axis, bend = -axis, -bend
     return _KneeHinge(turn, axis, share, se_deg, bend)
+
+
+def _rotation_vectors(q: Array) -> Array:
+    """Rotation vectors `(..., 3)` (rad) of unit quaternions `(..., 4)`, either sign."""
+    q = np.where(q[..., :1] < 0, -q, q)
+    v = q[..., 1:]
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    angle = 2.0 * np.arctan2(n, q[..., :1])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out: Array = np.where(n > 1e-12, v * angle / n, 2.0 * v)
+    return out
 
 
 def _turn_quaternion(turn: Array | float, q: Array) -> Array:
@@ -418,6 +492,9 @@ def _functional_headings(
 #: The pelvis's heading is taken from the hips when the hips' off-axis share changes by at least
 #: this much over the turns tried (else the pelvis's own motion cannot show it).
 MIN_PELVIS_CONTRAST = 0.01
+#: … and the pelvis tilts or drops at least this fast (RMS, rad/s; pedalling ~0.1, walking ~0.3,
+#: a seated subject hardly at all).
+MIN_PELVIS_TILT_RATE_RAD_S = 0.05
 
 
 def _pelvis_heading(q: Array, w: Array, turn: Array) -> float | None:
@@ -432,6 +509,10 @@ def _pelvis_heading(q: Array, w: Array, turn: Array) -> float | None:
     sensor's x-axis, which points wherever its strap does."""
     ok = np.all(np.isfinite(q[:, :3]), axis=(-2, -1)) & np.all(np.isfinite(w[:, :3]), axis=(-2, -1))
     if ok.sum() < 60:
+        return None
+    tilting = quat.rotate(q[ok, 0], w[ok, 0])  # the pelvis's rate in its navigation frame
+    tilting = tilting - np.outer(tilting @ UP, UP)
+    if float(np.sqrt(np.mean(np.sum(tilting**2, axis=-1)))) < MIN_PELVIS_TILT_RATE_RAD_S:
         return None
     to_pelvis = quat.as_matrix(quat.conjugate(q[ok, 0]))
     thighs = [_turn_about_up(quat.rotate(q[ok, t], w[ok, t]), turn[t]) for t in (1, 2)]
@@ -494,8 +575,8 @@ def classify_motion(q: Array, flexion_left: Array, flexion_right: Array) -> str:
     """The motion a functional bout looks like, from q `(M, 5, 4)` sensor orientations and the
     knees' flexion since the standing pose `(M',)` (rad): "knee extension" when the thighs stay
     still (seated) while the knees move, "squats or sit-to-stand" when both knees bend together,
-    "pedalling" when the knees alternate and never straighten, "walking" when they alternate and
-    do; otherwise "hinge-like motion of both knees"."""
+    "pedalling" when the knees take turns and never straighten, "walking" when they take turns
+    and do; otherwise "hinge-like motion of both knees"."""
     thigh_spread = 0.0
     for side in SIDES:
         qt = q[:, SEGMENTS.index(f"thigh_{side}")]
@@ -510,7 +591,7 @@ def classify_motion(q: Array, flexion_left: Array, flexion_right: Array) -> str:
         return "knee extension"
     if together > 0.5:
         return "squats or sit-to-stand"
-    if together < -0.2:
+    if together < 0.2:
         return "pedalling" if lowest > 20.0 else "walking"
     return "hinge-like motion of both knees"
 

@@ -224,7 +224,9 @@ def test_a_functional_window_where_the_knees_do_not_move_like_hinges_is_refused(
     guessed from them."""
     session = read_session(ROOT / "recordings" / "qmt_legs")
     a = align(read_recordings(session), session.config)
-    with pytest.raises(UserError, match="(did not turn like a hinge|hardly bent) in the functional window"):
+    with pytest.raises(
+        UserError, match=r"(did not turn like a hinge|hardly bent) in the functional window"
+    ):
         calibrate(
             a.Z[10:190],
             a.omega[10:190],

@@ -19,7 +19,7 @@ UP = np.array([0.0, 0.0, 1.0])
 SEEDS = range(5)
 STANDING_S = 4.0
 #: The motions a therapist calibrates with that must work (issue 13).
-MOTIONS = ("pedalling",)
+MOTIONS = ("pedalling", "walking", "knee-extension")
 
 
 def _rmse_deg(angles, truth, ticks):
@@ -33,7 +33,7 @@ def _rmse_deg(angles, truth, ticks):
 def _calibrated_and_perfect(motion: str, seed: int):
     settings = SimulationSettings(
         seconds=30, seed=seed, standing_s=STANDING_S, mounting_error_deg=10.0 + 5.0 * seed,
-        heading_offset_deg=40.0,
+        heading_offset_deg=40.0, motion=motion,
     )  # fmt: skip
     sim = simulate(settings)
     rate, n = settings.rate_hz, sim.q_meas.shape[0]
@@ -67,7 +67,7 @@ def results(request):
 def test_the_calibration_adds_little_to_a_perfect_one_on_each_motion(results):
     motion, runs = results
     for c, got, perfect in runs:
-        assert c.functional_motion == motion, c.summary()
+        assert c.functional_motion == motion.replace("-", " "), c.summary()
         assert c.axis_se_deg is not None and c.axis_se_deg < 3.0
         for side in ("left", "right"):
             knee, hip = f"knee_flexion_{side}", f"hip_flexion_{side}"

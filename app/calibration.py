@@ -303,19 +303,13 @@ def _hinge_fit(w: Array, rate_hz: float) -> tuple[Array, float, float]:
     """The hinge axis of relative rates `(M, 3)` (rad/s): the main direction of the weighted
     scatter of their unit vectors, S = Σ gᵢ ûᵢûᵢᵀ / Σ gᵢ (gᵢ `_hinge_weights`).
 
-    Returns (axis `(3,)`, share λ₁/ΣΛ (0–1), angular standard error (°)). The error is that of a
-    principal axis from n independent samples, √(λ₁λₖ / (n (λ₁ − λₖ)²)) summed over the two other
-    directions, with n the weights' effective count (Σg)²/Σg², at most INDEPENDENT_PER_S a
-    second (neighbouring samples at 60 Hz are not independent)."""
+    Returns (axis `(3,)`, share λ₁/ΣΛ (0–1), angular standard error (°, `_principal_axis`))."""
     g = _hinge_weights(w)
+    axis, se_deg = _principal_axis(w, g, rate_hz)
     r2 = np.maximum(np.sum(w * w, axis=-1), 1e-300)
-    scatter = np.einsum("m,mi,mj->ij", g / r2, w, w) / max(float(g.sum()), 1e-300)
-    vals, vecs = np.linalg.eigh(scatter)
-    l1 = vals[-1]
-    n_eff = float(g.sum() ** 2 / max(float(np.sum(g * g)), 1e-300))
-    n_eff = max(1.0, min(n_eff, INDEPENDENT_PER_S * w.shape[0] / rate_hz))
-    var = sum(l1 * vals[k] / max((l1 - vals[k]) ** 2, 1e-12) for k in (0, 1)) / n_eff
-    return vecs[:, -1], float(l1 / max(vals.sum(), 1e-300)), float(np.degrees(np.sqrt(var)))
+    scatter = np.einsum("m,mi,mj->ij", g / r2, w, w)
+    share = float(axis @ scatter @ axis / max(float(np.trace(scatter)), 1e-300))
+    return axis, share, se_deg
 
 
 def _knee_hinge(
@@ -353,10 +347,13 @@ def _knee_hinge(
         now = quat.multiply(quat.conjugate(q_thigh)[None], _turn_quaternion(t, q_shank[None]))
         return _rotation_vectors(quat.multiply(now, quat.conjugate(standing)[:, None]))
 
-    def off_axis(turn: Array) -> Array:  # the weighted share not about the main axis
+    def off_axis(turn: Array, with_bend: bool = True) -> Array:  # the share not about one axis
         w = relative(turn)
         g = _hinge_weights(w) / np.maximum(np.sum(w * w, axis=-1), 1e-300)
         vals, vecs = np.linalg.eigh(np.einsum("gm,gmi,gmj->gij", g, w, w))
+        if not with_bend:
+            rates: Array = 1.0 - vals[:, -1] / vals.sum(axis=-1)
+            return rates
         # The bend since the standing pose is about that same axis: it sees the turn even when
         # the thigh hardly moves during the bout (seated), and keeps an imperfect hinge's
         # sideways wobble from pulling the turn off.
@@ -366,27 +363,31 @@ def _knee_hinge(
         share: Array = 2.0 - vals[:, -1] / vals.sum(axis=-1) - bent
         return share
 
-    def refined(around: float) -> float:
+    def refined(around: float, with_bend: bool = True) -> float:
         found = minimize_scalar(
-            lambda x: float(off_axis(np.array([x]))[0]),
+            lambda x: float(off_axis(np.array([x]), with_bend)[0]),
             bounds=(around - np.radians(2.0), around + np.radians(2.0)),
             method="bounded",
             options={"xatol": 1e-5},
         )
         return float(wrap_angle(found.x))
 
-    def fitted(turn: float) -> tuple[Array, float, float, Array]:
-        _, share, _ = _hinge_fit(relative(np.array([turn]))[0], rate_hz)
-        # The axis from the bend since the standing pose: an imperfect hinge's sideways wobble
-        # and axial twist are fast (large rates) but small angles beside the flexion.
+    def fitted(turn: float) -> tuple[Array, float, float, Array, bool]:
+        axis, share, se_deg = _hinge_fit(relative(np.array([turn]))[0], rate_hz)
+        # Or the axis from the bend since the standing pose, when that is more certain: an
+        # imperfect hinge's sideways wobble and axial twist are fast (large rates) but small
+        # angles beside the flexion (walking); a clean hinge's rates say it best (pedalling).
         r = bends(np.array([turn]))[0]
-        axis, se_deg = _principal_axis(r, np.sum(r * r, axis=-1), rate_hz)
+        from_bend, bend_se_deg = _principal_axis(r, np.sum(r * r, axis=-1), rate_hz)
+        from_rates = se_deg <= bend_se_deg
+        if not from_rates:
+            axis, se_deg = from_bend, bend_se_deg
         # Sign: the knee only bends one way from straight; its flexion since the standing pose
         # is a positive turn about the axis.
         bend = bends(np.array([turn]))[0] @ axis
         if np.nanmean(bend) < 0:
             axis, bend = -axis, -bend
-        return axis, share, se_deg, bend
+        return axis, share, se_deg, bend, from_rates
 
     grid = np.radians(np.arange(-180.0, 180.0, 2.0))
     values = off_axis(grid)
@@ -400,8 +401,8 @@ def _knee_hinge(
     thigh_swing = _rotation_vectors(quat.multiply(q_thigh, quat.conjugate(q_thigh_standing)))
     swing = np.nanmean(thigh_swing - np.outer(thigh_swing @ UP, UP), axis=0)  # (3,) rad
 
-    def implausible(fit: tuple[Array, float, float, Array]) -> int:
-        axis, _, _, bend = fit
+    def implausible(fit: tuple[Array, float, float, Array, bool]) -> int:
+        axis, _, _, bend, _ = fit
         low, high = np.nanpercentile(bend, [5.0, 95.0])
         beyond = bool(high > np.radians(150.0) or low < np.radians(-15.0))
         # The hip flexes the thigh forward (about the body's right) while the knee flexes
@@ -413,9 +414,12 @@ def _knee_hinge(
         return int(beyond) + int(backwards)
 
     fits = [(t, fitted(t)) for t in (refined(best), refined(other))]
-    turn, (axis, share, se_deg, bend) = min(
-        fits, key=lambda f: (implausible(f[1]), float(off_axis(np.array([f[0]]))[0]))
-    )
+    turn, fit = min(fits, key=lambda f: (implausible(f[1]), float(off_axis(np.array([f[0]]))[0])))
+    if fit[4]:
+        # The rates were the more certain (a clean hinge, pedalling): they alone set the turn.
+        turn = refined(turn, with_bend=False)
+        fit = fitted(turn)
+    axis, share, se_deg, bend, _ = fit
     return _KneeHinge(turn, axis, share, se_deg, bend)
 
 

@@ -21,9 +21,11 @@ with the right shank-to-thigh turn, and both knees' axes point left. Each sensor
 `heading` (rad), the turn applied first: q_segment = R_z(heading) ⊗ q_sensor ⊗ m. It is applied
 only when the sensors' headings differ by more than HEADINGS_SHARED_DEG; below that they are
 taken as shared, so the anatomical difference between two knees' axes is not "corrected" away.
-The pelvis sensor's heading against the thighs' cannot be seen that way (the pelvis hardly turns
-on a bicycle): it comes from the pelvis sensor's x-axis, taken as pointing forward (its strap's
-yaw error stays in the pelvis mounting). After a DOT heading reset all turns are zero.
+The pelvis sensor's heading against the thighs' shows only through the pelvis's own tilt and drop
+(turns about the vertical commute): when the pelvis tilts enough (walking, pedalling) it comes
+from both hips (`_pelvis_heading`), else from the pelvis sensor's x-axis, taken as pointing
+forward (its strap's yaw error then stays in the pelvis mounting). After a DOT heading reset all
+turns are zero.
 """
 
 from __future__ import annotations
@@ -465,7 +467,7 @@ def _functional_headings(
     straight, both point to the left: the thighs are turned so that they agree, half each way.
     The pelvis sensor's own heading against the thighs' cannot be seen this way (turns about the
     vertical commute with the legs'): turn[0] stays 0 here, and `calibrate` takes it from the
-    pelvis sensor's x-axis when the headings differ. Raises, with the reason, when a knee did
+    hips (`_pelvis_heading`) or the pelvis sensor's x-axis when the headings differ. Raises, with the reason, when a knee did
     not move like a hinge (`check_hinge`)."""
     w = omega if bias is None else omega - bias
     turn = np.zeros(5)

@@ -1,14 +1,20 @@
-"""Semi-physical simulator of rehabilitation-bicycle pedalling with five DOT sensors.
+"""Semi-physical simulator of lower-limb motion with five DOT sensors.
 
-Truth: the crank turns at a cadence that wanders slowly; each leg's hip and knee flexion follow
-the crank angle (legs in anti-phase, hip 20–60°, knee 30–110°, with a little hip ab/adduction and
-rotation); the pelvis is nearly still. Segment orientations come from these angles through the
-inverse of legcap.kinematics' angle definitions; body-frame angular rates are their exact derivatives.
+Truth: a motion (legcap.sources.motions: pedalling by default, walking, seated knee extension,
+sit-to-stand, squats) gives the pelvis's own orientation and each leg's hip and knee angles over
+a cycle angle whose rate wanders slowly (pedalling: the crank at `cadence_rpm`; legs in
+anti-phase, hip 20–60°, knee 30–110°, with a little hip ab/adduction and rotation; the pelvis
+nearly still), optionally after a still standing pose. Segment orientations come from these
+angles through the inverse of legcap.kinematics' angle definitions; body-frame angular rates are
+their exact derivatives.
 
-Sensors, as a DOT would stream them: orientation = slow heading drift ⊗ truth ⊗ noise (white plus
-a correlated part, a few degrees), sign convention w ≥ 0 (so hemispheres flip as real exports do);
-gyroscope = truth + constant bias + white noise; samples at the nominal rate on a µs clock,
-optionally lost at random. Everything is drawn from one seeded generator: same seed, same session.
+Sensors, as a DOT would stream them: orientation = slow heading drift ⊗ (optionally the device's
+own low-pass of) truth ⊗ noise (white plus a correlated part, a few degrees by default, a few
+tenths with `SimulationSettings.dot_like`), sign convention w ≥ 0 (so hemispheres flip as real
+exports do); gyroscope = truth + constant bias + white noise; samples at the nominal rate on a
+µs clock, optionally lost at random. Straps may sit rotated on their segments and each DOT may
+keep its own heading. Everything is drawn from one seeded generator: same seed, same session
+(and the default pedalling draws the same numbers it always did: the bundled demo recording).
 """
 
 from __future__ import annotations
@@ -51,6 +57,7 @@ class SimulationSettings:
     body: BodyModel = field(default_factory=BodyModel)
     motion: str = "pedalling"  # one of legcap.sources.motions.MOTIONS
     cycle_s: float = 0.0  # a non-pedalling motion's cycle (s); 0: the motion's DEFAULT_CYCLE_S
+    turn_deg: float = 0.0  # walking: the body turns by this much (left > 0) halfway, over 2 s
     device_smoothing_s: float = 0.0  # the sensor's own low-pass of its orientation (τ, s; 0: none)
     output: str = "paper-like"  # which preset made the noise: "white-noise", "dot-like" (a label)
 
@@ -76,15 +83,18 @@ class SimulationSettings:
           fused orientation is steady to a few tenths of a degree and its error wanders slowly
           (the fusion's own gyro integration and accelerometer corrections), not the 1.5° + 1° of
           the paper-like default;
-        - the device's smoothing: a first-order low-pass of the orientation with τ = 40 ms (a few
-          tens of ms of lag, the delay real fused output shows against optical truth);
+        - the device's smoothing: a first-order low-pass of the orientation with τ = 30 ms,
+          which delays slow motion by τ − half a sample (22 ms at 60 Hz): the few tens of ms real
+          fused output trails optical truth by. On fast motion this lag alone costs degrees:
+          walking's knee flexion 4.0° RMSE raw (1.2° once shifted by the lag), pedalling at
+          90 rpm 5.8° (1.1°), a seated knee extension 1.2° (0.5°);
         - heading drift 0.2°/√min (the DOT's fusion holds its heading well over minutes);
         - gyroscope white noise 0.002 rad/s (0.11 °/s per sample at 60 Hz: the DOT's noise
           density with vibration) and a constant bias of 0.003 rad/s (0.17 °/s, 1σ) per axis.
         """
         values: dict[str, Any] = dict(
             orientation_noise_deg=0.25, correlated_noise_deg=0.3, correlated_noise_tau_s=1.0,
-            device_smoothing_s=0.04, heading_drift_deg_per_sqrt_min=0.2,
+            device_smoothing_s=0.03, heading_drift_deg_per_sqrt_min=0.2,
             gyro_noise_rad_s=0.002, gyro_bias_rad_s=0.003, output="dot-like",
         )  # fmt: skip
         return cls(**(values | other))
@@ -94,14 +104,16 @@ class SimulationSettings:
 class Simulation:
     """A simulated session. N samples, 5 sensors in SEGMENTS order.
 
-        time_us `(N,)` sensor clock; q_true `(N, 5, 4)` segment orientations; omega_true `(N, 5, 3)`
-        body-frame rate (rad/s); q_meas, gyr_meas: what the sensors send; received `(N, 5)`;
-        positions `(N, 6, 3)` true joint positions in frame C (m); knee_flexion `(N, 2)` rad (left,
-        right); cadence_rpm `(N,)` (0 while standing); mounting `(5, 4)` the true strap rotations
-        (q_segment = q_sensor ⊗ mounting; identity without mounting errors); heading_offset `(5,)`
-        each sensor's navigation frame turned about the vertical (rad; zeros without offsets); angles:
-    the truth angles (rad, each `(N,)`): pelvis_yaw/pitch/roll and hip_flexion/abduction/rotation,
-    knee_flexion/abduction/rotation per side (keys `<angle>_<side>`).
+    time_us `(N,)` sensor clock; q_true `(N, 5, 4)` segment orientations; omega_true `(N, 5, 3)`
+    body-frame rate (rad/s); q_meas, gyr_meas: what the sensors send; received `(N, 5)`;
+    positions `(N, 6, 3)` true joint positions in frame C (m); knee_flexion `(N, 2)` rad (left,
+    right); cadence_rpm `(N,)` the motion's cycles per minute (crank revolutions, strides,
+    repetitions; 0 until the motion has fully started); mounting `(5, 4)` the true strap
+    rotations (q_segment = q_sensor ⊗ mounting; identity without mounting errors);
+    heading_offset `(5,)` each sensor's navigation frame turned about the vertical (rad; zeros
+    without offsets); angles: the truth angles (rad, each `(N,)`): pelvis_yaw/pitch/roll and,
+    per side, hip_flexion/abduction/rotation and knee_flexion/abduction/rotation (keys
+    `<angle>_<side>`).
     """
 
     settings: SimulationSettings
@@ -141,6 +153,15 @@ def _envelope(t: Array, s: SimulationSettings) -> Array:
     return x * x * (3.0 - 2.0 * x)
 
 
+def _turn(t: Array, s: SimulationSettings) -> Array:
+    """The body's heading change (rad) at times t: `turn_deg` over 2 s (a smooth step) centred
+    halfway through the motion."""
+    middle = s.standing_s + 0.5 * (s.seconds - s.standing_s)
+    x = np.clip((t - middle + 1.0) / 2.0, 0.0, 1.0)
+    turn: Array = np.radians(s.turn_deg) * x * x * (3.0 - 2.0 * x)
+    return turn
+
+
 def _joint_angles(t: Array, s: SimulationSettings, motion: dict[str, Any]) -> tuple[Pose, Array]:
     """The motion's pose at times t (legcap.sources.motions) and the standing envelope."""
     phi = _crank_angle(t, s, motion["wander"])
@@ -164,6 +185,8 @@ def _orientations_and_angles(
     abduction/rotation (keys `<angle>_<side>`)."""
     pose, e = _joint_angles(t, s, motion)
     yaw = motion["heading"] + pose.pelvis_yaw * e
+    if s.turn_deg != 0:
+        yaw = yaw + _turn(t, s)
     pitch = pose.pelvis_pitch * e  # upright while standing
     roll = pose.pelvis_roll * e
     ez, ey, ex = np.eye(3)[2], np.eye(3)[1], np.eye(3)[0]
@@ -175,26 +198,26 @@ def _orientations_and_angles(
     q[:, 0] = q_p
     angles = {"pelvis_yaw": yaw, "pelvis_pitch": pitch, "pelvis_roll": roll}
     for side in SIDES:
-        hip, knee = pose.hip_flexion[side] * e, pose.knee_flexion[side] * e
-        abd = pose.hip_abduction[side] * e
-        rot = pose.hip_rotation[side] * e
-        q_t = thigh_from_hip_angles(q_p, hip, abd, rot, side)
-        if pose.knee_abduction is None or pose.knee_rotation is None:
+        leg = {k: v * e for k, v in pose.legs.items() if k.endswith(side)}
+        knee = leg[f"knee_flexion_{side}"]
+        q_t = thigh_from_hip_angles(
+            q_p, leg[f"hip_flexion_{side}"], leg[f"hip_abduction_{side}"],
+            leg[f"hip_rotation_{side}"], side,
+        )  # fmt: skip
+        if f"knee_abduction_{side}" not in leg:  # a pure hinge
+            leg[f"knee_abduction_{side}"] = leg[f"knee_rotation_{side}"] = np.zeros_like(knee)
             q_s = shank_from_knee_angle(q_t, knee)
-            k_abd, k_rot = np.zeros_like(knee), np.zeros_like(knee)
         else:  # R_thighᵀ R_shank = R_y(flexion) R_z(ab/adduction) R_x(rotation), as kinematics
-            k_abd, k_rot = pose.knee_abduction[side] * e, pose.knee_rotation[side] * e
             q_s = quat.multiply(
-                quat.multiply(shank_from_knee_angle(q_t, knee), quat.from_axis_angle(ez, k_abd)),
-                quat.from_axis_angle(ex, k_rot),
+                quat.multiply(
+                    shank_from_knee_angle(q_t, knee),
+                    quat.from_axis_angle(ez, leg[f"knee_abduction_{side}"]),
+                ),
+                quat.from_axis_angle(ex, leg[f"knee_rotation_{side}"]),
             )
         q[:, SEGMENTS.index(f"thigh_{side}")] = q_t
         q[:, SEGMENTS.index(f"shank_{side}")] = q_s
-        angles |= {
-            f"hip_flexion_{side}": hip, f"hip_abduction_{side}": abd, f"hip_rotation_{side}": rot,
-            f"knee_flexion_{side}": knee, f"knee_abduction_{side}": k_abd,
-            f"knee_rotation_{side}": k_rot,
-        }  # fmt: skip
+        angles |= leg
     return q, angles
 
 
@@ -245,6 +268,8 @@ def simulate(s: SimulationSettings) -> Simulation:
         raise ValueError(
             f"simulate: motion one of {', '.join(MOTIONS)}, cycle_s and device_smoothing_s ≥ 0"
         )
+    if not math.isfinite(s.turn_deg) or (s.turn_deg != 0 and s.motion != "walking"):
+        raise ValueError("simulate: turn_deg is finite, and only walking turns")
     rng = np.random.default_rng(s.seed)
     t = np.arange(N) / s.rate_hz
     motion = {

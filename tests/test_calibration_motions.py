@@ -18,8 +18,9 @@ from legcap.sources.simulator import SimulationSettings, simulate
 UP = np.array([0.0, 0.0, 1.0])
 SEEDS = range(5)
 STANDING_S = 4.0
-#: The motions a therapist calibrates with that must work (issue 13).
-MOTIONS = ("pedalling", "walking", "knee-extension")
+#: The motions a therapist calibrates with that must work (issue 13), and walking with a turn
+#: (°, halfway), as on the real trial.
+MOTIONS = (("pedalling", 0.0), ("walking", 0.0), ("walking", 90.0), ("knee-extension", 0.0))
 
 
 def _rmse_deg(angles, truth, ticks):
@@ -30,10 +31,10 @@ def _rmse_deg(angles, truth, ticks):
     }
 
 
-def _calibrated_and_perfect(motion: str, seed: int):
+def _calibrated_and_perfect(motion: str, seed: int, turn_deg: float = 0.0):
     settings = SimulationSettings(
         seconds=30, seed=seed, standing_s=STANDING_S, mounting_error_deg=10.0 + 5.0 * seed,
-        heading_offset_deg=40.0, motion=motion,
+        heading_offset_deg=40.0, motion=motion, turn_deg=turn_deg,
     )  # fmt: skip
     sim = simulate(settings)
     rate, n = settings.rate_hz, sim.q_meas.shape[0]
@@ -58,9 +59,10 @@ def _calibrated_and_perfect(motion: str, seed: int):
     return c, scored(c.mounting, c.heading), scored(sim.mounting, -sim.heading_offset)
 
 
-@pytest.fixture(scope="module", params=MOTIONS)
+@pytest.fixture(scope="module", params=MOTIONS, ids=lambda m: f"{m[0]}-turn{m[1]:g}")
 def results(request):
-    return request.param, [_calibrated_and_perfect(request.param, s) for s in SEEDS]
+    motion, turn_deg = request.param
+    return motion, [_calibrated_and_perfect(motion, s, turn_deg) for s in SEEDS]
 
 
 @pytest.mark.slow

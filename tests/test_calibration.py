@@ -233,3 +233,33 @@ def test_a_functional_window_where_the_knees_do_not_move_like_hinges_is_refused(
             q_pedalling=a.Z[500:2000],
             omega_pedalling=a.omega[500:2000],
         )
+
+
+def test_a_bout_of_random_tumbling_is_refused_and_walking_is_accepted_with_its_uncertainty():
+    """The hinge rule: walking's knees (~78 % about one axis) pass and say how sure the axis is;
+    legs tumbling about random axes do not, with the reason."""
+    sim = simulate(
+        SimulationSettings(
+            seconds=20, seed=5, standing_s=4.0, motion="walking", mounting_error_deg=20.0
+        )
+    )
+    standing, bout = slice(30, 220), slice(400, 1200)
+    c = calibrate(
+        sim.q_meas[standing], sim.gyr_meas[standing], q_functional=sim.q_meas[bout],
+        omega_functional=sim.gyr_meas[bout], rate_hz=60.0,
+    )  # fmt: skip
+    assert c.functional_motion == "walking" and 0.0 < c.axis_se_deg < 3.0
+    assert f"±{c.axis_se_deg:.1f}°" in c.summary()
+    rng = np.random.default_rng(3)
+    rates = np.cumsum(rng.normal(0.0, 0.3, (800, 5, 3)), axis=0)  # rad/s, wandering axes
+    q = np.empty((800, 5, 4))
+    q[0] = sim.q_meas[220]
+    turns = np.linalg.norm(rates, axis=-1)
+    steps = quat.from_axis_angle(rates / turns[..., None], turns / 60.0)
+    for i in range(1, 800):
+        q[i] = quat.normalize(quat.multiply(q[i - 1], steps[i]))
+    with pytest.raises(UserError, match=r"did not turn like a hinge in the functional window"):
+        calibrate(
+            sim.q_meas[standing], sim.gyr_meas[standing], q_functional=q,
+            omega_functional=rates, rate_hz=60.0,
+        )  # fmt: skip

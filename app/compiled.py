@@ -46,11 +46,12 @@ COMPILING = "compiling the filter once, a few seconds (numba keeps it for the ne
 
 @contextlib.contextmanager
 def announced_if_slow(
-    notice: Callable[[str], None] | None, message: str = COMPILING, after_s: float = 0.5
+    notice: Callable[[str], None] | None, message: str = COMPILING, after_s: float = 1.5
 ) -> Iterator[None]:
     """Say `message` through `notice` if the block is still running after `after_s` (s).
 
-    Loading cached kernels takes milliseconds and says nothing; compiling them after an install
+    Loading cached kernels takes up to ~0.8 s on a busy 2-core machine and says nothing;
+    compiling them after an install
     takes seconds, and the user is told why the start is slow while it happens. numba gives no
     public way to ask whether a call will hit its cache, so the time decides.
     """

@@ -87,9 +87,10 @@ def process_session(
     aligned = align(recordings, config)
     say(f"aligned {aligned.n_ticks} ticks at {config.rate_hz:g} Hz")
     settings = filter_settings(config)
-    warm_up(settings, notice=progress)  # says so when it compiles (the first run after an install)
-    t = time.perf_counter()
     smoothed = config.filter.smoother
+    # Says so when it compiles (the first run after an install).
+    warm_up(settings, notice=progress, batch=True, smoother=smoothed)
+    t = time.perf_counter()
     # Offline the next gyroscope sample is known: the smoother's pass steps with each interval's
     # rate, the causal filter (the paper's, the live path's) with the rate of the tick before.
     omega = interval_rates(aligned.omega) if smoothed else aligned.omega

@@ -477,11 +477,17 @@ def _advance_full(
 
 
 def warm_up(
-    settings: FilterSettings | None = None, notice: Callable[[str], None] | None = None
+    settings: FilterSettings | None = None,
+    notice: Callable[[str], None] | None = None,
+    *,
+    batch: bool = False,
+    smoother: bool = False,
 ) -> None:
     """Compile (the first run after an install) or load from numba's cache the kernel that
-    `settings` need — the scalar recursion for isotropic noise, the 4×4 one otherwise — so that a
-    first tick does not wait for it; `notice` hears when that takes a while (compiling).
+    `settings` need — the scalar recursion for isotropic noise, the 4×4 one otherwise — as the
+    live `FilterBank.step` calls it, and with `batch` as `run_batch` calls it (numba specialises
+    on its arrays' layout), with `smoother` also the backward pass; so that a first tick does not
+    wait for them. `notice` hears when that takes a while (compiling).
 
     Only one kernel: compiling both doubled the first start. A diagonal G or R set while running
     compiles the 4×4 kernel then (the dashboard's noise controls are isotropic).
@@ -489,12 +495,23 @@ def warm_up(
     settings = settings or FilterSettings()
     rows = [np.atleast_2d(np.asarray(v, float)) for v in (settings.G, settings.R)]
     full = not all(np.all(a == a[:, :1]) for a in rows)  # as FilterBank decides
-    kernel = _advance_full if full else _advance_isotropic
-    if getattr(kernel, "signatures", None):  # already loaded in this process: nothing to do
+    wanted = {(full, "step")} | ({(full, "batch")} if batch or smoother else set())
+    wanted |= {(full, "smoother")} if smoother else set()
+    if wanted <= _WARM:  # loaded in this process already: nothing to do
         return
     probe = FilterSettings(G=(1e-6, 1e-6, 1e-6, 2e-6) if full else 1e-6)
     with announced_if_slow(notice):
         FilterBank(1, probe).step([[1.0, 0, 0, 0]], [[0.0, 0, 0]], [True], 1 / 60)
+        if batch or smoother:
+            Z, omega, valid = np.array([[[1.0, 0, 0, 0]]] * 2), np.zeros((2, 1, 3)), np.ones((2, 1))
+            result = run_batch(Z, omega, valid, 1 / 60, probe)
+            if smoother:
+                smooth(Z, omega, valid, 1 / 60, result, probe)
+    _WARM.update(wanted)
+
+
+#: (4×4 noise, path) pairs `warm_up` has loaded in this process.
+_WARM: set[tuple[bool, str]] = set()
 
 
 # ------------------------------------------------------------------------------------------------

@@ -40,7 +40,10 @@ def pytest_configure(config: pytest.Config) -> None:
     from legcap.config import Config
     from legcap.kinematics import frame_kinematics
 
-    code = "from legcap.qkf import FilterSettings, warm_up; warm_up(FilterSettings(G={!r}))"
+    code = (
+        "from legcap.qkf import FilterSettings, warm_up; "
+        "warm_up(FilterSettings(G={!r}), smoother=True)"
+    )
     kernels = [
         subprocess.Popen([sys.executable, "-c", code.format(G)])
         for G in (1e-6, (1e-6, 1e-6, 2e-6, 2e-6))

@@ -138,9 +138,3 @@ def new_folder(text: str) -> Path:
             f"{out}: already exists; choose a new folder (sessions are never overwritten)"
         )
     return check_parent(out)
-
-
-def check_duration(duration: float | None) -> None:
-    """--duration, when given, is a positive number of seconds."""
-    if duration is not None and duration <= 0:
-        raise UserError(f"--duration: expected seconds > 0, got {duration:g}")

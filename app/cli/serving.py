@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from legcap.bundled import DEMO_SESSION
-from legcap.cli.common import base_config, check_duration, describe_noise, progress, warn
+from legcap.cli.common import base_config, describe_noise, progress, warn
 from legcap.config import load_config
 from legcap.datafolder import DataFolder
 from legcap.errors import UserError
@@ -89,7 +89,6 @@ def _replay(args: argparse.Namespace, session: Session, *, loop: bool, title: st
     from legcap.processing import read_recordings
     from legcap.status import TerminalStatus
 
-    check_duration(args.duration)
     say = progress(args.quiet)
     status = TerminalStatus(quiet=args.quiet or not args.no_dashboard)
     data, record = _data_folder(args, say)
@@ -146,7 +145,6 @@ def cmd_live(args: argparse.Namespace) -> int:
     from legcap.status import TerminalStatus, health_table
 
     check_door(args)
-    check_duration(args.duration)
     say = progress(args.quiet)
     status = TerminalStatus(quiet=args.quiet or not args.no_dashboard)
     data, record = _data_folder(args, say)

@@ -118,6 +118,10 @@ SESSION_ONLY_KEYS = ("format", "reference", "recording", "calibrations", "events
 CONFIG_KEYS = ("rate_hz", "sensors", "body", "filter")
 
 
+#: The `Where.source` of a command-line option.
+COMMAND_LINE = "command line"
+
+
 class Where:
     """The place a value came from, for error messages: `file: key.sub.key`."""
 
@@ -134,7 +138,11 @@ class Where:
         return self.error(f"expected {expected}{tail}")
 
     def error(self, text: str) -> UserError:
-        return UserError(f"{self.source}: {'.'.join(self.path) or '(top level)'}: {text}")
+        key = ".".join(self.path) or "(top level)"
+        # An option names itself (`--G: …`); a file's key is named after its file.
+        return UserError(
+            f"{key}: {text}" if self.source == COMMAND_LINE else f"{self.source}: {key}: {text}"
+        )
 
 
 def number(
@@ -230,7 +238,7 @@ def parse_noise_option(text: str, option: str) -> Noise:
             f"{option}: expected a positive number or four comma-separated numbers, "
             f"got {excerpt(text)}"
         ) from None
-    return _parse_noise(parts if len(parts) > 1 else parts[0], Where("command line", (option,)))
+    return _parse_noise(parts if len(parts) > 1 else parts[0], Where(COMMAND_LINE, (option,)))
 
 
 def parse_mounting_option(segment: str, text: str) -> tuple[float, float, float, float]:
@@ -241,7 +249,7 @@ def parse_mounting_option(segment: str, text: str) -> tuple[float, float, float,
         values = [float(v) for v in text.split(",")]
     except ValueError:
         raise UserError(f"--mounting {segment}={text}: expected four numbers w,x,y,z") from None
-    return unit_quaternion(values, Where("command line", ("--mounting", segment)))
+    return unit_quaternion(values, Where(COMMAND_LINE, (f"--mounting {segment}",)))
 
 
 def _sensor(value: Any, at: Where, *, in_session: bool) -> dict[str, Any]:

@@ -34,6 +34,7 @@ from legcap.formats.dotcsv import session_csv_header
 from legcap.formats.session import FORMAT
 from legcap.formats.yamlfile import dump_yaml
 from legcap.stream import WRAP_US, Sample
+from legcap.writing import reason
 
 #: The hidden file that keeps room for the last session.yaml on a full disk (bytes it holds).
 RESERVE_NAME = ".legcap-reserve"
@@ -42,13 +43,6 @@ RESERVE_BYTES = 64 * 1024
 
 def _now_text() -> str:
     return datetime.now(UTC).strftime("%Y-%m-%d_%H:%M:%S_%f")[:-3] + " UTC"
-
-
-def _reason(exc: BaseException) -> str:
-    """What the OS said (e.g. "No space left on device"), for the operator and session.yaml."""
-    if isinstance(exc, OSError) and exc.strerror:
-        return exc.strerror
-    return str(exc) or type(exc).__name__
 
 
 class SessionRecorder:
@@ -168,7 +162,7 @@ class SessionRecorder:
         job = self._job
         if exc is None and job is not None and job.done():
             exc = job.exception()
-        return None if exc is None else _reason(exc)
+        return None if exc is None else reason(exc)
 
     @property
     def kept_s(self) -> float:

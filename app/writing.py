@@ -20,9 +20,9 @@ from pathlib import Path
 from legcap.errors import UserError
 
 
-def reason(exc: OSError) -> str:
-    """The operating system's words for `exc` ("No space left on device")."""
-    return exc.strerror or str(exc) or type(exc).__name__
+def reason(exc: BaseException) -> str:
+    """The operating system's words for `exc` ("No space left on device"), else its text."""
+    return getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
 
 
 @contextlib.contextmanager

@@ -65,10 +65,10 @@ def _parents() -> _Parents:
 
     web = _Parser(add_help=False)
     web.add_argument(
-        "--host", default="127.0.0.1",
+        "--host",
         help="dashboard address (default loopback; 0.0.0.0: every interface)",
     )  # fmt: skip
-    web.add_argument("--port", type=int, default=8080, help="dashboard port (default 8080)")
+    web.add_argument("--port", type=int, help="dashboard port (default 8080)")
     web.add_argument(
         "--token",
         help="operator access token, 16 characters or more (default: generated; also from "
@@ -347,7 +347,7 @@ def _unused(args: argparse.Namespace) -> tuple[str, str] | None:
                 if value is not None:
                     return flag, "demo --no-dashboard prints the bundled recording's Table 1"
     if getattr(args, "no_dashboard", False):
-        served = (("--host", args.host != "127.0.0.1"), ("--port", args.port != 8080),
+        served = (("--host", args.host), ("--port", args.port is not None),
                   ("--token", args.token), ("--token-file", args.token_file),
                   ("--open", args.open), ("--cert", args.cert), ("--key", args.key),
                   ("--allow-host", args.allow_host))  # fmt: skip

@@ -30,6 +30,9 @@ def check_door(args: argparse.Namespace) -> None:
     sets `args.token` (from --token, --token-file or LEGCAP_TOKEN) and `args.tls`."""
     from legcap.dashboard import door
 
+    # Left unset by the parser, so that it can tell an option given with --no-dashboard.
+    args.host = door.DEFAULT_HOST if args.host is None else args.host
+    args.port = door.DEFAULT_PORT if args.port is None else args.port
     if args.no_dashboard:  # the parser refused the door's options; LEGCAP_TOKEN is not needed
         args.tls = None
         return

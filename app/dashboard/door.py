@@ -20,6 +20,8 @@ from legcap.errors import UserError
 
 #: Shortest accepted --token: 16 characters (a generated token has 24).
 MIN_TOKEN_LENGTH = 16
+#: Where the dashboard listens unless --host/--port say otherwise.
+DEFAULT_HOST, DEFAULT_PORT = "127.0.0.1", 8080
 LOOPBACK_NAMES = ("localhost", "127.0.0.1", "::1")
 WILDCARDS = ("0.0.0.0", "::")
 #: A documentation address (RFC 5737): connecting a UDP socket to it sends nothing but makes the

@@ -23,14 +23,20 @@ from viser import _messages as viser_messages
 
 from legcap.dashboard.access import AccessProxy, Tokens, forwarded, message_type
 from legcap.dashboard.context import DashboardContext
-from legcap.dashboard.door import check_port, check_token, machine_names, url_host
+from legcap.dashboard.door import (
+    DEFAULT_HOST,
+    DEFAULT_PORT,
+    check_port,
+    check_token,
+    machine_names,
+    url_host,
+)
 from legcap.dashboard.upstream_gate import install_gate
 from legcap.dashboard.view import Dashboard
 from legcap.errors import UserError
 from legcap.pipeline import Pipeline
 
 log = logging.getLogger("legcap.dashboard")
-DEFAULT_PORT = 8080
 
 
 @dataclass
@@ -91,7 +97,7 @@ def serve_dashboard(
     context: DashboardContext,
     loop: asyncio.AbstractEventLoop,
     *,
-    host: str = "127.0.0.1",
+    host: str = DEFAULT_HOST,
     port: int = DEFAULT_PORT,
     token: str | None = None,
     tls: ssl.SSLContext | None = None,

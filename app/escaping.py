@@ -23,11 +23,14 @@ EXCERPT_CHARS = 80
 _MARKDOWN_SPECIAL = re.compile(r"([\\`*_{}\[\]()#+\-.!|~>])")
 #: C0 and C1 control characters and DEL: a terminal obeys them (colours, cursor moves, titles).
 _CONTROL = re.compile(r"[\x00-\x1f\x7f-\x9f]")
+#: The same but tabs and line breaks, which HTML shows as white space.
+_CONTROL_BUT_SPACE = re.compile(r"[\x00-\x08\x0b\x0c\x0e-\x1f\x7f-\x9f]")
 
 
 def html(text: object) -> str:
-    """`text` as HTML character data or an attribute value (quotes escaped too)."""
-    return _html.escape(str(text), quote=True)
+    """`text` as HTML character data or an attribute value (quotes escaped too; control
+    characters shown as `\\xNN`, as on the terminal)."""
+    return _html.escape(_shown(_CONTROL_BUT_SPACE, text), quote=True)
 
 
 def markdown(text: object) -> str:
@@ -45,7 +48,12 @@ def markdown(text: object) -> str:
 def terminal(text: object) -> str:
     """`text` with every control character shown as `\\xNN`, so printing it cannot steer the
     terminal."""
-    return _CONTROL.sub(lambda m: f"\\x{ord(m.group()):02x}", str(text))
+    return _shown(_CONTROL, text)
+
+
+def _shown(control: re.Pattern[str], text: object) -> str:
+    """`text` with each character `control` matches written as `\\xNN`."""
+    return control.sub(lambda m: f"\\x{ord(m.group()):02x}", str(text))
 
 
 def excerpt(value: object, limit: int = EXCERPT_CHARS) -> str:

@@ -13,6 +13,12 @@ def test_html_escapes_tags_and_quotes() -> None:
     assert "&lt;iframe srcdoc=&quot;" in out
 
 
+def test_html_shows_control_characters_instead_of_carrying_them():
+    """Regression: a folder named with an ANSI escape put raw ESC bytes into the report."""
+    assert escaping.html("e\x1b[31mred") == "e\\x1b[31mred"
+    assert escaping.html("two\nlines\tand a tab") == "two\nlines\tand a tab"
+
+
 def test_markdown_leaves_no_tag_no_markup_and_no_new_block() -> None:
     out = escaping.markdown(PAYLOAD + "\n# heading")
     assert "<" not in out and "\n" not in out

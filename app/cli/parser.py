@@ -31,7 +31,9 @@ class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors (its default prints the whole usage first)."""
 
     def error(self, message: str) -> NoReturn:
-        raise UserError(f"{self.prog}: {message} (see {self.prog} --help)")
+        # `legcap: error:` already names the program; a command's name says which one.
+        where = "" if self.prog == "legcap" else f"{self.prog}: "
+        raise UserError(f"{where}{message} (see {self.prog} --help)")
 
 
 #: The numeric options' ranges (checked at parse time, so nan and inf never reach a command).

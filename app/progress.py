@@ -190,3 +190,19 @@ def progress_html(points: list[SessionEntry], current: str | None = None) -> str
             "</table>",
         ]
     )
+
+
+def progress_page(points: list[SessionEntry]) -> str:
+    """`progress_html` as a self-contained HTML page (`legcap progress SUBJECT --out FILE`)."""
+    subject = points[0].subject if points else ""
+    return "\n".join(
+        [
+            "<!DOCTYPE html><html><head><meta charset='utf-8'>",
+            f"<title>legcap progress: {html(subject)}</title>",
+            "<style>body{font-family:sans-serif;max-width:900px;margin:2em auto}"
+            "table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:2px 6px}</style>",
+            "</head><body>",
+            progress_html(points) or "<p>No usable sessions.</p>",
+            "<p style='color:#888'>Written by legcap.</p></body></html>",
+        ]
+    )

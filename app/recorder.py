@@ -19,7 +19,9 @@ from __future__ import annotations
 import contextlib
 import errno
 import heapq
+import logging
 import os
+import threading
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import replace
 from datetime import UTC, datetime
@@ -35,6 +37,8 @@ from legcap.formats.session import FORMAT
 from legcap.formats.yamlfile import dump_yaml
 from legcap.stream import WRAP_US, Sample
 from legcap.writing import reason
+
+log = logging.getLogger(__name__)
 
 #: The hidden file that keeps room for the last session.yaml on a full disk (bytes it holds).
 RESERVE_NAME = ".legcap-reserve"
@@ -152,6 +156,28 @@ class SessionRecorder:
         except OSError as exc:
             self._error = exc
             self._interrupt()
+            return
+        self._update_index()
+
+    def _update_index(self) -> None:
+        """Tell the data folder's session index (legcap.session_index) that this folder is
+        complete, when the folder lies in a data folder whose index exists (a bare --record
+        path elsewhere creates no index). In a thread: summarising runs the data path, and the
+        recording is done. A failure of the index never fails the recording: one log line."""
+        from legcap.session_index import INDEX_NAME, SessionIndex
+
+        sessions = self.path.parent
+        root = sessions.parent
+        if sessions.name != "sessions" or not (root / INDEX_NAME).is_file():
+            return
+
+        def update() -> None:
+            try:
+                SessionIndex(root).update(self.path)
+            except Exception as exc:  # a cache: the next refresh rebuilds the row
+                log.warning("session index of %s not updated: %s", root, exc)
+
+        threading.Thread(target=update, name="legcap-index", daemon=False).start()
 
     # -- failure -------------------------------------------------------------------------------
     @property

@@ -122,10 +122,12 @@ def build_report(
     evaluation: Evaluation | None,
     cycling: tuple[CyclingCheck, Revolutions | None],
     cdf: tuple[Array, dict[str, Array]] | None,
+    progress: str = "",
 ) -> str:
     """The whole page: one section after the other, in the order of the module docstring.
 
     cdf: (fraction of frames `(M,)`, {"before"/"after": the sorted 3-D joint errors `(M,)` cm}).
+    progress: the subject's progress section (legcap.progress.progress_html), already escaped.
     """
     check, revs = cycling
     sections = (
@@ -135,6 +137,7 @@ def build_report(
         _accuracy_section(evaluation, cdf),
         _joint_angles_section(run),
         _pedalling_section(check, revs, run.config.rate_hz),
+        [progress] if progress else [],
         ["<p style='color:#888'>Written by legcap.</p></body></html>"],
     )
     return "\n".join(line for section in sections for line in section)

@@ -84,6 +84,7 @@ def _pipeline(
     sink_queue: int,
     time_base: str | None = None,
     lateness_s: float = DEFAULT_LATENESS_S,
+    subject: dict[str, str] | None = None,
 ) -> Pipeline:
     """The pipeline of `source`, recording into the new folder `record` when given (its
     session.yaml names the recorder `recorded_by` and the samples' `time_base`); a recording
@@ -91,7 +92,7 @@ def _pipeline(
     recorder = None
     if record is not None:
         recorder = SessionRecorder(
-            record, source.config, source=recorded_by, time_base=time_base
+            record, source.config, source=recorded_by, time_base=time_base, subject=subject
         ).open()
     pipeline = Pipeline(
         source, source.config, recorder=recorder, lateness_s=lateness_s, notice=_tell
@@ -114,15 +115,17 @@ def replay(
     sink_queue: int = 32,
     browse: bool = False,
     data: DataFolder | None = None,
+    subject: dict[str, str] | None = None,
 ) -> Replay:
     """`recordings` of `session` played at `speed`× (looping) through a pipeline into `sinks`
     (each behind a hand-over of `sink_queue` frames), recorded into `record` labelled
-    `recorded_by`. With `browse` the dashboard may open the bundled recordings instead. The
-    dashboard records and saves into `data` (default: `DataFolder.choose()`)."""
+    `recorded_by` (of `subject`: id, affected_side). With `browse` the dashboard may open the
+    bundled recordings instead. The dashboard records and saves into `data` (default:
+    `DataFolder.choose()`)."""
     source = ReplaySource(recordings, session.config, speed=speed, loop=loop)
     pipeline = _pipeline(
         source, record=record, recorded_by=recorded_by, sinks=sinks, sink_queue=sink_queue,
-        lateness_s=source.lateness_s,
+        lateness_s=source.lateness_s, subject=subject,
     )  # fmt: skip
     context = DashboardContext(
         title=title, replay=source, recordings=recordings, reference=session.read_reference(),
@@ -176,12 +179,13 @@ def live(
     record: Path | None,
     sinks: Sequence[Consumer] = (),
     data: DataFolder | None = None,
+    subject: dict[str, str] | None = None,
 ) -> tuple[Pipeline, DashboardContext]:
-    """The DOTs' pipeline into `sinks`, recorded into `record`; and the dashboard's context
-    (its title says which emulation `live_source` used, if any; it records into `data`)."""
+    """The DOTs' pipeline into `sinks`, recorded into `record` (of `subject`); and the dashboard's
+    context (its title says which emulation `live_source` used, if any; it records into `data`)."""
     pipeline = _pipeline(
         source, record=record, recorded_by="legcap live", sinks=sinks, sink_queue=32,
-        time_base=source.time_base,
+        time_base=source.time_base, subject=subject,
     )  # fmt: skip
     title = "live: five DOTs" + (f" (emulated, {emulate})" if emulate else "")
     return pipeline, DashboardContext(title=title, live=source, data=data or DataFolder.choose())

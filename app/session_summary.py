@@ -23,7 +23,7 @@ import numpy as np
 
 from legcap.config import SIDES
 from legcap.errors import UserError
-from legcap.escaping import terminal
+from legcap.escaping import excerpt, terminal
 from legcap.types import Array
 
 log = logging.getLogger(__name__)
@@ -136,6 +136,31 @@ class SessionEntry:
         )
 
 
+#: The longest subject pseudonym accepted (characters).
+MAX_SUBJECT_CHARS = 64
+AFFECTED_SIDES = ("left", "right", "both")
+
+
+def subject_id(text: object, what: str = "--subject") -> str:
+    """`text` as a subject's pseudonym: printable characters, at most MAX_SUBJECT_CHARS, not
+    empty once stripped; else one UserError line naming `what`."""
+    if not isinstance(text, str):
+        raise UserError(f"{what}: expected a pseudonym, got {excerpt(text)}")
+    name = text.strip()
+    why = None
+    if not name:
+        why = "a pseudonym, not an empty one"
+    elif len(name) > MAX_SUBJECT_CHARS:
+        why = f"at most {MAX_SUBJECT_CHARS} characters (got {len(name)})"
+    elif not name.isprintable():
+        why = "printable characters only (no control characters or line breaks)"
+    elif "/" in name or "\\" in name or ".." in name:
+        why = "a pseudonym, not a path (no /, \\ or ..)"
+    if why is not None:
+        raise UserError(f"{what}: expected {why}, got {excerpt(name)}")
+    return name
+
+
 #: How the recorder, write_session and the importers write a time: "2026-12-17_13:05:00_123 UTC".
 _LEGCAP_TIME = re.compile(r"^(\d{4}-\d{2}-\d{2})[_T ](\d{2}:\d{2}:\d{2})(?:[_.]\d+)?(?: ?UTC|Z)?$")
 
@@ -211,7 +236,7 @@ def _summarise(path: Path) -> SessionEntry:
         "name": path.name,
         "path": path,
         "subject": _one_line(subject.get("id", "")),
-        "affected_side": side if side in ("left", "right", "both") else "",
+        "affected_side": side if side in AFFECTED_SIDES else "",
         "started": iso_started(rec.get("started")),
         "calibrated": bool(session.calibrations),
     }

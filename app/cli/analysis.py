@@ -1,5 +1,5 @@
 """The commands that analyse a recorded session: evaluate, pedalling, calibrate, tune, report,
-export. Each reads the session, runs the batch data path and prints what its result says."""
+export, and a subject's sessions: progress. Each reads the session, runs the batch data path and prints what its result says."""
 
 from __future__ import annotations
 
@@ -26,6 +26,7 @@ from legcap.writing import check_target, reported
 if TYPE_CHECKING:
     from legcap.config import Config
     from legcap.formats.session import Session
+    from legcap.session_index import SessionIndex
 
 
 def _estimator(cfg: Config, args: argparse.Namespace) -> Config:
@@ -211,9 +212,87 @@ def cmd_report(args: argparse.Namespace) -> int:
         cdf = score_session(recordings, reference, cfg).error_cdf_cm()
         say("scored against the reference")
     cycling = pedalling_metrics(joint_angles(run.q_filtered), cfg.rate_hz)
-    page = build_report(session, run, evaluation, cycling, cdf)
+    page = build_report(
+        session, run, evaluation, cycling, cdf, progress=_progress_section(session, args)
+    )
     show(write_text(out, page, force=args.force, keep=keep))
     return 0
+
+
+def _progress_section(session: Session, args: argparse.Namespace) -> str:
+    """The report's progress section: the sessions of the session's subject in its data folder
+    (--data-dir, else the folder SESSION lies in when that is a data folder's sessions/), up to
+    this one; "" without a subject or a data folder. The index never fails the report."""
+    from legcap.progress import progress_html, subject_progress
+    from legcap.session_index import SessionIndex
+
+    subject = session.recording.get("subject")
+    who = subject.get("id", "").strip() if isinstance(subject, dict) else ""
+    parent = session.path.resolve().parent
+    if args.data_dir:
+        root = Path(args.data_dir).expanduser()
+    elif parent.name == "sessions":
+        root = parent.parent
+    else:
+        return ""
+    if not who or not (root / "sessions").is_dir():
+        return ""
+    try:
+        points = subject_progress(SessionIndex(root), who)
+    except Exception as exc:  # a cache: the report is whole without it
+        warn(f"session index of {root}: {exc}; the report has no progress section")
+        return ""
+    current = next((e for e in points if e.path.resolve() == session.path.resolve()), None)
+    if current is not None and current.started:
+        points = [e for e in points if e.started <= current.started]
+    return progress_html(points, current=current.name if current else None)
+
+
+def cmd_progress(args: argparse.Namespace) -> int:
+    """`legcap progress SUBJECT`: the subject's sessions in the data folder, oldest first."""
+    from legcap.datafolder import DataFolder
+    from legcap.progress import progress_json, progress_page, progress_table, subject_progress
+    from legcap.session_index import SessionIndex
+    from legcap.writing import write_text
+
+    data = DataFolder.choose(args.data_dir, base_config(args).data_dir)
+    if not data.sessions.is_dir():
+        raise UserError(
+            f"data folder {data.root}: no sessions/ folder, nothing recorded there; "
+            "choose the data folder with --data-dir"
+        )
+    if args.out is not None and not args.out.strip():
+        raise UserError("--out: expected a file name, got an empty one")
+    say = progress(args.quiet)
+    index = SessionIndex(data.root)
+    index.refresh(
+        lambda done, total: say(f"summarised {done} of {total} new or changed session(s)")
+    )
+    points = subject_progress(index, args.subject)
+    if not points:
+        raise UserError(_no_progress(index, args.subject, data.root))
+    if args.json:
+        print(json.dumps(progress_json(args.subject, points)))
+    elif args.out:
+        show(write_text(Path(args.out), progress_page(points), force=args.force))
+    else:
+        show(f"subject {args.subject}: {len(points)} session(s) in {data.root}")
+        show(progress_table(points))
+    return 0
+
+
+def _no_progress(index: SessionIndex, subject: str, root: Path) -> str:
+    """Why there is nothing to show: the subject's sessions are all unusable, or the subject is
+    unknown (then the subjects that are known, the data folder being the user's own)."""
+    if index.entries(subject):
+        return f"subject {excerpt(subject)}: no usable session in {root} (all broken or recording)"
+    known = index.subjects()
+    if not known:
+        return f"subject {excerpt(subject)}: no session in {root} has a subject"
+    shown = ", ".join(excerpt(s) for s in known[:20]) + (" …" if len(known) > 20 else "")
+    return (
+        f"subject {excerpt(subject)}: no session in {root}; {len(known)} subject(s) there: {shown}"
+    )
 
 
 def _calibrated_standing(session: Session, n: int) -> slice | None:

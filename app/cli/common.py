@@ -99,6 +99,15 @@ def session_files(session: Session) -> list[tuple[Path, str]]:
     return own
 
 
+def subject_of(args: argparse.Namespace) -> dict[str, str] | None:
+    """--subject and --affected-side as session.yaml's `recording.subject` (None without)."""
+    subject = getattr(args, "subject", None)
+    if subject is None:
+        return None
+    side = getattr(args, "affected_side", None)
+    return {"id": subject} | ({"affected_side": side} if side else {})
+
+
 def base_config(args: argparse.Namespace) -> Config:
     """--config, else the bundled default configuration."""
     return load_config(Path(args.config)) if args.config else load_config()

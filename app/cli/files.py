@@ -9,7 +9,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from legcap.cli.common import base_config, new_folder, progress, show
+from legcap.cli.common import base_config, new_folder, progress, show, subject_of
 from legcap.config import SEGMENTS, parse_mounting_option
 from legcap.errors import UserError
 from legcap.escaping import excerpt
@@ -91,7 +91,9 @@ def cmd_import(args: argparse.Namespace) -> int:
         if args.files:
             raise UserError("import: give either DOT CSV files or --qmt FILE, not both")
         with reported(out):
-            path, _fits = import_qmt(Path(args.qmt), out, progress=say)  # reports each fit
+            path, _fits = import_qmt(
+                Path(args.qmt), out, progress=say, subject=subject_of(args)
+            )  # reports each fit
         show(path)
         return 0
     from legcap.importers.dot_files import describe_mapping, import_dot_files, resolve_mapping
@@ -116,7 +118,10 @@ def cmd_import(args: argparse.Namespace) -> int:
         if input("Import with this mapping? [y/N] ").strip().lower() not in ("y", "yes"):
             raise UserError("import: cancelled; nothing written")
     with reported(out):
-        path = import_dot_files(mapping, out, base_config(args), mountings=mountings, progress=say)
+        path = import_dot_files(
+            mapping, out, base_config(args), mountings=mountings, progress=say,
+            subject=subject_of(args),
+        )  # fmt: skip
     show(path)
     return 0
 

@@ -17,6 +17,7 @@ from legcap.cli.analysis import (
     cmd_evaluate,
     cmd_export,
     cmd_pedalling,
+    cmd_progress,
     cmd_report,
     cmd_tune,
 )
@@ -105,6 +106,27 @@ def _parents() -> _Parents:
     return _Parents(common, web, scored)
 
 
+def _subject_type(text: str) -> str:
+    from legcap.session_summary import subject_id
+
+    try:
+        return subject_id(text, "pseudonym")
+    except UserError as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix("pseudonym: ")) from None
+
+
+def _subject(p: argparse.ArgumentParser, what: str) -> None:
+    """`--subject ID [--affected-side SIDE]`: who `what` is of, written into session.yaml's
+    `recording.subject` (a pseudonym, never a name)."""
+    p.add_argument(
+        "--subject", metavar="ID", type=_subject_type,
+        help=f"the subject's pseudonym for {what} (printable, at most 64 characters)",
+    )  # fmt: skip
+    p.add_argument(
+        "--affected-side", choices=["left", "right", "both"], help="the subject's affected side"
+    )
+
+
 def _causal(p: argparse.ArgumentParser) -> None:
     """`--causal`: a recorded session through the paper's causal filter, not the smoother."""
     p.add_argument(
@@ -136,6 +158,7 @@ def _replay(sub: _Subparsers, parents: _Parents) -> None:
     r.add_argument("--speed", type=_SPEED, help="playback speed, 0.25–8 (default 1)")
     r.add_argument("--loop", action="store_true", help="start again at the end")
     r.add_argument("--record", metavar="DIR", help="record the stream into a new session folder")
+    _subject(r, "--record")
     r.set_defaults(func=cmd_replay)
 
 
@@ -164,6 +187,7 @@ def _live(sub: _Subparsers, parents: _Parents) -> None:
         "misbehave with AcquireNotify (legcap falls back by itself when it is refused or silent)",
     )  # fmt: skip
     lv.add_argument("--record", metavar="DIR", help="record into a new session folder")
+    _subject(lv, "--record")
     lv.set_defaults(func=cmd_live)
 
 
@@ -249,6 +273,7 @@ def _import(sub: _Subparsers, parents: _Parents) -> None:
     )
     m.add_argument("--qmt", metavar="FILE.mat", help="import the qmt full-body recording instead")
     m.add_argument("--yes", action="store_true", help="accept the guessed file → segment mapping")
+    _subject(m, "the imported session")
     m.set_defaults(func=cmd_import)
 
 
@@ -293,8 +318,30 @@ def _report(sub: _Subparsers, parents: _Parents) -> None:
         "--out", metavar="FILE", help="file to write (default SESSION/exports/report.html)"
     )
     rp.add_argument("--force", action="store_true", help="replace an existing file")
+    rp.add_argument(
+        "--data-dir", metavar="DIR",
+        help="the data folder whose sessions of the same subject make the progress section "
+        "(default: the one SESSION lies in, if any)",
+    )  # fmt: skip
     _causal(rp)
     rp.set_defaults(func=cmd_report)
+
+
+def _progress(sub: _Subparsers, parents: _Parents) -> None:
+    pg = sub.add_parser(
+        "progress", parents=[parents.common],
+        help="a subject's sessions in the data folder: knee flexion, symmetry, cadence by date",
+    )  # fmt: skip
+    pg.add_argument("subject", metavar="SUBJECT", type=_subject_type, help="the pseudonym")
+    pg.add_argument(
+        "--data-dir", metavar="DIR",
+        help="data folder (default: the config's data_dir, else ~/legcap)",
+    )  # fmt: skip
+    out = pg.add_mutually_exclusive_group()
+    out.add_argument("--json", action="store_true", help="print one JSON object")
+    out.add_argument("--out", metavar="FILE", help="write the progress as an HTML page")
+    pg.add_argument("--force", action="store_true", help="replace an existing --out file")
+    pg.set_defaults(func=cmd_progress)
 
 
 def _export(sub: _Subparsers, parents: _Parents) -> None:
@@ -328,6 +375,7 @@ _COMMANDS = (
     _pedalling,
     _calibrate,
     _report,
+    _progress,
     _export,
     _tune,
     _replay,
@@ -374,6 +422,14 @@ def _unused(args: argparse.Namespace) -> tuple[str, str] | None:
         for flag, given, why in paces:
             if given:
                 return flag, why
+    if args.command in ("replay", "live") and not args.record:
+        for flag, value in (("--subject", args.subject), ("--affected-side", args.affected_side)):
+            if value is not None:
+                return flag, "the subject is written into a recording: add --record"
+    if getattr(args, "affected_side", None) is not None and getattr(args, "subject", None) is None:
+        return "--affected-side", "it describes the --subject: give that too"
+    if args.command == "progress" and args.force and not args.out:
+        return "--force", "it replaces an existing --out file"
     if args.command == "inspect" and args.config and Path(args.path).is_file():
         return "--config", "a single CSV file is described without a configuration"
     return None

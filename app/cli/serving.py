@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from legcap.bundled import DEMO_SESSION
-from legcap.cli.common import base_config, describe_noise, progress, warn
+from legcap.cli.common import base_config, describe_noise, progress, subject_of, warn
 from legcap.config import load_config
 from legcap.datafolder import DataFolder
 from legcap.errors import UserError
@@ -101,6 +101,7 @@ def _replay(args: argparse.Namespace, session: Session, *, loop: bool, title: st
             session, read_recordings(session, say, warn), title=title,
             recorded_by=f"legcap replay {session.path}", speed=args.speed, loop=loop,
             record=record, sinks=[status], browse=True, data=data,
+            subject=subject_of(args) if record is not None else None,
         )  # fmt: skip
         say(
             f"replaying {session.path} ({replay.source.duration_s:.1f} s) at {args.speed:g}×"
@@ -158,7 +159,12 @@ def cmd_live(args: argparse.Namespace) -> int:
         if emulated:
             say(emulated)
         pipeline, context = runner.live(
-            source, emulate=args.emulate, record=record, sinks=[status], data=data
+            source,
+            emulate=args.emulate,
+            record=record,
+            sinks=[status],
+            data=data,
+            subject=subject_of(args),
         )
         runner.run(pipeline, context, args)
     print(status.summary(pipeline))

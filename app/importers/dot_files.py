@@ -105,8 +105,9 @@ def import_dot_files(
     *,
     mountings: dict[str, tuple[float, float, float, float]] | None = None,
     progress: Callable[[str], None] | None = None,
+    subject: dict[str, str] | None = None,
 ) -> Path:
-    """Write a session at `out` from one DOT CSV per segment."""
+    """Write a session at `out` from one DOT CSV per segment (of `subject`: id, affected_side)."""
     say = progress or (lambda _m: None)
     recordings = {}
     quats: dict[str, Array] = {}
@@ -136,6 +137,7 @@ def import_dot_files(
         for seg, rec in recordings.items()
     }
     source = {seg: str(mapping[seg]) for seg in SEGMENTS}
-    return write_session(
-        out, cfg, samples, recording={"source": "legcap import", "files": source, "time_base": how}
-    )
+    recording: dict[str, object] = {"source": "legcap import", "files": source, "time_base": how}
+    if subject:
+        recording["subject"] = dict(subject)
+    return write_session(out, cfg, samples, recording=recording)

@@ -420,6 +420,7 @@ def import_qmt(
     *,
     segments_only_legs: bool = True,
     progress: Callable[[str], None] | None = None,
+    subject: dict[str, str] | None = None,
 ) -> tuple[Path, dict[str, GyroFit]]:
     """Write qmt's full-body recording as a legcap session folder at `out_dir` (must not exist).
 
@@ -499,6 +500,8 @@ def import_qmt(
     }
     rate = checked_rate(round(rate, 6), "the qmt recording", "sampling rate")
     config = dataclasses.replace(base, rate_hz=rate, sensors=sensors_cfg)
+    if subject:
+        recording["subject"] = dict(subject)  # who it is of (id, affected_side)
     path = write_session(out_dir, config, sensors, recording=recording)
     say(f"wrote {path} ({k.size} samples per segment)")
     return path, {**fits, **others}

@@ -31,6 +31,7 @@ import sqlite3
 import stat
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import TypeVar
 
 from legcap.datafolder import DataFolder
 from legcap.errors import UserError
@@ -39,6 +40,7 @@ from legcap.session_summary import SessionEntry, summarise
 __all__ = ["INDEX_NAME", "SCHEMA_VERSION", "SessionEntry", "SessionIndex", "folder_signature"]
 
 log = logging.getLogger(__name__)
+_T = TypeVar("_T")
 
 INDEX_NAME = "index.sqlite"
 #: Bumped whenever the table or the summary's meaning changes: an index of another version is
@@ -160,14 +162,40 @@ class SessionIndex:
                 log.warning("session index %s: cannot be used (%s); kept in memory", self.file, exc)
                 break
         if con is None:
-            self._memory = sqlite3.connect(":memory:", isolation_level=None)
-            self._check(self._memory)
-            yield self._memory
+            yield self._in_memory()
             return
         try:
             yield con
         finally:
             con.close()
+
+    def _in_memory(self) -> sqlite3.Connection:
+        """The index for this object's lifetime when the file cannot be used (rebuilt from the
+        folders by the next refresh)."""
+        if self._memory is None:
+            self._memory = sqlite3.connect(
+                ":memory:", isolation_level=None, check_same_thread=False
+            )
+            self._check(self._memory)
+        return self._memory
+
+    def _robust(self, use: Callable[[sqlite3.Connection], _T]) -> _T:
+        """`use(connection)`; a file found corrupt or locked meanwhile is rebuilt once, or left
+        for memory: the index never fails its caller."""
+        for attempt in range(3):
+            try:
+                with self._connection() as con:
+                    return use(con)
+            except sqlite3.OperationalError as exc:
+                if attempt == 2 or self._memory is not None:
+                    raise
+                log.warning("session index %s: %s; kept in memory", self.file, exc)
+                self._in_memory()
+            except sqlite3.DatabaseError as exc:
+                if attempt == 2 or self._memory is not None:
+                    raise
+                self._remove(f"unusable ({exc})")
+        raise AssertionError("unreachable")
 
     # -- the rows ------------------------------------------------------------------------------
     def _rows(self, con: sqlite3.Connection) -> dict[str, tuple[str, str]]:
@@ -211,7 +239,8 @@ class SessionIndex:
         """Recheck every folder's signature, summarise the changed and new ones, drop the gone
         ones; the entries, newest first. `progress(done, total)` after each summary."""
         names = self._folders()
-        with self._connection() as con:
+
+        def run(con: sqlite3.Connection) -> None:
             rows = self._rows(con)
             gone = [(n,) for n in rows if n not in names]
             if gone:
@@ -227,6 +256,8 @@ class SessionIndex:
                 self._store(con, signature, summarise(self.sessions / name))
                 if progress is not None:
                     progress(done, len(changed))
+
+        self._robust(run)
         return self.entries()
 
     def update(self, path: Path) -> SessionEntry:
@@ -236,20 +267,17 @@ class SessionIndex:
             raise UserError(f"{path}: not a session folder of the data folder {self.root}")
         signature = folder_signature(path)
         entry = summarise(self.sessions / path.name)
-        with self._connection() as con:
-            self._store(con, signature, entry)
+        self._robust(lambda con: self._store(con, signature, entry))
         return entry
 
     def entries(self, subject: str | None = None) -> list[SessionEntry]:
         """The indexed sessions (of `subject` only, when given), newest first (by start, then by
         name; those without a start last)."""
-        with self._connection() as con:
-            if subject is None:
-                rows = con.execute("SELECT name, entry FROM sessions").fetchall()
-            else:
-                rows = con.execute(
-                    "SELECT name, entry FROM sessions WHERE subject = ?", (subject,)
-                ).fetchall()
+        if subject is None:
+            query, args = "SELECT name, entry FROM sessions", ()
+        else:
+            query, args = "SELECT name, entry FROM sessions WHERE subject = ?", (subject,)
+        rows = self._robust(lambda con: con.execute(query, args).fetchall())
         out = [
             e
             for name, text in rows
@@ -261,9 +289,9 @@ class SessionIndex:
 
     def subjects(self) -> list[str]:
         """Every subject with at least one indexed session, sorted."""
-        with self._connection() as con:
-            rows = con.execute("SELECT DISTINCT subject FROM sessions WHERE subject != ''")
-            return sorted(s for (s,) in rows if isinstance(s, str))
+        query = "SELECT DISTINCT subject FROM sessions WHERE subject != ''"
+        rows = self._robust(lambda con: con.execute(query).fetchall())
+        return sorted(s for (s,) in rows if isinstance(s, str))
 
 
 def _same_dir(a: Path, b: Path) -> bool:

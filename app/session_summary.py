@@ -207,6 +207,11 @@ def _ranges(angles: dict[str, Array]) -> dict[str, float]:
 def summarise(path: Path) -> SessionEntry:
     """The entry of the session folder `path` (never raises for what the folder holds)."""
     path = Path(path)
+    if path.is_symlink():  # a session is a folder of the data folder, not a way elsewhere
+        return SessionEntry(
+            name=path.name, path=path, state="broken",
+            problem="a symbolic link, not a session folder; refused",
+        )  # fmt: skip
     try:
         return _summarise(path)
     except UserError as exc:

@@ -178,3 +178,24 @@ def test_a_hostile_subject_is_refused_in_one_line(bad):
     with pytest.raises(UserError) as err:
         subject_id(bad)
     assert "\n" not in str(err.value) and len(str(err.value)) < 200
+
+
+def test_a_linked_folder_is_listed_as_broken_not_followed(data, tmp_path):
+    (data / "sessions" / "elsewhere").symlink_to(data / "sessions" / "p1-first")
+    listed = {e.name: e for e in SessionIndex(data).refresh()}["elsewhere"]
+    assert listed.state == "broken" and "symbolic link" in listed.problem
+
+
+def test_an_index_locked_by_another_process_is_no_error(data, monkeypatch):
+    import legcap.session_index as module
+
+    monkeypatch.setattr(module, "TIMEOUT_S", 0.05)
+    other = sqlite3.connect(data / INDEX_NAME, isolation_level=None)
+    other.execute("BEGIN EXCLUSIVE")  # another process, in the middle of a long write
+    try:
+        entries = SessionIndex(data).refresh()
+    finally:
+        other.execute("ROLLBACK")
+        other.close()
+    assert sorted(e.name for e in entries) == ["broken", "p1-first", "p1-second"]
+    assert SessionIndex(data).entries()  # the file itself is still there, still ours

@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import math
 import shutil
+import threading
 from pathlib import Path
 
 import pytest
@@ -109,6 +110,12 @@ def test_import_and_replay_record_write_the_subject(data, tmp_path, capsys):
     assert status == 0, err
     again = folder / "sessions" / "again" / "session.yaml"
     assert yaml.safe_load(again.read_text(encoding="utf-8"))["recording"]["subject"] == {"id": "P3"}
+    # The recording's end updated the data folder's index (in a thread of its own).
+    for thread in threading.enumerate():
+        if thread.name == "legcap-index":
+            thread.join()
+    listed = {e.name: e for e in SessionIndex(folder).entries()}  # no refresh
+    assert listed["again"].subject == "P3" and listed["again"].state == "ok"
 
 
 @pytest.mark.parametrize(

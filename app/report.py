@@ -1,7 +1,15 @@
-"""One self-contained HTML report of a session (no network, no scripts): metadata, calibration,
-the Table-1 errors and the CDF of the 3-D joint error when there is a reference, joint-angle
-curves, and pedalling metrics per revolution. Charts are inline SVG drawn here (a polyline per
-series), so the file opens anywhere and adds no dependency.
+"""One self-contained HTML report of a session for a clinician (no network, no scripts).
+
+In order: a summary (subject, date, duration, calibration, the cadence — the only place it is
+given — and the knee's range of motion and symmetry), the calibration with each strap's mounting
+as an angle, the accuracy against a reference when there is one (the paper's Table 1 and the
+error's CDF), then the pedalling: knee and hip flexion over the average pedal cycle (mean ± SD,
+app/pedal_cycle.py) when the session pedals, else the joint angles over time and the reason
+there are no pedalling metrics; then any extra sections the caller passes (`extra_sections`, e.g.
+the subject's progress), and last an appendix with the technical details (quaternions, filter
+settings, device tags, events, missing samples, each revolution). Charts: app/report_charts.py.
+Dates are shown as ISO 8601 in UTC ("2026-12-17 13:05 UTC"); names are anatomical ("left knee
+flexion"), code names appear in the appendix only.
 
 Every value that comes from the session (its folder name, subject, notes, events, device tags,
 calibration fields — any of them may be a string, whatever it should be) goes through
@@ -11,7 +19,8 @@ calibration fields — any of them may be a string, whatever it should be) goes 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Sequence
+from datetime import UTC, datetime
 
 import numpy as np
 
@@ -20,80 +29,63 @@ from legcap.escaping import html
 from legcap.evaluation import Evaluation
 from legcap.formats.session import Session
 from legcap.kinematics import joint_angles
-from legcap.pedalling import CyclingCheck, Revolutions
+from legcap.pedal_cycle import PedalCycle, average_cycle
+from legcap.pedalling import ANGLES, CyclingCheck, Revolutions
 from legcap.processing import ProcessedSession
+from legcap.report_charts import Series, line_chart
 from legcap.types import Array
 
-COLOURS = ("#1f77b4", "#d62728", "#17becf", "#ff7f0e", "#2ca02c", "#9467bd")
+#: How a segment frame's axes read in words (docs/conventions.md, "Frames").
+_AXIS_WORDS = {
+    "pelvis": ("forward–backward", "left–right", "vertical"),
+    "leg": ("long", "left–right", "forward–backward"),
+}
+#: An axis within this angle (°) of a segment axis is named after it.
+_AXIS_TOLERANCE_DEG = 15.0
 
 
-@dataclass(frozen=True)
-class _Series:
-    label: str
-    x: Array
-    y: Array
+def anatomical(code: str) -> str:
+    """A code name as words: "knee_flexion_left" → "left knee flexion", "thigh_right" → "right
+    thigh"; a name without a side has its underscores turned into spaces."""
+    words = code.split("_")
+    if words[-1] in ("left", "right"):
+        words = [words[-1], *words[:-1]]
+    return " ".join(words)
 
 
-def _svg_chart(
-    title: str,
-    series: list[_Series],
-    x_label: str,
-    y_label: str,
-    width: int = 760,
-    height: int = 260,
-) -> str:
-    """A line chart as inline SVG (axes with min/max ticks, a legend); NaN breaks a line."""
-    left, right, top, bottom = 60, 10, 28, 40
-    xs = np.concatenate([s.x for s in series])
-    ys = np.concatenate([s.y[np.isfinite(s.y)] for s in series])
-    if ys.size == 0:
-        return f"<p>{html(title)}: no data</p>"
-    x0, x1 = float(np.nanmin(xs)), float(np.nanmax(xs))
-    y0, y1 = float(ys.min()), float(ys.max())
-    if y1 - y0 < 1e-9:
-        y0, y1 = y0 - 1, y1 + 1
-    if x1 - x0 < 1e-9:
-        x1 = x0 + 1
+def iso_time(value: object) -> str:
+    """A recording time as "2026-12-17 13:05 UTC": legcap's own "2026-12-17_13:05:00_000 UTC"
+    or ISO 8601 (a zone converted to UTC; none shown without one); anything else as it is (the
+    caller escapes it)."""
+    text = str(value).strip()
+    try:
+        when = datetime.strptime(text, "%Y-%m-%d_%H:%M:%S_%f UTC").replace(tzinfo=UTC)
+    except ValueError:
+        try:
+            when = datetime.fromisoformat(text.replace("Z", "+00:00"))
+        except ValueError:
+            return text
+    if when.tzinfo is None:
+        return f"{when:%Y-%m-%d %H:%M}"
+    return f"{when.astimezone(UTC):%Y-%m-%d %H:%M} UTC"
 
-    def px(x: Array) -> Array:
-        return left + (x - x0) / (x1 - x0) * (width - left - right)
 
-    def py(y: Array) -> Array:
-        return top + (y1 - y) / (y1 - y0) * (height - top - bottom)
-
-    parts = [
-        f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" '
-        f'viewBox="0 0 {width} {height}" font-family="sans-serif" font-size="11">',
-        f'<text x="{width / 2}" y="16" text-anchor="middle" font-weight="bold">{html(title)}</text>',
-        f'<rect x="{left}" y="{top}" width="{width - left - right}" height="{height - top - bottom}" '
-        'fill="none" stroke="#999"/>',
-        f'<text x="{left}" y="{height - 22}" text-anchor="middle">{x0:.4g}</text>',
-        f'<text x="{width - right}" y="{height - 22}" text-anchor="end">{x1:.4g}</text>',
-        f'<text x="{(left + width - right) / 2}" y="{height - 6}" text-anchor="middle">{html(x_label)}</text>',
-        f'<text x="{left - 4}" y="{top + 4}" text-anchor="end">{y1:.4g}</text>',
-        f'<text x="{left - 4}" y="{height - bottom}" text-anchor="end">{y0:.4g}</text>',
-        f'<text x="12" y="{(top + height - bottom) / 2}" transform="rotate(-90 12 {(top + height - bottom) / 2})" '
-        f'text-anchor="middle">{html(y_label)}</text>',
-    ]
-    for i, s in enumerate(series):
-        colour = COLOURS[i % len(COLOURS)]
-        step = max(1, s.x.size // 1500)  # a few thousand points are plenty for a page
-        x, y = s.x[::step], s.y[::step]
-        ok = np.isfinite(y)
-        runs = np.split(np.arange(x.size), np.flatnonzero(np.diff(ok.astype(int)) != 0) + 1)
-        for run in runs:
-            if run.size > 1 and ok[run[0]]:
-                pts = " ".join(
-                    f"{a:.1f},{b:.1f}" for a, b in zip(px(x[run]), py(y[run]), strict=True)
-                )
-                parts.append(
-                    f'<polyline fill="none" stroke="{colour}" stroke-width="1.2" points="{pts}"/>'
-                )
-        parts.append(
-            f'<text x="{left + 8 + 150 * i}" y="{top + 14}" fill="{colour}">{html(s.label)}</text>'
-        )
-    parts.append("</svg>")
-    return "\n".join(parts)
+def mounting_words(segment: str, mounting: Sequence[float]) -> str:
+    """A strap's mounting quaternion (w, x, y, z) as "left thigh strap 21° from the segment,
+    about its long axis" (the axis named when it lies within 15° of one of the segment's)."""
+    w, v = abs(float(mounting[0])), np.asarray(mounting[1:], float)
+    if float(mounting[0]) < 0:
+        v = -v
+    angle = math.degrees(2.0 * math.atan2(float(np.linalg.norm(v)), w))
+    strap = f"{anatomical(segment)} strap {angle:.0f}° from the segment"
+    if angle < 0.5:
+        return f"{anatomical(segment)} strap aligned with the segment (0°)"
+    axis = v / np.linalg.norm(v)
+    nearest = int(np.argmax(np.abs(axis)))
+    if math.degrees(math.acos(min(1.0, abs(float(axis[nearest]))))) > _AXIS_TOLERANCE_DEG:
+        return strap
+    words = _AXIS_WORDS["pelvis" if segment == "pelvis" else "leg"][nearest]
+    return f"{strap}, about its {words} axis"
 
 
 def _table(head: list[str], rows: list[list[str]]) -> str:
@@ -122,19 +114,29 @@ def build_report(
     evaluation: Evaluation | None,
     cycling: tuple[CyclingCheck, Revolutions | None],
     cdf: tuple[Array, dict[str, Array]] | None,
+    *,
+    extra_sections: Sequence[str] = (),
 ) -> str:
     """The whole page: one section after the other, in the order of the module docstring.
 
     cdf: (fraction of frames `(M,)`, {"before"/"after": the sorted 3-D joint errors `(M,)` cm}).
+    extra_sections: HTML fragments placed after the pedalling and before the appendix, each a
+    whole section (its own `<h2>`), every session value in it already escaped.
     """
     check, revs = cycling
+    angles = joint_angles(run.q_filtered)
+    pedals = revs is not None and revs.cadence_rpm.size > 0
+    cycle = average_cycle({n: angles[n] for n in ANGLES}, revs) if pedals and revs else None
     sections = (
         _head(session.path.name),
-        _session_section(session, run),
+        _summary_section(session, run, revs if pedals else None),
         _calibration_section(session, run.config),
         _accuracy_section(evaluation, cdf),
-        _joint_angles_section(run),
-        _pedalling_section(check, revs, run.config.rate_hz),
+        _pedal_cycle_section(cycle, revs, run.config.rate_hz)
+        if cycle is not None and revs is not None
+        else _over_time_section(run, angles, check),
+        list(extra_sections),
+        _appendix(session, run, revs if pedals else None),
         ["<p style='color:#888'>Written by legcap.</p></body></html>"],
     )
     return "\n".join(line for section in sections for line in section)
@@ -151,72 +153,72 @@ def _head(name: str) -> list[str]:
     ]
 
 
-def _session_section(session: Session, run: ProcessedSession) -> list[str]:
-    """Where the recording comes from, its length and the model's settings."""
-    cfg = run.config
+def _subject_rows(subject: object) -> list[list[str]]:
+    if not isinstance(subject, dict):
+        return [] if subject is None else [["subject", str(subject)]]
+    names = {"id": "subject", "affected_side": "affected side", "notes": "notes"}
+    return [[names.get(str(k), f"subject {k}"), str(v)] for k, v in subject.items()]
+
+
+def _summary_section(
+    session: Session, run: ProcessedSession, revs: Revolutions | None
+) -> list[str]:
+    """Who, when, how long, calibrated or not, and the session's pedalling figures."""
     rec = session.recording
-    meta = [
-        ["folder", str(session.path)],
-        ["duration", f"{run.aligned.n_ticks / cfg.rate_hz:.1f} s at {cfg.rate_hz:g} Hz"],
-        ["source", str(rec.get("source", "–"))],
-        ["started / ended", f"{rec.get('started', '–')} / {rec.get('ended', '–')}"],
-        ["time base", str(rec.get("time_base", "–"))],
-        ["filter", f"G = {cfg.filter.G}, R = {cfg.filter.R} (per-tick variances); {run.estimate}"],
-        [
-            "thigh L_p left / right",
-            f"{cfg.body.thigh_length_m['left']:.3f} / {cfg.body.thigh_length_m['right']:.3f} m",
-        ],
-        [
-            "shank L_d left / right",
-            f"{cfg.body.shank_length_m['left']:.3f} / {cfg.body.shank_length_m['right']:.3f} m",
-        ],
-    ]
-    subject = rec.get("subject")
-    if isinstance(subject, dict):
-        meta += [[f"subject {k}", str(v)] for k, v in subject.items()]
-    elif subject is not None:
-        meta.append(["subject", str(subject)])
-    tags = [
-        f"{seg} {cfg.sensors[seg].device_tag}" for seg in SEGMENTS if cfg.sensors[seg].device_tag
-    ]
-    if tags:
-        meta.append(["device tags", ", ".join(tags)])
-    meta += [[f"event {i + 1}", _describe(e)] for i, e in enumerate(session.events)]
-    missing = [int(m) for m in run.filtered.missing]
-    meta.append(
-        ["missing samples", ", ".join(f"{s} {m}" for s, m in zip(SEGMENTS, missing, strict=True))]
-    )
-    return ["<h2>Session</h2>", _table(["", ""], meta)]
+    rows = _subject_rows(rec.get("subject"))
+    rows.append(["recording started", iso_time(rec.get("started", "–"))])
+    rows.append(["recording ended", iso_time(rec.get("ended", "–"))])
+    if rec.get("state") not in (None, "complete"):
+        rows.append(["recording", f"{rec.get('state')}: {_describe(rec.get('reason', ''))}"])
+    rows.append(["duration", f"{run.aligned.n_ticks / run.config.rate_hz:.1f} s"])
+    rows.append(["calibrated", "yes" if session.calibrations else "no"])
+    if revs is not None:
+        m = revs.summary()
+        rows += [
+            [
+                "cadence",
+                f"{m['cadence_rpm']:.0f} rpm (mean of {int(m['revolutions'])} revolutions)",
+            ],
+            [
+                "knee flexion range of motion, left / right",
+                f"{m['knee_flexion_left_rom_deg']:.0f}° / {m['knee_flexion_right_rom_deg']:.0f}°",
+            ],
+            [
+                "symmetry index of the knee's range (right − left) / mean",
+                f"{m['knee_symmetry_index_percent']:+.1f} %",
+            ],
+        ]
+    return ["<h2>Summary</h2>", _table(["", ""], rows)]
 
 
 def _calibration_section(session: Session, cfg: Config) -> list[str]:
-    """The latest calibration and the mountings and heading turns it gave."""
+    """The latest calibration and each strap's mounting and heading turn, in degrees."""
     out = ["<h2>Calibration</h2>"]
     if not session.calibrations:
         out.append(
-            "<p>None: the configured mountings are used (identity = the paper's assumption).</p>"
+            "<p>None: the configured mountings are used (all aligned with their segments is the "
+            "paper's assumption).</p>"
         )
-        return out
-    c = session.calibrations[-1]
-    if not isinstance(c, dict):
-        c = {}
-    out.append(
-        f"<p>{len(session.calibrations)} calibration(s); the latest is applied: standing "
-        f"{html(_describe(c.get('standing_s', '–')))} s, pedalling "
-        f"{html(_describe(c.get('functional_s') or '–'))}, forward from "
-        f"{html(_describe(c.get('forward_from', '–')))}.</p>"
-    )
-    if c.get("heading_note"):
-        out.append(f"<p>{html(str(c['heading_note']))}.</p>")
+    else:
+        c = session.calibrations[-1]
+        if not isinstance(c, dict):
+            c = {}
+        out.append(
+            f"<p>{len(session.calibrations)} calibration(s); the latest is applied: standing "
+            f"{html(_describe(c.get('standing_s', '–')))} s, pedalling "
+            f"{html(_describe(c.get('functional_s') or '–'))}, forward from "
+            f"{html(_describe(c.get('forward_from', '–')))}.</p>"
+        )
+        if c.get("heading_note"):
+            out.append(f"<p>{html(str(c['heading_note']))}.</p>")
     rows = [
         [
-            seg,
-            ", ".join(f"{v:+.4f}" for v in cfg.sensors[seg].mounting),
+            mounting_words(seg, cfg.sensors[seg].mounting),
             f"{math.degrees(cfg.sensors[seg].heading_rad):+.1f}",
         ]
         for seg in SEGMENTS
     ]
-    out.append(_table(["sensor", "mounting w, x, y, z", "heading turn (°)"], rows))
+    out.append(_table(["mounting", "heading turn (°)"], rows))
     return out
 
 
@@ -228,10 +230,12 @@ def _accuracy_section(
     if evaluation is not None:
         out.append("<h2>Joint position error against the reference (the paper's Table 1, cm)</h2>")
         rows = []
+        axes = ("X (forward)", "Y (left)", "Z (up)")  # frame C, the pelvis's
         for joint in ("knee_right", "ankle_right", "knee_left", "ankle_left"):
             b, a = evaluation.rmse_cm[joint]["before"], evaluation.rmse_cm[joint]["after"]
-            for i, axis in enumerate("XYZ"):
-                rows.append([joint if i == 0 else "", axis, _fmt(b[i], 3), _fmt(a[i], 3)])
+            for i, axis in enumerate(axes):
+                name = anatomical(joint) if i == 0 else ""
+                rows.append([name, axis, _fmt(b[i], 3), _fmt(a[i], 3)])
         out.append(_table(["joint", "axis", "before filtering", "after filtering"], rows))
         if evaluation.knee_flexion_rmse_deg:
             k = evaluation.knee_flexion_rmse_deg
@@ -242,72 +246,157 @@ def _accuracy_section(
     if cdf is not None:
         prob, err = cdf
         out.append(
-            _svg_chart(
+            line_chart(
                 "CDF of the 3-D joint error (the paper's Figs. 8–9)",
                 [
-                    _Series("before filtering", err["before"], prob),
-                    _Series("after filtering", err["after"], prob),
+                    Series("before filtering", err["before"], prob),
+                    Series("after filtering", err["after"], prob, dashed=True),
                 ],
-                "error (cm)",
+                "3-D joint position error (cm)",
                 "fraction of frames",
             )
         )
     return out
 
 
-def _joint_angles_section(run: ProcessedSession) -> list[str]:
-    """The filtered knee and hip angles over time, both sides in one chart per angle."""
+_ANGLE_NOTE = (
+    "<p>Knee flexion: the shank relative to the thigh, 0° straight, positive when the ankle "
+    "moves back. Hip flexion: the thigh relative to the pelvis, 0° standing, positive when the "
+    "knee moves forward.</p>"
+)
+
+
+def _pedal_cycle_section(cycle: PedalCycle, revs: Revolutions, rate_hz: float) -> list[str]:
+    """Knee and hip flexion over the average pedal cycle, both legs, and the session's means."""
+    seconds = float(np.sum(revs.end - revs.start)) / rate_hz
+    skipped = cycle.skipped["left"] + cycle.skipped["right"]
+    out = [
+        "<h2>Pedalling: the average pedal cycle</h2>",
+        f"<p>{revs.cadence_rpm.size} revolutions over {seconds:.0f} s of pedalling. Each leg's "
+        "curves run from that leg's peak hip flexion (0 %, the knee at its highest) to the next "
+        "one (100 %), time-normalised per revolution; the line is the mean and the band ± 1 "
+        f"standard deviation across {cycle.cycles['left']} left and {cycle.cycles['right']} "
+        "right revolutions"
+        + (f" ({skipped} with missing samples left out)" if skipped else "")
+        + ".</p>",
+        _ANGLE_NOTE,
+    ]
+    for joint in ("knee", "hip"):
+        series = [
+            Series(
+                f"{side} {joint} flexion",
+                cycle.phase_pct,
+                np.degrees(cycle.mean[f"{joint}_flexion_{side}"]),
+                spread=np.degrees(cycle.sd[f"{joint}_flexion_{side}"]),
+                dashed=side == "right",
+            )
+            for side in ("left", "right")
+        ]
+        out.append(
+            line_chart(
+                f"{joint.capitalize()} flexion over the average pedal cycle (mean ± SD)",
+                series,
+                "pedal cycle (% of the revolution, 0 = that leg's peak hip flexion)",
+                "flexion (°)",
+            )
+        )
+    m = revs.summary()
+    rows = [
+        [anatomical(n)] + [f"{m[f'{n}_{k}_deg']:.1f}" for k in ("min", "max", "rom")]
+        for n in ANGLES
+    ]
+    out.append(_table(["angle", "minimum (°)", "maximum (°)", "range of motion (°)"], rows))
+    out.append(
+        f"<p>Means per revolution. Symmetry index (right − left) / mean of the range of motion: "
+        f"knee {m['knee_symmetry_index_percent']:+.1f} %, hip "
+        f"{m['hip_symmetry_index_percent']:+.1f} %.</p>"
+    )
+    return out
+
+
+def _over_time_section(
+    run: ProcessedSession, angles: dict[str, Array], check: CyclingCheck
+) -> list[str]:
+    """A session that does not pedal: why there are no pedalling metrics, and the angles over
+    time, both legs in one chart per angle."""
     t: Array = np.arange(run.aligned.n_ticks, dtype=np.float64) * run.aligned.period_s
     out = [
-        "<h2>Joint angles (filtered; °)</h2>",
-        "<p>Knee flexion: the shank relative to the thigh about the thigh's y-axis, 0° straight, "
-        "positive when the ankle moves back. Hip flexion/ab-duction: the thigh relative to the "
-        "pelvis, flexion first, then ab/adduction; 0° standing.</p>",
+        "<h2>Joint angles over time</h2>",
+        f"<p>Not cycling: {html(check.reason)}; no pedalling metrics.</p>",
+        _ANGLE_NOTE.replace("</p>", " Hip abduction: the thigh away from the midline.</p>"),
     ]
-    angles = joint_angles(run.q_filtered)
     for joint in ("knee_flexion", "hip_flexion", "hip_abduction"):
+        words = joint.replace("_", " ")
         out.append(
-            _svg_chart(
-                joint.replace("_", " "),
+            line_chart(
+                f"{words.capitalize()} over time",
                 [
-                    _Series(side, t, np.degrees(angles[f"{joint}_{side}"]))
+                    Series(
+                        f"{side} {words}",
+                        t,
+                        np.degrees(angles[f"{joint}_{side}"]),
+                        dashed=side == "right",
+                    )
                     for side in ("left", "right")
                 ],
                 "time (s)",
-                "°",
+                f"{words.split()[-1]} (°)",
             )
         )
     return out
 
 
-#: The range of motion columns of the pedalling table, in its order.
-_ROM_ANGLES = ("knee_flexion_left", "knee_flexion_right", "hip_flexion_left", "hip_flexion_right")
-
-
-def _pedalling_section(check: CyclingCheck, revs: Revolutions | None, rate_hz: float) -> list[str]:
-    """Whether the session is cycling, and then cadence, symmetry and one row per revolution."""
-    out = ["<h2>Pedalling</h2>"]
-    if revs is None or revs.cadence_rpm.size == 0:
-        out.append(f"<p>Not cycling: {html(check.reason)}; no pedalling metrics.</p>")
-        return out
-    m = revs.summary()
-    out.append(
-        f"<p>{html(check.reason)}; {int(m['revolutions'])} revolutions, mean cadence "
-        f"{m['cadence_rpm']:.1f} rpm; symmetry index (R − L)/mean of the ROM: knee "
-        f"{m['knee_symmetry_index_percent']:+.1f} %, hip {m['hip_symmetry_index_percent']:+.1f} %.</p>"
-    )
-    knee_si = revs.symmetry_index("knee")
-    rows = [
-        [str(i + 1), f"{revs.start[i] / rate_hz:.2f}", _fmt(revs.cadence_rpm[i], 1)]
-        + [_fmt(math.degrees(revs.rom[n][i]), 1) for n in _ROM_ANGLES]
-        + [_fmt(knee_si[i], 1)]
-        for i in range(revs.cadence_rpm.size)
+def _appendix(session: Session, run: ProcessedSession, revs: Revolutions | None) -> list[str]:
+    """The technical details: where the data come from, the model's settings, the mountings as
+    quaternions, device tags, events, missing samples and each revolution."""
+    cfg = run.config
+    rec = session.recording
+    meta = [
+        ["folder", str(session.path)],
+        ["rate", f"{cfg.rate_hz:g} Hz"],
+        ["source", str(rec.get("source", "–"))],
+        ["time base", str(rec.get("time_base", "–"))],
+        ["filter", f"G = {cfg.filter.G}, R = {cfg.filter.R} (per-tick variances); {run.estimate}"],
+        [
+            "thigh L_p left / right",
+            f"{cfg.body.thigh_length_m['left']:.3f} / {cfg.body.thigh_length_m['right']:.3f} m",
+        ],
+        [
+            "shank L_d left / right",
+            f"{cfg.body.shank_length_m['left']:.3f} / {cfg.body.shank_length_m['right']:.3f} m",
+        ],
     ]
-    out.append(
-        _table(
-            ["rev.", "start (s)", "cadence (rpm)", "knee ROM L (°)", "knee ROM R (°)",
-             "hip ROM L (°)", "hip ROM R (°)", "SI knee (%)"],
-            rows,
-        )
-    )  # fmt: skip
+    meta += [
+        [f"device tag {seg}", cfg.sensors[seg].device_tag]
+        for seg in SEGMENTS
+        if cfg.sensors[seg].device_tag
+    ]
+    meta += [[f"event {i + 1}", _describe(e)] for i, e in enumerate(session.events)]
+    missing = [int(m) for m in run.filtered.missing]
+    meta.append(
+        ["missing samples", ", ".join(f"{s} {m}" for s, m in zip(SEGMENTS, missing, strict=True))]
+    )
+    quaternions = [
+        [seg, ", ".join(f"{v:+.4f}" for v in cfg.sensors[seg].mounting)] for seg in SEGMENTS
+    ]
+    out = [
+        "<h2>Appendix: technical details</h2>",
+        _table(["", ""], meta),
+        "<p>Mountings as quaternions m (q_segment = q_sensor ⊗ m):</p>",
+        _table(["sensor", "mounting w, x, y, z"], quaternions),
+    ]
+    if revs is not None:
+        knee_si = revs.symmetry_index("knee")
+        rows = [
+            [
+                str(i + 1),
+                f"{revs.start[i] / cfg.rate_hz:.2f}",
+                f"{(revs.end[i] - revs.start[i]) / cfg.rate_hz:.2f}",
+            ]
+            + [_fmt(math.degrees(revs.rom[n][i]), 1) for n in ANGLES]
+            + [_fmt(knee_si[i], 1)]
+            for i in range(revs.cadence_rpm.size)
+        ]
+        head = ["rev.", "start (s)", "length (s)", *(f"{n} ROM (°)" for n in ANGLES), "SI knee (%)"]
+        out.append(_table(head, rows))
     return out

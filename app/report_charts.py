@@ -102,14 +102,18 @@ def _axes(f: _Frame, xt: list[float], yt: list[float], x_title: str, y_title: st
         parts.append(
             f'<polyline class="grid" fill="none" stroke="#e4e4e4" points="{x:.1f},{f.top} {x:.1f},{bottom}"/>'
         )
-        parts.append(f'<text x="{x:.1f}" y="{bottom + 14}" text-anchor="middle">{_label(v, xt)}</text>')
+        parts.append(
+            f'<text x="{x:.1f}" y="{bottom + 14}" text-anchor="middle">{_label(v, xt)}</text>'
+        )
     for v in yt:
         y = float(f.py(np.array(v)))
         parts.append(
             f'<polyline class="grid" fill="none" stroke="#e4e4e4" '
             f'points="{f.left},{y:.1f} {f.left + f.width},{y:.1f}"/>'
         )
-        parts.append(f'<text x="{f.left - 5}" y="{y + 4:.1f}" text-anchor="end">{_label(v, yt)}</text>')
+        parts.append(
+            f'<text x="{f.left - 5}" y="{y + 4:.1f}" text-anchor="end">{_label(v, yt)}</text>'
+        )
     mid_y = f.top + f.height / 2
     parts += [
         f'<text x="{f.left + f.width / 2}" y="{bottom + 32}" text-anchor="middle">{html(x_title)}</text>',
@@ -185,7 +189,12 @@ def line_chart(
     yt = nice_ticks(min(lows), max(highs), target=5)
     left, top = 64.0, 30.0
     frame = _Frame(
-        left, top, width - left - LEGEND_WIDTH - 10, height - top - 48, (xt[0], xt[-1]), (yt[0], yt[-1])
+        left,
+        top,
+        width - left - LEGEND_WIDTH - 10,
+        height - top - 48,
+        (xt[0], xt[-1]),
+        (yt[0], yt[-1]),
     )
     parts = [
         f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" '

@@ -50,7 +50,9 @@ def test_the_mean_cycle_starts_at_peak_hip_flexion_and_has_the_known_shape(angle
         np.testing.assert_allclose(hip, 40 + 20 * np.cos(2 * np.pi * phase), atol=0.1)
         assert np.argmax(np.degrees(cycle.mean[f"knee_flexion_{side}"])) == round(100 * KNEE_LAG)
     right_knee = np.degrees(cycle.mean["knee_flexion_right"])
-    np.testing.assert_allclose(right_knee, 70 + 40 * np.cos(2 * np.pi * (phase - KNEE_LAG)), atol=0.1)
+    np.testing.assert_allclose(
+        right_knee, 70 + 40 * np.cos(2 * np.pi * (phase - KNEE_LAG)), atol=0.1
+    )
     np.testing.assert_allclose(np.degrees(cycle.sd["knee_flexion_right"]), 0, atol=0.1)
 
 

@@ -49,7 +49,8 @@ def _peaks(hip: Array, start: IntArray, end: IntArray) -> Array:
     curve = a - 2.0 * b + c
     with np.errstate(divide="ignore", invalid="ignore"):
         shift = np.where(curve < 0, 0.5 * (a - c) / curve, 0.0)
-    return top + np.clip(shift, -0.5, 0.5)
+    peaks: Array = top + np.clip(shift, -0.5, 0.5)
+    return peaks
 
 
 def average_cycle(angles: dict[str, Array], revs: Revolutions) -> PedalCycle:

@@ -367,7 +367,7 @@ def _appendix(session: Session, run: ProcessedSession, revs: Revolutions | None)
         ],
     ]
     meta += [
-        [f"device tag {seg}", cfg.sensors[seg].device_tag]
+        [f"device tag {seg}", str(cfg.sensors[seg].device_tag)]
         for seg in SEGMENTS
         if cfg.sensors[seg].device_tag
     ]

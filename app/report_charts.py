@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from legcap.escaping import html
-from legcap.types import Array
+from legcap.types import Array, BoolArray, IntArray
 
 COLOURS = ("#1f77b4", "#d62728", "#17becf", "#ff7f0e", "#2ca02c", "#9467bd")
 #: The legend's column, to the right of the plot area (px).
@@ -85,9 +85,11 @@ def _points(xs: Array, ys: Array) -> str:
     return " ".join(f"{a:.1f},{b:.1f}" for a, b in zip(xs, ys, strict=True))
 
 
-def _runs(ok: Array) -> list[Array]:
+def _runs(ok: BoolArray) -> list[IntArray]:
     """Index runs where `ok` holds throughout."""
-    runs = np.split(np.arange(ok.size), np.flatnonzero(np.diff(ok.astype(int)) != 0) + 1)
+    runs = np.split(
+        np.arange(ok.size, dtype=np.int64), np.flatnonzero(np.diff(ok.astype(int)) != 0) + 1
+    )
     return [r for r in runs if r.size > 1 and ok[r[0]]]
 
 

@@ -135,6 +135,11 @@ def _legend(series: list[Series], x: float, top: float) -> list[str]:
         colour = COLOURS[i % len(COLOURS)]
         y = top + 14 + 18 * i
         dash = ' stroke-dasharray="5,3"' if s.dashed else ""
+        if s.spread is not None:  # the band's swatch behind the line's
+            parts.append(
+                f'<rect x="{x + 6}" y="{y - 9}" width="20" height="10" fill="{colour}" '
+                'fill-opacity="0.18" stroke="none"/>'
+            )
         parts.append(
             f'<polyline fill="none" stroke="{colour}" stroke-width="2"{dash} '
             f'points="{x + 6},{y - 4} {x + 26},{y - 4}"/>'

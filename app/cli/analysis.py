@@ -212,8 +212,9 @@ def cmd_report(args: argparse.Namespace) -> int:
         cdf = score_session(recordings, reference, cfg).error_cdf_cm()
         say("scored against the reference")
     cycling = pedalling_metrics(joint_angles(run.q_filtered), cfg.rate_hz)
+    section = _progress_section(session, args)
     page = build_report(
-        session, run, evaluation, cycling, cdf, progress=_progress_section(session, args)
+        session, run, evaluation, cycling, cdf, extra_sections=[section] if section else []
     )
     show(write_text(out, page, force=args.force, keep=keep))
     return 0

@@ -273,10 +273,10 @@ class SessionIndex:
     def entries(self, subject: str | None = None) -> list[SessionEntry]:
         """The indexed sessions (of `subject` only, when given), newest first (by start, then by
         name; those without a start last)."""
-        if subject is None:
-            query, args = "SELECT name, entry FROM sessions", ()
-        else:
-            query, args = "SELECT name, entry FROM sessions WHERE subject = ?", (subject,)
+        args: tuple[str, ...]
+        query, args = "SELECT name, entry FROM sessions", ()
+        if subject is not None:  # the subject is a bound parameter, never part of the statement
+            query, args = query + " WHERE subject = ?", (subject,)
         rows = self._robust(lambda con: con.execute(query, args).fetchall())
         out = [
             e

@@ -37,6 +37,8 @@ def _deg(rad: float) -> float:
 def _f(value: float, digits: int = 1, sign: bool = False) -> str:
     if not math.isfinite(value):
         return "–"
+    if round(value, digits) == 0:
+        value = 0.0  # not "-0.0"
     return f"{value:+.{digits}f}" if sign else f"{value:.{digits}f}"
 
 

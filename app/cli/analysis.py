@@ -1,5 +1,6 @@
 """The commands that analyse a recorded session: evaluate, pedalling, calibrate, tune, report,
-export, and a subject's sessions: progress. Each reads the session, runs the batch data path and prints what its result says."""
+export. Each reads the session, runs the batch data path and prints what its result says. And
+`progress`: a subject's sessions in the data folder, through its index (legcap.session_index)."""
 
 from __future__ import annotations
 

@@ -127,6 +127,7 @@ def replay(
     context = DashboardContext(
         title=title, replay=source, recordings=recordings, reference=session.read_reference(),
         session_path=session.path if browse else None,
+        affected_side=str((session.recording.get("subject") or {}).get("affected_side", "")),
         recordings_dir=DEMO_SESSION.parent if browse else None, data=data or DataFolder.choose(),
     )  # fmt: skip
     return Replay(source, pipeline, context)

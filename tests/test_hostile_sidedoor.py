@@ -147,7 +147,7 @@ CONTROLS: dict[str, tuple[str, object, Callable[[Any, Any], object]]] = {
     "text": ("Session name", "side-door", _value_of("Session name")),
     "dropdown": (
         "Sensor",
-        "shank_right",
+        "right shank",  # the dropdown shows anatomical names; the panel keeps the code name
         lambda bg, panel: (panel.sensor, _input(panel, "Sensor").value),
     ),
     "checkbox": ("Loop", False, lambda bg, panel: bg.source.loop),
@@ -194,7 +194,7 @@ def test_a_viewers_update_changes_nothing_and_the_operators_does(bg, kind, path)
 def _restore(kind: str, label: str) -> object:
     """The value that puts the shared replay back as the fixture started it."""
     return {"button": True, "slider": 1.0, "checkbox": True, "number": 1.75, "text": "",
-            "dropdown": "thigh_left"}[kind]  # fmt: skip
+            "dropdown": "left thigh"}[kind]  # fmt: skip
 
 
 def _server_state(bg, panel) -> tuple[object, ...]:

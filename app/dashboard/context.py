@@ -56,5 +56,6 @@ class DashboardContext:
     session_path: Path | None = None  # the replayed session
     recordings_dir: Path | None = None  # replays: sessions that can be opened from the panel
     live: LiveSensors | None = None  # live: the DotSource (health, identify, reassign, mapping)
+    affected_side: str = ""  # the replayed session's subject's ("left", "right", "both", "")
     loss_alert_percent: float = 5.0
     low_battery_percent: float = 15.0

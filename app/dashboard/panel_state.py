@@ -66,6 +66,12 @@ class PanelState(Protocol):
         """The pipeline's running statistics (no reference needed)."""
         ...
 
+    @property
+    def affected_side(self) -> str:
+        """The subject's affected side ("left", "right", "both") from the recording in progress
+        or the replayed session's subject; "" when unknown."""
+        ...
+
     def playhead_tick(self) -> int | None:
         """The reference's tick at the newest frame (None without scores or frames)."""
         ...

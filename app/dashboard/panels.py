@@ -1,4 +1,8 @@
-"""One browser's panels: parameters, session, statistics and traces (viser GUI, per client).
+"""One browser's panels (viser GUI, per client) in three tabs: "Live view" (the clinician's:
+large readouts, limb lengths, replay, display, joint angles), "Guided session" (calibration,
+recording, sensors) and "Engineering (filter & signals)" (G/R, gain, saving, statistics, Table 1,
+CDF, quaternion and joint-position traces). Clinician-facing words are anatomical
+(legcap.dashboard.names).
 
 Lengths are shown in cm, angles in degrees, G and R as log10 of the per-tick variance; the
 labels say so. A viewer gets the same panels with every control disabled (and the access proxy
@@ -22,7 +26,17 @@ import legcap.dashboard.controls as controls
 from legcap import escaping
 from legcap.config import JOINTS, SEGMENTS, SIDES
 from legcap.dashboard.access import OPERATOR, VIEWER
+from legcap.dashboard.names import (
+    ANGLE_NAMES,
+    JOINT_NAMES,
+    SEGMENT_NAMES,
+    code_name,
+    display_names,
+)
 from legcap.dashboard.panel_state import PanelState
+from legcap.dashboard.readouts import from_traces
+from legcap.dashboard.readouts import markdown as readouts_markdown
+from legcap.dashboard.scene import legend_text
 from legcap.errors import UserError
 from legcap.formats.session import REFERENCE_JOINTS
 from legcap.pedalling import ANGLES, pedalling_metrics
@@ -55,6 +69,7 @@ def _fmt(v: float, digits: int = 2) -> str:
 
 
 def build_panel(d: PanelState, p: ClientPanel) -> None:
+    """Tabs: "Live view" (the clinician's), "Guided session", "Engineering (filter & signals)"."""
     gui, h = p.client.gui, p.handles
     viewer = p.role == VIEWER
     gui.configure_theme(control_width="large", show_share_button=False, dark_mode=False)
@@ -63,41 +78,72 @@ def build_panel(d: PanelState, p: ClientPanel) -> None:
         + ("  \n*View only: this link cannot change anything.*" if viewer else "")
     )
     tabs = gui.add_tab_group()
-    with tabs.add_tab("Parameters"):
-        _parameters(d, p, viewer)
-    with tabs.add_tab("Session"):
+    with tabs.add_tab("Live view") as h["tab_live"]:
+        _live_view(d, p, viewer)
+    with tabs.add_tab("Guided session") as h["tab_guided"]:
         _session(d, p, viewer)
-    with tabs.add_tab("Statistics"):
-        h["stats"] = gui.add_markdown("waiting for data …")
-        h["cdf"] = gui.add_uplot(
-            data=(np.zeros(2), np.zeros(2), np.zeros(2)),
-            series=(
-                {"label": "error (cm)"},
-                {"label": "before filtering", "stroke": "#999"},
-                {"label": "after filtering", "stroke": "#1f5fc8"},
-            ),
-            title="CDF of the 3-D joint error (whole session; x: cm)",
-            scales={"x": {"time": False}},
-            aspect=1.6,
-            visible=d.ctx.reference is not None,
-        )
-    with tabs.add_tab("Traces"):
-        _traces(d, p)
-    h["now"] = gui.add_markdown("")
+    with tabs.add_tab("Engineering (filter & signals)") as h["tab_engineering"]:
+        _engineering(d, p, viewer)
     refresh_text(d, p)
 
 
-def _parameters(d: PanelState, p: ClientPanel, viewer: bool) -> None:
+def _live_view(d: PanelState, p: ClientPanel, viewer: bool) -> None:
+    """Large readouts, limb lengths, replay, display toggles, the joint-angle chart."""
+    gui, h = p.client.gui, p.handles
+    h["readouts"] = gui.add_markdown("*waiting for the first frame …*")
+    _lengths(d, p, viewer)
+    _replay(d, p, viewer)
+    with gui.add_folder("Display"):
+        axes = gui.add_checkbox("Segment axes", d.shown("axes"), disabled=viewer)
+        raw = gui.add_checkbox("Raw skeleton (faint)", d.shown("raw"), disabled=viewer)
+        axes.on_update(_flag_from_browser(p, functools.partial(d.show, "axes")))
+        raw.on_update(_flag_from_browser(p, functools.partial(d.show, "raw")))
+        h["legend"] = gui.add_markdown(legend_text(d.shown("raw"), d.ctx.reference is not None))
+    h["angles"] = gui.add_uplot(
+        data=(np.zeros(2),) * 7, series=tuple(ANGLE_SERIES),
+        title="Joint angles (°, filtered; 0° standing, knee 0° straight)",
+        scales={"x": {"time": False}}, aspect=1.8,
+    )  # fmt: skip
+
+
+#: The joint-angle chart's series, in TraceWindow.angles order.
+ANGLE_SERIES: list[Series] = [{"label": "t (s)"}]
+ANGLE_SERIES += [
+    {"label": f"{ANGLE_NAMES[n]} (°)", "stroke": c, "width": 2}
+    for n, c in zip(
+        ANGLE_NAMES, ("#1f77b4", "#d62728", "#17becf", "#ff7f0e", "#2ca02c", "#9467bd"), strict=True
+    )
+]
+
+
+def _replay(d: PanelState, p: ClientPanel, viewer: bool) -> None:
+    gui, h, src = p.client.gui, p.handles, d.sources
+    r = d.ctx.replay
+    if r is None:
+        return
+    play = gui.add_button("Play / pause", disabled=viewer)
+    play.on_click(_from_browser(p, lambda _v: src.replay_toggle()))
+    speed = gui.add_slider("Speed (×)", 0.25, 8.0, 0.25, r.speed, disabled=viewer)
+    speed.on_update(_from_browser(p, src.replay_speed))
+    seek = gui.add_slider("Seek (s)", 0.0, round(r.duration_s, 1), 0.5, 0.0, disabled=viewer)
+    seek.on_update(_from_browser(p, src.replay_seek))
+    loop = gui.add_checkbox("Loop", r.loop, disabled=viewer)
+    loop.on_update(_flag_from_browser(p, src.replay_loop))
+    h["speed"], h["seek"] = speed, seek
+
+
+def _lengths(d: PanelState, p: ClientPanel, viewer: bool) -> None:
+    """L_p and L_d per leg in cm (therapists adjust them while the patient pedals)."""
     gui, h = p.client.gui, p.handles
     params = d.parameters
     for kind, limits, name in (
-        ("thigh", controls.THIGH, "Thigh L_p"),
-        ("shank", controls.SHANK, "Shank L_d"),
+        ("thigh", controls.THIGH, "thigh (hip to knee) L_p"),
+        ("shank", controls.SHANK, "shank (knee to ankle) L_d"),
     ):
         for side in SIDES:
             lengths = getattr(params.body, f"{kind}_length_m")
             s = gui.add_slider(
-                f"{name} {side} (cm)", 100 * limits.low, 100 * limits.high, 0.5,
+                f"{side.capitalize()} {name} (cm)", 100 * limits.low, 100 * limits.high, 0.5,
                 round(100 * lengths[side], 1), disabled=viewer,
                 hint=f"{'hip to knee' if kind == 'thigh' else 'knee to ankle'}, {side} leg, cm",
             )  # fmt: skip
@@ -117,6 +163,35 @@ def _parameters(d: PanelState, p: ClientPanel, viewer: bool) -> None:
     fill = gui.add_button("Fill lengths from height", disabled=viewer)
     fill.on_click(_from_browser(p, lambda _v: params.set_height(height.value)))
     h["height"] = height
+
+
+def _engineering(d: PanelState, p: ClientPanel, viewer: bool) -> None:
+    """The filter's noises and gain, saving, statistics / Table 1 / CDF, the signal traces."""
+    gui, h = p.client.gui, p.handles
+    with gui.add_folder("Filter"):
+        _filter(d, p, viewer)
+    with gui.add_folder("Statistics"):
+        h["stats"] = gui.add_markdown("waiting for data …")
+        h["cdf"] = gui.add_uplot(
+            data=(np.zeros(2), np.zeros(2), np.zeros(2)),
+            series=(
+                {"label": "error (cm)"},
+                {"label": "before filtering", "stroke": "#999"},
+                {"label": "after filtering", "stroke": "#1f5fc8"},
+            ),
+            title="CDF of the 3-D joint error (whole session; x: cm)",
+            scales={"x": {"time": False}},
+            aspect=1.6,
+            visible=d.ctx.reference is not None,
+        )
+    with gui.add_folder("Signals"):
+        _traces(d, p)
+        h["now"] = gui.add_markdown("")
+
+
+def _filter(d: PanelState, p: ClientPanel, viewer: bool) -> None:
+    gui, h = p.client.gui, p.handles
+    params = d.parameters
     g = gui.add_slider(
         "log10 G (process noise)", math.log10(controls.G_LIMITS.low), math.log10(controls.G_LIMITS.high),
         0.05, round(math.log10(params.g), 2), disabled=viewer, hint="per-tick variance of each quaternion component",
@@ -155,17 +230,6 @@ def _session(d: PanelState, p: ClientPanel, viewer: bool) -> None:
     gui, h = p.client.gui, p.handles
     src = d.sources
     h["source"] = gui.add_markdown("")
-    r = d.ctx.replay
-    if r is not None:
-        play = gui.add_button("Play / pause", disabled=viewer)
-        play.on_click(_from_browser(p, lambda _v: src.replay_toggle()))
-        speed = gui.add_slider("Speed (×)", 0.25, 8.0, 0.25, r.speed, disabled=viewer)
-        speed.on_update(_from_browser(p, src.replay_speed))
-        seek = gui.add_slider("Seek (s)", 0.0, round(r.duration_s, 1), 0.5, 0.0, disabled=viewer)
-        seek.on_update(_from_browser(p, src.replay_seek))
-        loop = gui.add_checkbox("Loop", r.loop, disabled=viewer)
-        loop.on_update(_flag_from_browser(p, src.replay_loop))
-        h["speed"], h["seek"] = speed, seek
     available = src.recordings_available()
     if available:
         names = tuple(p_.name for p_ in available)
@@ -186,11 +250,6 @@ def _session(d: PanelState, p: ClientPanel, viewer: bool) -> None:
             b.on_click(_notifying(p, "Calibration", functools.partial(d.calibration.start, step)))
         apply = gui.add_button("Apply calibration", disabled=viewer)
         apply.on_click(_notifying(p, "Calibration", d.apply_calibration))
-    with gui.add_folder("Display"):
-        axes = gui.add_checkbox("Segment axes", d.shown("axes"), disabled=viewer)
-        raw = gui.add_checkbox("Raw skeleton (faint)", d.shown("raw"), disabled=viewer)
-        axes.on_update(_flag_from_browser(p, functools.partial(d.show, "axes")))
-        raw.on_update(_flag_from_browser(p, functools.partial(d.show, "raw")))
     _recording(d, p, viewer)
     if d.ctx.live is not None:
         _sensors(d, p, viewer, d.ctx.live.mapping())
@@ -235,14 +294,17 @@ def _sensors(d: PanelState, p: ClientPanel, viewer: bool, mapping: dict[str, str
 
     with gui.add_folder("Sensors"):
         gui.add_markdown(
-            "Which DOT is on which segment (choosing swaps two sensors); Identify blinks its LED. Save the mapping with *Save current values* (Parameters)."
+            "Which DOT is on which segment (choosing swaps two sensors); Identify blinks its LED. Save the mapping with *Save current values* (Engineering tab, Filter)."
         )
         for seg in SEGMENTS:
             pick = gui.add_dropdown(
-                seg, addresses, initial_value=mapping.get(seg, addresses[0]), disabled=viewer
+                SEGMENT_NAMES[seg],
+                addresses,
+                initial_value=mapping.get(seg, addresses[0]),
+                disabled=viewer,
             )
             pick.on_update(_acting(p, reassign(seg)))
-            blink = gui.add_button(f"Identify {seg}", disabled=viewer)
+            blink = gui.add_button(f"Identify {SEGMENT_NAMES[seg]}", disabled=viewer)
             blink.on_click(_notifying(p, "Identify", functools.partial(src.identify, seg)))
             h[f"sensor_{seg}"] = pick
         scan = gui.add_button("Scan for DOTs nearby", disabled=viewer)
@@ -254,17 +316,19 @@ def _sensors(d: PanelState, p: ClientPanel, viewer: bool, mapping: dict[str, str
 
 def _traces(d: PanelState, p: ClientPanel) -> None:
     gui, h = p.client.gui, p.handles
-    sensor = gui.add_dropdown("Sensor", SEGMENTS, initial_value=p.sensor)
-    joint = gui.add_dropdown("Joint", JOINTS, initial_value=p.joint)
+    sensor = gui.add_dropdown(
+        "Sensor", display_names(SEGMENTS, SEGMENT_NAMES), initial_value=SEGMENT_NAMES[p.sensor]
+    )
+    joint = gui.add_dropdown(
+        "Joint", display_names(JOINTS, JOINT_NAMES), initial_value=JOINT_NAMES[p.joint]
+    )
     window = gui.add_slider("Window (s)", 2.0, 60.0, 1.0, p.window_s)
 
     def on_sensor(e: Event) -> None:
-        if e.target.value in SEGMENTS:
-            p.sensor = e.target.value
+        p.sensor = code_name(e.target.value, SEGMENT_NAMES) or p.sensor
 
     def on_joint(e: Event) -> None:
-        if e.target.value in JOINTS:
-            p.joint = e.target.value
+        p.joint = code_name(e.target.value, JOINT_NAMES) or p.joint
 
     def on_window(e: Event) -> None:
         v, _ = controls.WINDOW.clamp(e.target.value)
@@ -293,28 +357,7 @@ def _traces(d: PanelState, p: ClientPanel) -> None:
         )
     h["pos"] = gui.add_uplot(
         data=(np.zeros(2),) * 10, series=tuple(pos_series),
-        title="Joint position in frame C (cm)", scales={"x": {"time": False}}, aspect=1.8,
-    )  # fmt: skip
-    ang_series: list[Series] = [{"label": "t (s)"}]
-    ang_series += [
-        {"label": f"{n} (°)", "stroke": c, "width": 2}
-        for n, c in zip(
-            (
-                "knee flexion L",
-                "knee flexion R",
-                "hip flexion L",
-                "hip flexion R",
-                "hip abduction L",
-                "hip abduction R",
-            ),
-            ("#1f77b4", "#d62728", "#17becf", "#ff7f0e", "#2ca02c", "#9467bd"),
-            strict=True,
-        )
-    ]
-    h["angles"] = gui.add_uplot(
-        data=(np.zeros(2),) * 7, series=tuple(ang_series),
-        title="Joint angles (°, filtered; flexion first, then ab/adduction; 0° standing, knee 0° straight)",
-        scales={"x": {"time": False}}, aspect=1.8,
+        title="Joint position in the pelvis frame (cm)", scales={"x": {"time": False}}, aspect=1.8,
     )  # fmt: skip
 
 
@@ -559,11 +602,9 @@ def health_text(d: PanelState) -> str:
     for j, (seg, c) in enumerate(zip(SEGMENTS, f.health, strict=True)):
         expected = c.missing + c.received - c.late - c.duplicates
         loss = 100 * c.missing / max(1, expected)
-        row = (
-            f"| {seg} | {c.received} | {_fmt(rates[j], 1)} | {c.missing} | {loss:.1f} | {c.late} |"
-        )
+        row = f"| {SEGMENT_NAMES[seg]} | {c.received} | {_fmt(rates[j], 1)} | {c.missing} | {loss:.1f} | {c.late} |"
         if loss > d.ctx.loss_alert_percent:
-            alerts.append(f"{seg} losing {loss:.0f} % of samples")
+            alerts.append(f"{SEGMENT_NAMES[seg]} losing {loss:.0f} % of samples")
         h = live.get(seg)
         if h is not None:
             age = now - h.last_sample_s if h.last_sample_s is not None else float("nan")
@@ -574,9 +615,9 @@ def health_text(d: PanelState) -> str:
                 f" {notify} |"
             )
             if not h.connected:
-                alerts.append(f"{seg} disconnected")
+                alerts.append(f"{SEGMENT_NAMES[seg]} disconnected")
             if h.battery_percent is not None and h.battery_percent < d.ctx.low_battery_percent:
-                alerts.append(f"{seg} battery low ({h.battery_percent} %)")
+                alerts.append(f"{SEGMENT_NAMES[seg]} battery low ({h.battery_percent} %)")
         rows.append(row)
     text = "**Sensors**\n\n" + "\n".join(rows)
     if alerts:
@@ -587,6 +628,8 @@ def health_text(d: PanelState) -> str:
 def refresh_text(d: PanelState, p: ClientPanel) -> None:
     h = p.handles
     h["stats"].content = statistics_text(d, p.window_s)
+    h["readouts"].content = readouts_markdown(from_traces(d.traces, d.rate_hz, d.affected_side))
+    h["legend"].content = legend_text(d.shown("raw"), d.ctx.reference is not None)
     h["now"].content = current_text(d) + "\n\n" + pedalling_text(d, p.window_s)
     h["source"].content = source_text(d)
     _tell_recording_failures(d, p)

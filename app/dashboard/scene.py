@@ -3,7 +3,14 @@
 Display frame (docs/conventions.md): gravity up, pelvis heading forward — frame-C positions
 rotated by the pelvis orientation without its heading, lifted so that a straight leg stands on
 the floor grid. Filtered skeleton solid, raw one faint, the reference (when the session has one)
-green.
+green. "Left"/"Right" labels follow the hips; an arrow on the floor points the way the subject
+faces (+x: the heading is taken out, so it never turns).
+
+Framing: the pelvis is drawn at a fixed place ([0, 0, lift], lift ≈ 1 m), so a fixed camera keeps
+the legs framed whatever the subject does. The camera looks at the legs' middle from
+CAMERA_DISTANCE_M with a vertical field of view CAMERA_FOV_RAD: the view is
+2 · 1.5 m · tan(22.5°) ≈ 1.24 m high there, so legs about 1 m tall (0.7 m seated, knees bent) fill
+more than half of it (tests/test_dashboard_browser.py measures it on a screenshot).
 """
 
 from __future__ import annotations
@@ -21,6 +28,13 @@ from legcap.types import Array
 BONES = ((0, 1), (0, 2), (1, 3), (3, 5), (2, 4), (4, 6))
 #: The parts a browser may show or hide.
 TOGGLES = ("axes", "raw")
+#: Colours (RGB) of the skeletons: the Live view's legend names them (legend_text).
+FILTERED_RGB, RAW_RGB, REFERENCE_RGB = (30, 90, 200), (185, 185, 185), (40, 170, 60)
+CAMERA_LOOK_AT = (0.05, 0.0, 0.55)
+CAMERA_DIRECTION = (0.72, -0.62, 0.31)  # front right, a little above: both legs, unhidden
+CAMERA_DISTANCE_M = 1.5
+CAMERA_FOV_RAD = math.radians(45.0)
+LABEL_OUT_M = 0.16  # the side labels sit this far outside each hip
 
 
 def _heading_turn(q_pelvis: Array) -> Array:
@@ -61,9 +75,9 @@ class Scene:
                 name, zero, colors=colour, thickness=px, thickness_units="screen", visible=visible
             )
 
-        self.h_filtered = lines("/legs/filtered", (30, 90, 200), 6.0)
-        self.h_raw = lines("/legs/raw", (185, 185, 185), 2.0)
-        self.h_reference = lines("/legs/reference", (40, 170, 60), 3.0, with_reference)
+        self.h_filtered = lines("/legs/filtered", FILTERED_RGB, 6.0)
+        self.h_raw = lines("/legs/raw", RAW_RGB, 2.0)
+        self.h_reference = lines("/legs/reference", REFERENCE_RGB, 3.0, with_reference)
         self.h_joints = sc.add_point_cloud(
             "/legs/joints", np.zeros((7, 3), np.float32), colors=(20, 40, 120), point_size=0.035,
             point_shape="circle", precision="float32",
@@ -73,6 +87,26 @@ class Scene:
             axes_length=0.08, axes_radius=0.004, visible=False,
         )  # fmt: skip
         self._last_ok = np.zeros((3, 6, 3))  # the last finite positions, per drawn skeleton
+        self.h_sides = {
+            side: sc.add_label(f"/legs/label_{side}", side.capitalize(), anchor="center-center",
+                               position=(0.0, (1 if side == "left" else -1) * 0.3, 0.9),
+                               font_screen_scale=1.3)
+            for side in SIDES
+        }  # fmt: skip
+        sc.add_arrows(
+            "/facing/arrow", np.array([[[0.0, 0.0, 0.01], [0.45, 0.0, 0.01]]]), (90, 90, 90),
+            shaft_radius=0.008, head_radius=0.025, head_length=0.06,
+        )  # fmt: skip
+        sc.add_label("/facing/label", "facing", position=(0.5, 0.0, 0.03), anchor="center-left")
+        self.frame_camera(server.initial_camera)
+
+    @staticmethod
+    def frame_camera(camera: viser.CameraHandle | viser.InitialCameraConfig) -> None:
+        """Point a browser's camera (or the server's initial one) at the legs (module docstring)."""
+        direction = np.array(CAMERA_DIRECTION) / np.linalg.norm(CAMERA_DIRECTION)
+        camera.fov = CAMERA_FOV_RAD
+        camera.look_at = CAMERA_LOOK_AT
+        camera.position = tuple(np.array(CAMERA_LOOK_AT) + CAMERA_DISTANCE_M * direction)
 
     def show_reference(self, visible: bool) -> None:
         self.h_reference.visible = visible
@@ -120,6 +154,9 @@ class Scene:
             self.h_filtered.points = pts[bones]
             self.h_raw.points = self._points(quat.rotate(rot, p_raw) + lift, 1, height)[bones]
             self.h_joints.points = pts.astype(np.float32)
+            for side, hip in (("left", pts[1]), ("right", pts[2])):
+                out = np.array([0.0, LABEL_OUT_M if side == "left" else -LABEL_OUT_M, 0.0])
+                self.h_sides[side].position = hip + out
             if ref is not None:
                 p_ref = self._points(quat.rotate(rot, ref) + lift, 2, height)
                 self.h_reference.points = p_ref[bones]
@@ -128,3 +165,17 @@ class Scene:
                 # viser sends float32 in any case; said here so that the types agree
                 self.h_axes.batched_wxyzs = q_disp.astype(np.float32)
                 self.h_axes.batched_positions = pts[[0, 1, 2, 3, 4]].astype(np.float32)
+
+
+def legend_text(raw: bool, reference: bool) -> str:
+    """The Live view's legend for the skeletons shown (markdown)."""
+    parts = ["**blue, solid**: filtered (the estimate)"]
+    if raw:
+        parts.append("**grey, faint**: raw sensor orientations")
+    if reference:
+        parts.append("**green**: reference (simulation truth)")
+    return (
+        "Skeletons — "
+        + "; ".join(parts)
+        + ". Labels mark the subject's left and right; the floor arrow points the way the subject faces."
+    )

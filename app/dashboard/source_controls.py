@@ -47,6 +47,7 @@ class SourceControls:
         self._seeked, self._time_s = seeked, time_s
         self.recorder: SessionRecorder | None = None
         self.open_request: Path | None = None  # a recording to open next (the runner does it)
+        self.subject: dict[str, object] = {}  # the subject of the last recording started here
 
     def attach(self, pipeline: Pipeline, context: DashboardContext) -> None:
         self.pipeline, self.ctx = pipeline, context
@@ -121,8 +122,17 @@ class SourceControls:
             subject={k: v.strip() for k, v in subject.items() if isinstance(v, str)},
         ).open()  # fmt: skip
         self.recorder = recorder
+        self.subject = dict(subject)
         self._on_loop(lambda: self.pipeline.start_recording(recorder))
         return str(recorder.path)
+
+    @property
+    def affected_side(self) -> str:
+        """The affected side of the recording in progress (else of the shown session): "left",
+        "right", "both" or "" (unknown or not said)."""
+        side = self.subject.get("affected_side") if self.recorder is not None else None
+        side = side if side is not None else self.ctx.affected_side
+        return side if side in ("left", "right", "both") else ""
 
     def stop_recording(self) -> str | None:
         recorder = self.recorder

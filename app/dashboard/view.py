@@ -145,6 +145,10 @@ class Dashboard:
         s = self.parameters.scores
         return None if k is None or s is None else s.reference_positions[k]
 
+    @property
+    def affected_side(self) -> str:
+        return self.sources.affected_side
+
     def playhead_tick(self) -> int | None:
         return None if self.frame is None else self._reference_tick(self.frame)
 
@@ -190,8 +194,7 @@ class Dashboard:
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
         panel = ClientPanel(client, self._role_of(client))
-        client.camera.position = (1.5, -1.1, 1.0)
-        client.camera.look_at = (0.0, 0.0, 0.5)
+        self.scene.frame_camera(client.camera)
         build_panel(self, panel)
         with self._panels_lock:
             self.panels[client.client_id] = panel

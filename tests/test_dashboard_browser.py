@@ -44,23 +44,22 @@ def test_demo_page_renders_with_labelled_sliders_and_live_parameters(browser, tm
         assert "token" not in page.url  # the redirect took it out of the address bar
         canvas = page.locator("canvas").first
         canvas.wait_for(timeout=20_000)
-        page.get_by_text("Thigh L_p left (cm)").wait_for(timeout=20_000)
-        for label in (
-            "Thigh L_p left (cm)", "Shank L_d right (cm)",
-            "log10 G (process noise)", "log10 R (measurement noise)",
-        ):  # fmt: skip
+        page.get_by_text("Left thigh (hip to knee) L_p (cm)").wait_for(timeout=20_000)
+        for label in ("Left thigh (hip to knee) L_p (cm)", "Right shank (knee to ankle) L_d (cm)"):
             assert page.get_by_text(label, exact=True).count() == 1, label
         time.sleep(1.5)
         pixels = np.asarray(Image.open(io.BytesIO(canvas.screenshot())).convert("L"), float)
         assert pixels.std() > 5  # the grid and the legs, not a blank canvas
 
         # Pause, then lengthen the left thigh: the displayed left knee moves.
-        page.get_by_role("tab", name="Session").click()
         page.get_by_role("button", name="Play / pause").click()
         _wait_for(lambda: bg.source.paused)
+        page.get_by_role("tab", name="Engineering (filter & signals)").click()
+        for label in ("log10 G (process noise)", "log10 R (measurement noise)"):
+            assert page.get_by_text(label, exact=True).count() == 1, label
         time.sleep(0.8)  # the text panels refresh at 2 Hz
         knee = _row(page, "knee_left")
-        page.get_by_role("tab", name="Parameters").click()
+        page.get_by_role("tab", name="Live view").click()
         thigh = page.get_by_role("slider").nth(0)
         thigh.focus()
         page.keyboard.press("ArrowRight")  # +0.5 cm
@@ -68,19 +67,17 @@ def test_demo_page_renders_with_labelled_sliders_and_live_parameters(browser, tm
         _wait_for(
             lambda: abs(bg.served.dashboard.parameters.body.thigh_length_m["left"] - 0.70) < 1e-9
         )
+        page.get_by_role("tab", name="Engineering (filter & signals)").click()
         time.sleep(0.8)
         moved = np.array(_row(page, "knee_left")) - np.array(knee)
         assert np.linalg.norm(moved[:3]) == pytest.approx(25.0, abs=0.2)  # 45 → 70 cm
 
-        # Moving R changes the whole-session after-filtering RMSE shown.
-        page.get_by_role("tab", name="Statistics").click()
+        # Moving R changes the whole-session after-filtering RMSE shown (same tab).
         before = _mean_after(page)
-        page.get_by_role("tab", name="Parameters").click()
-        r = page.get_by_role("slider").nth(5)
+        r = page.get_by_role("slider").nth(1)  # G, R, then the traces' window
         r.focus()
         page.keyboard.press("End")  # log10 R = −1
         _wait_for(lambda: abs(math.log10(bg.served.dashboard.parameters.r) + 1.0) < 1e-9)
-        page.get_by_role("tab", name="Statistics").click()
         _wait_for(lambda: _mean_after(page) != before)
         assert _mean_after(page) != pytest.approx(before, rel=1e-3)
 
@@ -109,7 +106,7 @@ def test_a_browser_without_the_token_is_rejected_and_a_viewer_cannot_move_a_slid
 
         page.goto(served.url("viewer"))
         page.get_by_text("View only").first.wait_for(timeout=20_000)
-        page.get_by_text("Thigh L_p left (cm)").wait_for()
+        page.get_by_text("Left thigh (hip to knee) L_p (cm)").wait_for()
         assert page.get_by_role("slider").count() == 0  # disabled sliders have no thumb
         box = page.locator("input.mantine-NumberInput-input").first
         before = served.dashboard.parameters.body.thigh_length_m["left"]

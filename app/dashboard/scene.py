@@ -3,14 +3,16 @@
 Display frame (docs/conventions.md): gravity up, pelvis heading forward — frame-C positions
 rotated by the pelvis orientation without its heading, lifted so that a straight leg stands on
 the floor grid. Filtered skeleton solid, raw one faint, the reference (when the session has one)
-green. "Left"/"Right" labels follow the hips; an arrow on the floor points the way the subject
-faces (+x: the heading is taken out, so it never turns).
+green. An arrow on the floor points the way the subject faces (+x: the heading is taken out, so
+it never turns). No viser scene labels: with one in the scene, the page's 3-D view stayed blank
+in headless Chromium (offline); the Live view's legend says which leg is which instead.
 
 Framing: the pelvis is drawn at a fixed place ([0, 0, lift], lift ≈ 1 m), so a fixed camera keeps
-the legs framed whatever the subject does. The camera looks at the legs' middle from
-CAMERA_DISTANCE_M with a vertical field of view CAMERA_FOV_RAD: the view is
-2 · 1.5 m · tan(22.5°) ≈ 1.24 m high there, so legs about 1 m tall (0.7 m seated, knees bent) fill
-more than half of it (tests/test_dashboard_browser.py measures it on a screenshot).
+the legs framed whatever the subject does (the floor grid is not what it frames). The camera
+looks at the legs' middle from CAMERA_DISTANCE_M; with viser's vertical field of view (75°) the
+view is 2 · 0.95 m · tan(37.5°) ≈ 1.46 m high there, so the legs fill more than half of it
+(tests/test_clinician_view_browser.py measures it on a screenshot). Setting the field of view
+too left the 3-D view blank, so it is viser's.
 """
 
 from __future__ import annotations
@@ -32,9 +34,7 @@ TOGGLES = ("axes", "raw")
 FILTERED_RGB, RAW_RGB, REFERENCE_RGB = (30, 90, 200), (185, 185, 185), (40, 170, 60)
 CAMERA_LOOK_AT = (0.05, 0.0, 0.55)
 CAMERA_DIRECTION = (0.72, -0.62, 0.31)  # front right, a little above: both legs, unhidden
-CAMERA_DISTANCE_M = 1.5
-CAMERA_FOV_RAD = math.radians(45.0)
-LABEL_OUT_M = 0.16  # the side labels sit this far outside each hip
+CAMERA_DISTANCE_M = 0.95  # viser's vertical field of view is 75°
 
 
 def _heading_turn(q_pelvis: Array) -> Array:
@@ -87,24 +87,16 @@ class Scene:
             axes_length=0.08, axes_radius=0.004, visible=False,
         )  # fmt: skip
         self._last_ok = np.zeros((3, 6, 3))  # the last finite positions, per drawn skeleton
-        self.h_sides = {
-            side: sc.add_label(f"/legs/label_{side}", side.capitalize(), anchor="center-center",
-                               position=(0.0, (1 if side == "left" else -1) * 0.3, 0.9),
-                               font_screen_scale=1.3)
-            for side in SIDES
-        }  # fmt: skip
         sc.add_arrows(
             "/facing/arrow", np.array([[[0.0, 0.0, 0.01], [0.45, 0.0, 0.01]]]), (90, 90, 90),
             shaft_radius=0.008, head_radius=0.025, head_length=0.06,
         )  # fmt: skip
-        sc.add_label("/facing/label", "facing", position=(0.5, 0.0, 0.03), anchor="center-left")
         self.frame_camera(server.initial_camera)
 
     @staticmethod
     def frame_camera(camera: viser.CameraHandle | viser.InitialCameraConfig) -> None:
         """Point a browser's camera (or the server's initial one) at the legs (module docstring)."""
         direction = np.array(CAMERA_DIRECTION) / np.linalg.norm(CAMERA_DIRECTION)
-        camera.fov = CAMERA_FOV_RAD
         camera.look_at = CAMERA_LOOK_AT
         camera.position = tuple(np.array(CAMERA_LOOK_AT) + CAMERA_DISTANCE_M * direction)
 
@@ -154,9 +146,6 @@ class Scene:
             self.h_filtered.points = pts[bones]
             self.h_raw.points = self._points(quat.rotate(rot, p_raw) + lift, 1, height)[bones]
             self.h_joints.points = pts.astype(np.float32)
-            for side, hip in (("left", pts[1]), ("right", pts[2])):
-                out = np.array([0.0, LABEL_OUT_M if side == "left" else -LABEL_OUT_M, 0.0])
-                self.h_sides[side].position = hip + out
             if ref is not None:
                 p_ref = self._points(quat.rotate(rot, ref) + lift, 2, height)
                 self.h_reference.points = p_ref[bones]

@@ -194,7 +194,6 @@ class Dashboard:
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
         panel = ClientPanel(client, self._role_of(client))
-        self.scene.frame_camera(client.camera)
         build_panel(self, panel)
         with self._panels_lock:
             self.panels[client.client_id] = panel

@@ -166,5 +166,6 @@ def legend_text(raw: bool, reference: bool) -> str:
     return (
         "Skeletons — "
         + "; ".join(parts)
-        + ". Labels mark the subject's left and right; the floor arrow points the way the subject faces."
+        + ". Seen from the front right: the subject's right leg is nearer the camera; the floor "
+        "arrow points the way the subject faces."
     )

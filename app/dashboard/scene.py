@@ -3,7 +3,16 @@
 Display frame (docs/conventions.md): gravity up, pelvis heading forward — frame-C positions
 rotated by the pelvis orientation without its heading, lifted so that a straight leg stands on
 the floor grid. Filtered skeleton solid, raw one faint, the reference (when the session has one)
-green.
+green. An arrow on the floor points the way the subject faces (+x: the heading is taken out, so
+it never turns). No viser scene labels: with one in the scene, the page's 3-D view stayed blank
+in headless Chromium (offline); the Live view's legend says which leg is which instead.
+
+Framing: the pelvis is drawn at a fixed place ([0, 0, lift], lift ≈ 1 m), so a fixed camera keeps
+the legs framed whatever the subject does (the floor grid is not what it frames). The camera
+looks at the legs' middle from CAMERA_DISTANCE_M; with viser's vertical field of view (75°) the
+view is 2 · 0.95 m · tan(37.5°) ≈ 1.46 m high there, so the legs fill more than half of it
+(tests/test_clinician_view_browser.py measures it on a screenshot). Setting the field of view
+too left the 3-D view blank, so it is viser's.
 """
 
 from __future__ import annotations
@@ -21,6 +30,11 @@ from legcap.types import Array
 BONES = ((0, 1), (0, 2), (1, 3), (3, 5), (2, 4), (4, 6))
 #: The parts a browser may show or hide.
 TOGGLES = ("axes", "raw")
+#: Colours (RGB) of the skeletons: the Live view's legend names them (legend_text).
+FILTERED_RGB, RAW_RGB, REFERENCE_RGB = (30, 90, 200), (185, 185, 185), (40, 170, 60)
+CAMERA_LOOK_AT = (0.05, 0.0, 0.55)
+CAMERA_DIRECTION = (0.72, -0.62, 0.31)  # front right, a little above: both legs, unhidden
+CAMERA_DISTANCE_M = 0.95  # viser's vertical field of view is 75°
 
 
 def _heading_turn(q_pelvis: Array) -> Array:
@@ -61,9 +75,9 @@ class Scene:
                 name, zero, colors=colour, thickness=px, thickness_units="screen", visible=visible
             )
 
-        self.h_filtered = lines("/legs/filtered", (30, 90, 200), 6.0)
-        self.h_raw = lines("/legs/raw", (185, 185, 185), 2.0)
-        self.h_reference = lines("/legs/reference", (40, 170, 60), 3.0, with_reference)
+        self.h_filtered = lines("/legs/filtered", FILTERED_RGB, 6.0)
+        self.h_raw = lines("/legs/raw", RAW_RGB, 2.0)
+        self.h_reference = lines("/legs/reference", REFERENCE_RGB, 3.0, with_reference)
         self.h_joints = sc.add_point_cloud(
             "/legs/joints", np.zeros((7, 3), np.float32), colors=(20, 40, 120), point_size=0.035,
             point_shape="circle", precision="float32",
@@ -73,6 +87,18 @@ class Scene:
             axes_length=0.08, axes_radius=0.004, visible=False,
         )  # fmt: skip
         self._last_ok = np.zeros((3, 6, 3))  # the last finite positions, per drawn skeleton
+        sc.add_arrows(
+            "/facing/arrow", np.array([[[0.0, 0.0, 0.01], [0.45, 0.0, 0.01]]]), (90, 90, 90),
+            shaft_radius=0.008, head_radius=0.025, head_length=0.06,
+        )  # fmt: skip
+        self.frame_camera(server.initial_camera)
+
+    @staticmethod
+    def frame_camera(camera: viser.CameraHandle | viser.InitialCameraConfig) -> None:
+        """Point a browser's camera (or the server's initial one) at the legs (module docstring)."""
+        direction = np.array(CAMERA_DIRECTION) / np.linalg.norm(CAMERA_DIRECTION)
+        camera.look_at = CAMERA_LOOK_AT
+        camera.position = tuple(np.array(CAMERA_LOOK_AT) + CAMERA_DISTANCE_M * direction)
 
     def show_reference(self, visible: bool) -> None:
         self.h_reference.visible = visible
@@ -128,3 +154,18 @@ class Scene:
                 # viser sends float32 in any case; said here so that the types agree
                 self.h_axes.batched_wxyzs = q_disp.astype(np.float32)
                 self.h_axes.batched_positions = pts[[0, 1, 2, 3, 4]].astype(np.float32)
+
+
+def legend_text(raw: bool, reference: bool) -> str:
+    """The Live view's legend for the skeletons shown (markdown)."""
+    parts = ["**blue, solid**: filtered (the estimate)"]
+    if raw:
+        parts.append("**grey, faint**: raw sensor orientations")
+    if reference:
+        parts.append("**green**: reference (simulation truth)")
+    return (
+        "Skeletons — "
+        + "; ".join(parts)
+        + ". Seen from the front right: the subject's right leg is nearer the camera; the floor "
+        "arrow points the way the subject faces."
+    )

@@ -11,7 +11,7 @@ from importlib.resources import files
 from pathlib import Path
 
 #: The bundled recordings (folder names under `legcap.recordings`), each with its README/licence.
-RECORDINGS = ("sim_pedalling_60s", "qmt_legs", "allwillcome_5dot")
+RECORDINGS = ("sim_pedalling_60s", "sim_guided_40s", "qmt_legs", "allwillcome_5dot")
 
 #: The session `legcap demo` replays: simulated pedalling with reference truth.
 DEMO_RECORDING = "sim_pedalling_60s"

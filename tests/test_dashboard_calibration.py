@@ -93,5 +93,5 @@ def test_too_few_frames_or_a_moving_subject_fail_and_leave_nothing_to_apply(croo
         run.apply(lambda _entry: None, recording=True)
     run.start("standing")
     _run_step(run, clock, crooked, start_s=10.0)  # pedalling, not standing
-    assert "Failed" in run.status and "moved during the standing pose" in run.status
+    assert "Refused" in run.status and "moved during the standing pose" in run.status
     assert run.result is None

@@ -6,7 +6,9 @@
 Start a step with `start`; every frame goes to `feed` (only recorded while a step records);
 `tick` (about 10 times a second) moves the countdown on, ends a step after its duration and
 computes the calibration (legcap.calibration) from the frames recorded; `apply` hands the result
-to the pipeline. `status` is the line the panels show. Times are the host's monotonic clock (s).
+to the pipeline. `status` is the line the panels show, `progress` the share of a step recorded.
+A standing pose in which the subject moved is refused with the reason, and the step is ready to
+be started again. Times are the host's monotonic clock (s).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import numpy as np
 
 from legcap import quaternion as quat
 from legcap.calibration import Calibration, calibrate
+from legcap.dashboard.guided_session import RecordingSummary
 from legcap.errors import UserError
 from legcap.types import Array
 
@@ -78,6 +81,11 @@ class GuidedCalibration:
         self.functional: RecordedStep | None = None
         self.result: Calibration | None = None
         self.status = "Not calibrated in this run."
+        self.applied = False  # a result went to the pipeline in this run
+        self.finished: RecordingSummary | None = None  # the last recording stopped in this run
+        self.subject = ""  # its subject's pseudonym
+        self.progress_text = ""  # the subject's progress after it (markdown)
+        self._began = 0.0  # when the step that records now began (host clock, s)
 
     def start(self, step: str) -> str:
         """Begin the countdown of "standing" or "functional" (after a standing pose; "pedalling"
@@ -96,6 +104,13 @@ class GuidedCalibration:
         self.status = f"{what}: starting in {self.timing[0]:.0f} s …"
         return self.status
 
+    def progress(self) -> float:
+        """The share (0–1) of the step that records now (0 outside a recording step)."""
+        if self.phase not in STEPS:
+            return 0.0
+        length = self.until - self._began
+        return min(1.0, max(0.0, (self.clock() - self._began) / length)) if length > 0 else 1.0
+
     def feed(self, frame: CalibrationFrame) -> None:
         """Keep the frame while a step records (the pipeline's loop calls this for every frame)."""
         if self.phase in STEPS:
@@ -113,6 +128,7 @@ class GuidedCalibration:
                 return
             self.phase = step
             self.until = now + self.timing[1 if step == "standing" else 2]
+            self._began = now
             self.q, self.w, self.t = [], [], []
             self.status = f"{'Standing still' if step == 'standing' else 'Moving'}: recording …"
         elif self.phase in STEPS and now >= self.until:
@@ -144,7 +160,14 @@ class GuidedCalibration:
                 self.result = calibrate(q, gyro)
         except UserError as exc:
             self.result = None
-            self.status = f"✗ Failed: {exc}"
+            message = str(exc)
+            if "moved during the standing pose" in message:
+                # Nothing of this pose is kept: the next Stand still starts from scratch.
+                self.standing = None
+                self.status = f"✗ Refused, the subject moved: {message.split(': ', 1)[-1]}"
+                self.status += ". Ready: press Stand still again."
+            else:
+                self.status = f"✗ Failed: {exc}"
             return
         worst = max(
             float(np.degrees(quat.angle_between(m, [1.0, 0.0, 0.0, 0.0])))
@@ -172,6 +195,7 @@ class GuidedCalibration:
             raise UserError("calibration: nothing to apply (calibrate first)")
         functional = self.functional.span_s if self.functional else None
         set_calibration(self.result.to_mapping(self.standing.span_s, functional))
+        self.applied = True
         kept = (
             "into the recording's calibrations" if recording else "to this run (record to keep it)"
         )

@@ -176,80 +176,15 @@ def _session(d: PanelState, p: ClientPanel, viewer: bool) -> None:
         )  # fmt: skip
         open_button = gui.add_button("Open this recording", disabled=viewer)
         open_button.on_click(_notifying(p, "Open", lambda: src.open_recording(pick.value)))
-    with gui.add_folder("Calibration"):
-        h["calibration"] = gui.add_markdown(escaping.markdown(d.calibration.status))
-        for label, step in (
-            ("1. Stand still (3 s)", "standing"),
-            ("2. Move: pedal, walk or extend the knees (10 s, optional)", "functional"),
-        ):
-            b = gui.add_button(label, disabled=viewer)
-            b.on_click(_notifying(p, "Calibration", functools.partial(d.calibration.start, step)))
-        apply = gui.add_button("Apply calibration", disabled=viewer)
-        apply.on_click(_notifying(p, "Calibration", d.apply_calibration))
     with gui.add_folder("Display"):
         axes = gui.add_checkbox("Segment axes", d.shown("axes"), disabled=viewer)
         raw = gui.add_checkbox("Raw skeleton (faint)", d.shown("raw"), disabled=viewer)
         axes.on_update(_flag_from_browser(p, functools.partial(d.show, "axes")))
         raw.on_update(_flag_from_browser(p, functools.partial(d.show, "raw")))
-    _recording(d, p, viewer)
-    if d.ctx.live is not None:
-        _sensors(d, p, viewer, d.ctx.live.mapping())
+    from legcap.dashboard.guided_panel import build_guided_session  # it builds on this module
+
+    build_guided_session(d, p, viewer)
     h["health"] = gui.add_markdown("")
-
-
-def _recording(d: PanelState, p: ClientPanel, viewer: bool) -> None:
-    gui, src = p.client.gui, d.sources
-    with gui.add_folder("Recording"):
-        name = gui.add_text("Session name", "", disabled=viewer)
-        subject = gui.add_text("Subject ID (pseudonym)", "", disabled=viewer)
-        side = gui.add_dropdown("Affected side", ("none", "left", "right", "both"), disabled=viewer)
-        notes = gui.add_text("Notes", "", disabled=viewer)
-        start = gui.add_button("Start recording", disabled=viewer)
-        stop = gui.add_button("Stop recording", disabled=viewer)
-        marker_text = gui.add_text("Marker", "", disabled=viewer)
-        marker = gui.add_button("Add marker", disabled=viewer)
-
-        def record() -> str:
-            details = {"id": subject.value, "affected_side": side.value, "notes": notes.value}
-            return src.start_recording(name.value, details)
-
-        def mark() -> str:
-            src.add_marker(marker_text.value)
-            return marker_text.value or "marker"
-
-        start.on_click(_notifying(p, "Recording", record))
-        stop.on_click(_notifying(p, "Recording stopped", src.stop_recording))
-        marker.on_click(_notifying(p, "Marker", mark))
-
-
-def _sensors(d: PanelState, p: ClientPanel, viewer: bool, mapping: dict[str, str]) -> None:
-    """Live sensor setup: which DOT is on which segment (a swap), identify by blinking."""
-    gui, h, src = p.client.gui, p.handles, d.sources
-    addresses = tuple(sorted(mapping.values())) or ("none connected",)
-
-    def reassign(segment: str) -> Callable[[Event], None]:
-        def handler(e: Event) -> None:
-            _notify(e, "Sensor", lambda: src.reassign(segment, e.target.value))
-
-        return handler
-
-    with gui.add_folder("Sensors"):
-        gui.add_markdown(
-            "Which DOT is on which segment (choosing swaps two sensors); Identify blinks its LED. Save the mapping with *Save current values* (Parameters)."
-        )
-        for seg in SEGMENTS:
-            pick = gui.add_dropdown(
-                seg, addresses, initial_value=mapping.get(seg, addresses[0]), disabled=viewer
-            )
-            pick.on_update(_acting(p, reassign(seg)))
-            blink = gui.add_button(f"Identify {seg}", disabled=viewer)
-            blink.on_click(_notifying(p, "Identify", functools.partial(src.identify, seg)))
-            h[f"sensor_{seg}"] = pick
-        scan = gui.add_button("Scan for DOTs nearby", disabled=viewer)
-        scan.on_click(_notifying(p, "Scan", src.scan))
-        reset = gui.add_button("Heading reset (all DOTs)", disabled=viewer,
-                               hint="gives every sensor one heading; do it before calibrating")  # fmt: skip
-        reset.on_click(_notifying(p, "Heading reset", src.heading_reset))
 
 
 def _traces(d: PanelState, p: ClientPanel) -> None:
@@ -591,7 +526,9 @@ def refresh_text(d: PanelState, p: ClientPanel) -> None:
     h["source"].content = source_text(d)
     _tell_recording_failures(d, p)
     h["health"].content = health_text(d)
-    h["calibration"].content = escaping.markdown(d.calibration.status)
+    from legcap.dashboard.guided_panel import refresh_guided
+
+    refresh_guided(d, p)
     s = d.parameters.scores
     if s is not None and h["cdf"].visible:
         prob, cdf = s.cdf

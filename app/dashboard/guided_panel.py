@@ -1,0 +1,168 @@
+"""The "Guided session" panel of one browser (viser GUI): four folders, one per step of
+legcap.dashboard.guided_session, the current one marked and expanded.
+
+1. Sensors: each segment's DOT, battery, signal, the missing ones; identify, swap, scan, heading
+   reset (live sensors only; on a replay the sensors are the recording's).
+2. Stand still, then move: the guided calibration's buttons, countdown, progress and result.
+3. Record: subject pseudonym, affected side, notes; start, stop, markers; where it is saved.
+4. Finish: the summary of the session just recorded, a link to its report (served by the
+   dashboard at `reports/<folder name>`), the subject's progress.
+
+Every callback goes through legcap.dashboard.panels' `_acting` (a viewer changes nothing).
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from pathlib import Path
+from urllib.parse import quote
+
+from legcap.config import SEGMENTS
+from legcap.dashboard.guided_session import (
+    SEGMENT_WORDS,
+    STEPS,
+    TITLES,
+    GuidedInputs,
+    current_step,
+    progress_line,
+    step_texts,
+    summarise,
+)
+from legcap.dashboard.panel_state import PanelState
+from legcap.dashboard.panels import ClientPanel, Event, _acting, _notify, _notifying
+from legcap.errors import UserError
+
+
+def build_guided_session(d: PanelState, p: ClientPanel, viewer: bool) -> None:
+    """The four steps' folders, their controls and texts (`refresh_guided` fills the texts)."""
+    gui, h = p.client.gui, p.handles
+    h["guided_now"] = gui.add_markdown("")
+    for step in STEPS:
+        folder = gui.add_folder(TITLES[step], expand_by_default=step == "calibrate")
+        h[f"guided_folder_{step}"] = folder
+        with folder:
+            h[f"guided_{step}_now"] = gui.add_markdown("")
+            {"sensors": _sensors, "calibrate": _calibrate, "record": _record, "finish": _finish}[
+                step
+            ](d, p, viewer)
+            h[f"guided_{step}_found"] = gui.add_markdown("")
+    refresh_guided(d, p)
+
+
+def _sensors(d: PanelState, p: ClientPanel, viewer: bool) -> None:
+    """Which DOT is on which segment (choosing swaps two sensors), identify by blinking, scan,
+    heading reset: live sensors only."""
+    if d.ctx.live is None:
+        return
+    gui, h, src = p.client.gui, p.handles, d.sources
+    mapping = d.ctx.live.mapping()
+    addresses = tuple(sorted(mapping.values())) or ("none connected",)
+
+    def reassign(segment: str) -> Callable[[Event], None]:
+        def handler(e: Event) -> None:
+            _notify(e, "Sensor", lambda: src.reassign(segment, e.target.value))
+
+        return handler
+
+    for seg in SEGMENTS:
+        pick = gui.add_dropdown(
+            SEGMENT_WORDS[seg], addresses, initial_value=mapping.get(seg, addresses[0]),
+            disabled=viewer, hint="choosing another DOT swaps the two sensors",
+        )  # fmt: skip
+        pick.on_update(_acting(p, reassign(seg)))
+        blink = gui.add_button(f"Identify {SEGMENT_WORDS[seg]}", disabled=viewer)
+        blink.on_click(_notifying(p, "Identify", functools.partial(src.identify, seg)))
+        h[f"sensor_{seg}"] = pick
+    scan = gui.add_button("Scan for DOTs nearby", disabled=viewer)
+    scan.on_click(_notifying(p, "Scan", src.scan))
+    reset = gui.add_button("Heading reset (all DOTs)", disabled=viewer,
+                           hint="gives every sensor one heading; do it before calibrating")  # fmt: skip
+    reset.on_click(_notifying(p, "Heading reset", src.heading_reset))
+    gui.add_markdown("Save the mapping with *Save current values* (Engineering).")
+
+
+def _calibrate(d: PanelState, p: ClientPanel, viewer: bool) -> None:
+    gui, cal = p.client.gui, d.calibration
+    for label, step in (
+        (f"Stand still ({cal.timing[1]:.0f} s)", "standing"),
+        (f"Move: pedal, walk or extend the knees ({cal.timing[2]:.0f} s)", "functional"),
+    ):
+        b = gui.add_button(label, disabled=viewer)
+        b.on_click(_notifying(p, "Calibration", functools.partial(cal.start, step)))
+    apply = gui.add_button("Apply calibration", disabled=viewer)
+    apply.on_click(_notifying(p, "Calibration", d.apply_calibration))
+
+
+def _record(d: PanelState, p: ClientPanel, viewer: bool) -> None:
+    gui, src, cal = p.client.gui, d.sources, d.calibration
+    name = gui.add_text("Session name", "", disabled=viewer, hint="empty: a time stamp")
+    subject = gui.add_text("Subject ID (pseudonym)", "", disabled=viewer,
+                           hint="a pseudonym, never the patient's name")  # fmt: skip
+    side = gui.add_dropdown("Affected side", ("none", "left", "right", "both"), disabled=viewer)
+    notes = gui.add_text("Notes", "", disabled=viewer)
+    start = gui.add_button("Start recording", disabled=viewer)
+    stop = gui.add_button("Stop recording", disabled=viewer)
+    marker_text = gui.add_text("Marker", "", disabled=viewer)
+    marker = gui.add_button("Add marker", disabled=viewer)
+
+    def record() -> str:
+        details = {"id": subject.value, "affected_side": side.value, "notes": notes.value}
+        path = src.start_recording(name.value, details)
+        cal.finished, cal.subject = None, str(subject.value).strip()
+        return path
+
+    def finish() -> str:
+        path = src.stop_recording()
+        if path is None:
+            raise UserError("stop: not recording")
+        cal.finished = summarise(Path(path))
+        cal.progress_text = progress_line(d.ctx.data.root, cal.subject)
+        return path
+
+    def mark() -> str:
+        src.add_marker(marker_text.value)
+        return str(marker_text.value) or "marker"
+
+    start.on_click(_notifying(p, "Recording", record))
+    stop.on_click(_notifying(p, "Recording stopped", finish))
+    marker.on_click(_notifying(p, "Marker", mark))
+
+
+def _finish(d: PanelState, p: ClientPanel, viewer: bool) -> None:
+    p.handles["guided_report"] = p.client.gui.add_markdown("")
+
+
+def report_link(name: str) -> str:
+    """A markdown link to the report of the session folder `name` (a relative URL, the name
+    percent-encoded so that it cannot break out of the link)."""
+    return f"[Open the report of this session](reports/{quote(name, safe='')})"
+
+
+def refresh_guided(d: PanelState, p: ClientPanel) -> None:
+    """The steps' texts, and the current step marked (called from panels.refresh_text)."""
+    h, cal = p.handles, d.calibration
+    recording, _failures = d.sources.recording_status()
+    inputs = GuidedInputs(
+        calibration=cal,
+        live=d.ctx.live.health if d.ctx.live is not None else None,
+        recording=recording,
+        finished=cal.finished,
+        progress=cal.progress_text,
+    )
+    now = current_step(inputs)
+    texts = step_texts(inputs, d.ctx.data.sessions)
+    for step in STEPS:
+        folder = h[f"guided_folder_{step}"]
+        label = ("▶ " if step == now else "") + TITLES[step] + (" (now)" if step == now else "")
+        if folder.label != label:
+            folder.label = label
+            folder.expand_by_default = step == now
+        what, found = texts[step]
+        h[f"guided_{step}_now"].content = f"**Now:** {what}" if step == now else what
+        h[f"guided_{step}_found"].content = found
+    h["guided_now"].content = f"**{TITLES[now]}** — {texts[now][0]}"
+    finished = cal.finished
+    h["guided_report"].content = (
+        report_link(finished.name) if finished is not None and not finished.problem else ""
+    )

@@ -1,0 +1,350 @@
+"""The guided session as the therapist sees it, without viser: which step is current and what
+each step says ("what to do now", "what it found").
+
+    sensors → calibrate (stand still, then move) → record → finish
+
+The calibration itself is legcap.dashboard.guided_calibration's state machine; this module reads
+it, the live sensors' health (legcap.ble.acquisition.SensorHealth) and the recording's state, and
+puts them into words a clinician reads: anatomical names ("left thigh strap 21° from the
+segment"), degrees, seconds. Every text is markdown for legcap.dashboard.guided_panel, and
+every string in it that comes from a file, a device or a browser is escaped here.
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Protocol
+
+import numpy as np
+
+from legcap import escaping
+from legcap import quaternion as quat
+from legcap.calibration import MAX_AXIS_SE_DEG, Calibration
+from legcap.config import SEGMENTS, SIDES
+from legcap.errors import UserError
+
+if TYPE_CHECKING:  # guided_calibration keeps the finished summary: no cycle at run time
+    from legcap.dashboard.guided_calibration import GuidedCalibration
+
+#: The steps in order and their titles (the panel's folders).
+STEPS = ("sensors", "calibrate", "record", "finish")
+TITLES = {
+    "sensors": "1. Sensors",
+    "calibrate": "2. Stand still, then move",
+    "record": "3. Record",
+    "finish": "4. Finish",
+}
+#: Each segment's name on a clinician's screen.
+SEGMENT_WORDS = {
+    "pelvis": "pelvis",
+    "thigh_left": "left thigh",
+    "thigh_right": "right thigh",
+    "shank_left": "left shank",
+    "shank_right": "right shank",
+}
+#: A strap turned further than this from its segment is flagged (°): a DOT put on sideways or
+#: upside down, or a pose that was not the standing pose.
+STRAP_WARN_DEG = 60.0
+#: A knee axis less certain than this is flagged (°): half the refusal limit of legcap.calibration.
+AXIS_WARN_DEG = 0.5 * MAX_AXIS_SE_DEG
+
+
+class SensorHealthLike(Protocol):
+    """What the Sensors step reads of one live sensor (legcap.ble.acquisition.SensorHealth)."""
+
+    @property
+    def segment(self) -> str: ...
+    @property
+    def address(self) -> str | None: ...
+    @property
+    def connected(self) -> bool: ...
+    @property
+    def battery_percent(self) -> int | None: ...
+
+
+@dataclass(frozen=True)
+class RecordingSummary:
+    """What the Finish step shows of the session just recorded: duration (s), samples (all
+    sensors), cadence (rpm, NaN when not pedalling), knee flexion ROM per side (rad, per
+    revolution when pedalling, else over the session; NaN when unknown)."""
+
+    name: str
+    path: Path
+    duration_s: float
+    samples: int
+    cadence_rpm: float
+    knee_rom_rad: dict[str, float]
+    problem: str = ""  # one line when the folder could not be read
+
+
+@dataclass(frozen=True)
+class GuidedInputs:
+    """The state the steps are read from. `live`: the live sensors' health (None on a replay);
+    `recording`: the folder being recorded to (None when not recording); `finished`: the summary
+    of the recording that stopped last in this run (None before); `progress`: the subject's
+    progress line (legcap.dashboard.guided_panel.progress_line)."""
+
+    calibration: GuidedCalibration
+    live: Sequence[SensorHealthLike] | None
+    recording: str | None
+    finished: RecordingSummary | None
+    progress: str = ""
+
+
+def current_step(s: GuidedInputs) -> str:
+    """The step to do now (one of STEPS)."""
+    cal = s.calibration
+    if cal.phase != "idle":
+        return "calibrate"
+    if s.recording is not None:
+        return "record"
+    if s.finished is not None:
+        return "finish"
+    if s.live is not None and missing(s.live) and not cal.applied:
+        return "sensors"
+    return "record" if cal.applied else "calibrate"
+
+
+def missing(live: Sequence[SensorHealthLike]) -> list[str]:
+    """The segments (SEGMENTS order) whose DOT is not connected."""
+    connected = {h.segment for h in live if h.connected}
+    return [seg for seg in SEGMENTS if seg not in connected]
+
+
+def sensors_text(live: Sequence[SensorHealthLike] | None) -> str:
+    """The Sensors step: each segment's DOT, battery and signal, and which are missing."""
+    if live is None:
+        return (
+            "**Found:** a replay: the sensors are the recording's. On live sensors this step "
+            "shows each DOT, its battery and signal."
+        )
+    lines = ["| Segment | DOT | Connected | Battery | Signal |", "|---|---|---|---|---|"]
+    for h in live:
+        battery = "?" if h.battery_percent is None else f"{h.battery_percent} %"
+        rssi = getattr(h, "rssi_dbm", None)  # the BLE layer reports it where it can
+        signal = "–" if rssi is None else f"{rssi} dBm"
+        lines.append(
+            f"| {SEGMENT_WORDS.get(h.segment, h.segment)} | {escaping.markdown(h.address or '–')} | "
+            f"{'yes' if h.connected else '**no**'} | {battery} | {signal} |"
+        )
+    gone = missing(live)
+    found = (
+        f"**Missing:** {', '.join(SEGMENT_WORDS[s] for s in gone)}."
+        if gone
+        else "**Found:** all five DOTs."
+    )
+    return found + "\n\n" + "\n".join(lines)
+
+
+def strap_angles_deg(result: Calibration) -> dict[str, float]:
+    """Each strap's turn from its segment (°), SEGMENTS order."""
+    identity = np.array([1.0, 0.0, 0.0, 0.0])
+    return {
+        seg: float(np.degrees(quat.angle_between(result.mounting[j], identity)))
+        for j, seg in enumerate(SEGMENTS)
+    }
+
+
+def calibration_words(result: Calibration) -> list[str]:
+    """The calibration's result as sentences: each strap's angle off its segment, the heading
+    turns, where forward came from, and warnings (each starting with "⚠") when something looks
+    implausible."""
+    angles = strap_angles_deg(result)
+    lines = [
+        "Straps: "
+        + "; ".join(
+            f"{SEGMENT_WORDS[s]} strap {a:.0f}° from the segment" for s, a in angles.items()
+        )
+        + "."
+    ]
+    turned = [
+        f"{SEGMENT_WORDS[seg]} {math.degrees(float(result.heading[j])):+.0f}°"
+        for j, seg in enumerate(SEGMENTS)
+        if abs(float(result.heading[j])) > 1e-9
+    ]
+    lines.append(
+        "Headings turned: " + ", ".join(turned) + "."
+        if turned
+        else "Headings: the sensors share one heading (no turn needed)."
+    )
+    lines.append(f"Forward taken from {result.forward_from}.")
+    if result.functional_motion:
+        lines.append(
+            f"Motion seen: {result.functional_motion}"
+            + (f", knee axes within ±{result.axis_se_deg:.1f}°." if result.axis_se_deg else ".")
+        )
+    lines += [f"⚠ {w}" for w in warnings(result, angles)]
+    return lines
+
+
+def warnings(result: Calibration, angles: dict[str, float] | None = None) -> list[str]:
+    """What looks implausible in a calibration, one sentence each."""
+    angles = angles or strap_angles_deg(result)
+    out = [
+        f"The {SEGMENT_WORDS[s]} strap sits {a:.0f}° off its segment (more than "
+        f"{STRAP_WARN_DEG:.0f}°): check that the DOT is on the right segment and the right way up."
+        for s, a in angles.items()
+        if a > STRAP_WARN_DEG
+    ]
+    if result.axis_se_deg is not None and result.axis_se_deg > AXIS_WARN_DEG:
+        out.append(
+            f"The knees' hinge axes are uncertain by {result.axis_se_deg:.1f}° (good bouts give "
+            f"under {AXIS_WARN_DEG:.1f}°): move longer or bend the knees more, and repeat."
+        )
+    if result.warning:
+        out.append(result.warning[0].upper() + result.warning[1:] + ".")
+    return out
+
+
+def calibrate_text(cal: GuidedCalibration) -> tuple[str, str]:
+    """The calibrate step's "what to do now" and "what it found"."""
+    if cal.phase.startswith("countdown-"):  # the countdown's own words
+        now = escaping.markdown(anatomical(cal.status))
+    elif cal.phase in ("standing", "functional"):
+        now = f"{escaping.markdown(anatomical(cal.status))} ({100 * cal.progress():.0f} % recorded)"
+    elif cal.applied:
+        now = "Calibrated. Go on to Record (or calibrate again)."
+    elif cal.result is not None and cal.functional is None:
+        now = (
+            f"Now press Move and pedal (or bend and straighten the knees) for "
+            f"{cal.timing[2]:.0f} s; or Apply to use the standing pose alone."
+        )
+    elif cal.result is not None:
+        now = "Check the result below, then press Apply."
+    else:
+        now = "Subject standing, legs straight, facing forward: press Stand still."
+    found = (
+        escaping.markdown(anatomical(cal.status))
+        if cal.phase == "idle" and cal.result is None
+        else ""
+    )
+    if cal.result is not None:
+        found = "  \n".join(calibration_words(cal.result))
+    return now, found
+
+
+def record_text(s: GuidedInputs, sessions_dir: Path) -> str:
+    """The record step: whether it records and where it is saved."""
+    if s.recording is not None:
+        return f"Recording to {escaping.markdown(s.recording)}. Add markers as you go; press Stop when done."
+    return (
+        f"Enter the subject's pseudonym, affected side and notes, then Start. Saved under "
+        f"{escaping.markdown(str(sessions_dir))}."
+    )
+
+
+def finish_text(summary: RecordingSummary | None, progress: str = "") -> str:
+    """The finish step: the session's summary (duration, samples, cadence and knee ROM when
+    pedalling) and the subject's progress line."""
+    if summary is None:
+        return "Nothing recorded yet in this run."
+    if summary.problem:
+        return f"{escaping.markdown(summary.name)}: {escaping.markdown(summary.problem)}"
+    parts = [
+        f"{escaping.markdown(summary.name)}: {summary.duration_s:.0f} s, {summary.samples} samples",
+    ]
+    if math.isfinite(summary.cadence_rpm):
+        parts.append(f"pedalling at {summary.cadence_rpm:.0f} rpm")
+    roms = [
+        f"{side} knee flexion ROM {math.degrees(summary.knee_rom_rad[side]):.0f}°"
+        for side in SIDES
+        if math.isfinite(summary.knee_rom_rad.get(side, math.nan))
+    ]
+    text = "; ".join(parts + roms) + "."
+    return text + (f"  \n{progress}" if progress else "")
+
+
+def step_texts(s: GuidedInputs, sessions_dir: Path) -> dict[str, tuple[str, str]]:
+    """Every step's ("what to do now", "what it found"), markdown; `s.progress` is markdown
+    already (legcap.dashboard.guided_panel escapes it)."""
+    now, found = calibrate_text(s.calibration)
+    sensors_now = (
+        "Check that every DOT is found and charged; Identify blinks one; a swap moves it to "
+        "another segment; Heading reset before calibrating."
+        if s.live is not None
+        else "Nothing to do on a replay."
+    )
+    return {
+        "sensors": (sensors_now, sensors_text(s.live)),
+        "calibrate": (now, found),
+        "record": (record_text(s, sessions_dir), ""),
+        "finish": (
+            "Open the report, or record another session." if s.finished else "Record first.",
+            finish_text(s.finished, s.progress),
+        ),
+    }
+
+
+def anatomical(text: str) -> str:
+    """`text` with the segments' code names ("thigh_left") in a clinician's words."""
+    for seg, words in SEGMENT_WORDS.items():
+        text = text.replace(seg, words)
+    return text
+
+
+def summarise(path: Path) -> RecordingSummary:
+    """The Finish step's summary of the session folder at `path`, read back from its files (as
+    `legcap pedalling` reads it); a folder that cannot be read gives the reason in `problem`.
+
+    The session index (legcap.session_index, issue 14's "index" part) summarises folders the
+    same way; once it is merged this becomes `SessionIndex(root).update(path)`."""
+    from legcap.formats.session import read_session
+    from legcap.kinematics import joint_angles
+    from legcap.pedalling import pedalling_metrics
+    from legcap.processing import process_session, read_recordings
+
+    nan = float("nan")
+    try:
+        session = read_session(path)
+        recordings = read_recordings(session)
+        run = process_session(recordings, session.config)
+    except (UserError, OSError, ValueError) as exc:
+        return RecordingSummary(path.name, path, nan, 0, nan, {}, problem=str(exc) or "unreadable")
+    angles = joint_angles(run.q_filtered)
+    rate = session.config.rate_hz
+    duration = run.aligned.n_ticks / rate
+    samples = sum(int(r.rows) for r in recordings.values())
+    _check, revs = pedalling_metrics(angles, rate)
+    if revs is not None and revs.cadence_rpm.size:
+        cadence = float(np.mean(revs.cadence_rpm))
+        rom = {side: float(np.mean(revs.rom[f"knee_flexion_{side}"])) for side in SIDES}
+    else:
+        cadence = nan
+        rom = {
+            side: float(np.nanmax(a) - np.nanmin(a)) if np.isfinite(a).any() else nan
+            for side in SIDES
+            for a in [angles[f"knee_flexion_{side}"]]
+        }
+    return RecordingSummary(path.name, path, duration, samples, cadence, rom)
+
+
+def progress_line(root: Path, subject: str) -> str:
+    """A short markdown line on the subject's progress over their sessions in the data folder
+    `root` (legcap.progress.subject_progress), "" without a subject or before the session index
+    (issue 14's "index" part) is merged."""
+    if not subject:
+        return ""
+    try:
+        index_module: Any = importlib.import_module("legcap.session_index")
+        progress_module: Any = importlib.import_module("legcap.progress")
+    except ImportError:
+        return "Progress: shown once the session index is available."
+    index = index_module.SessionIndex(root)
+    index.refresh()
+    points = progress_module.subject_progress(index, subject)
+    roms = [
+        math.degrees(float(np.nanmean(list(p.knee_rom_rad.values()) or [math.nan]))) for p in points
+    ]
+    shown = [f"{r:.0f}°" for r in roms if math.isfinite(r)]
+    who = escaping.markdown(subject)
+    if not shown:
+        return f"Progress of {who}: {len(points)} session(s), no knee ROM yet."
+    return (
+        f"Progress of {who}: {len(points)} session(s); mean knee flexion ROM "
+        + " → ".join(shown[-6:])
+        + "."
+    )

@@ -1,0 +1,101 @@
+"""The guided session through a real headless Chromium: a replay of the bundled session with
+crooked straps (recordings/sim_guided_40s), driven by clicks: stand still, move, apply, record,
+stop, finish."""
+
+import math
+import re
+import time
+
+import numpy as np
+import pytest
+import yaml
+
+from legcap import quaternion as quat
+from legcap.bundled import recording
+from legcap.datafolder import DataFolder
+from legcap.devtools.background import BackgroundReplay
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+GUIDED = recording("sim_guided_40s")
+
+
+def _wait_for(predicate, timeout: float = 30.0) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return
+        time.sleep(0.1)
+    raise AssertionError("condition not reached in time")
+
+
+def _field(page, label: str):
+    """The text input after its label (viser's labels are not tied to their inputs)."""
+    return page.get_by_text(label, exact=True).first.locator("xpath=following::input[1]")
+
+
+def test_a_guided_session_on_a_replay_calibrates_records_and_finishes(browser, tmp_path):
+    truth = yaml.safe_load((GUIDED / "session.yaml").read_text())["recording"]["true_mounting"]
+    true_deg = np.degrees(quat.angle_between(np.array(truth), [1.0, 0.0, 0.0, 0.0]))
+    with BackgroundReplay(GUIDED) as bg:
+        d = bg.served.dashboard
+        d.ctx.data = DataFolder(tmp_path / "data")  # a private data folder
+        d.calibration.timing = (1.0, 3.0, 10.0)  # a 1 s countdown: the pose starts 1 s in
+        bg.call(bg.source.pause)
+        bg.call(lambda: bg.source.seek(0.0))
+        page = browser.new_page()
+        page.goto(bg.served.url())
+        page.get_by_role("tab", name="Session").click()
+        stand = page.get_by_role("button", name="Stand still (3 s)")
+        stand.wait_for(timeout=20_000)
+        assert page.get_by_text("▶ 2. Stand still, then move (now)").count() == 1
+
+        # Standing: the replay's first 6 s are the standing pose.
+        stand.click()
+        page.get_by_role("button", name="Play / pause").click()
+        _wait_for(lambda: d.calibration.phase == "idle" and "frames" not in d.calibration.status)
+        assert d.calibration.result is not None, (d.calibration.status, bg.source.position_s)
+        page.get_by_text("left thigh strap").first.wait_for(timeout=20_000)
+        page.get_by_text(re.compile("press Move and pedal")).first.wait_for(timeout=5_000)
+
+        # Moving: pedalling from 8 s on.
+        _wait_for(lambda: bg.source.position_s > 9.0)
+        page.get_by_role("button", name=re.compile("^Move: pedal")).click()
+        page.get_by_text("Motion seen: pedalling").first.wait_for(timeout=30_000)
+        straps = page.get_by_text("Straps:").first.inner_text()
+        found = {
+            m.group(1): float(m.group(2))
+            for m in re.finditer(
+                r"(left thigh|right thigh|left shank|right shank) strap (\d+)°", straps
+            )
+        }
+        order = ("left thigh", "right thigh", "left shank", "right shank")  # SEGMENTS[1:]
+        assert set(found) == set(order), straps
+        for j, name in enumerate(order, start=1):
+            assert abs(found[name] - true_deg[j]) <= 3.0, (name, straps)
+        page.get_by_role("button", name="Apply calibration").click()
+        _wait_for(lambda: d.calibration.applied)
+        page.get_by_text("▶ 3. Record (now)").wait_for(timeout=10_000)
+
+        # Record 10 s with a pseudonym.
+        _field(page, "Subject ID (pseudonym)").fill("P-guided-01")
+        page.keyboard.press("Tab")
+        _field(page, "Session name").fill("guided_one")
+        page.keyboard.press("Tab")
+        time.sleep(0.5)  # the fields reach the server
+        page.get_by_role("button", name="Start recording").click()
+        sessions = tmp_path / "data" / "sessions"
+        _wait_for(lambda: (sessions / "guided_one" / "session.yaml").is_file())
+        started = bg.source.position_s
+        _wait_for(lambda: bg.source.position_s - started >= 10.0 or bg.source.position_s < started)
+        page.get_by_role("button", name="Stop recording").click()
+        page.get_by_text("▶ 4. Finish (now)").wait_for(timeout=30_000)
+        summary = page.get_by_text("guided_one:").first.inner_text()
+        seconds = float(re.search(r"guided_one: (\d+) s", summary).group(1))
+        assert 9 <= seconds <= 13, summary
+        assert "pedalling at" in summary and "knee flexion ROM" in summary, summary
+        link = page.get_by_role("link", name="Open the report of this session")
+        assert link.get_attribute("href") == "reports/guided_one"
+        saved = yaml.safe_load((sessions / "guided_one" / "session.yaml").read_text())
+        assert saved["recording"]["subject"]["id"] == "P-guided-01"
+        assert saved["calibrations"], "the applied calibration goes into the recording"
+        assert math.isfinite(seconds)

@@ -52,7 +52,7 @@ def test_a_guided_session_on_a_replay_calibrates_records_and_finishes(browser, t
         # Standing: the replay's first 6 s are the standing pose.
         stand.click()
         page.get_by_role("button", name="Play / pause").click()
-        _wait_for(lambda: d.calibration.phase == "idle" and "frames" not in d.calibration.status)
+        _wait_for(lambda: d.calibration.result is not None or "✗" in d.calibration.status)
         assert d.calibration.result is not None, (d.calibration.status, bg.source.position_s)
         page.get_by_text("left thigh strap").first.wait_for(timeout=20_000)
         page.get_by_text(re.compile("press Move and pedal")).first.wait_for(timeout=5_000)

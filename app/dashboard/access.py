@@ -35,7 +35,7 @@ import ssl
 import sys
 import threading
 import weakref
-from collections.abc import Iterable, MutableMapping
+from collections.abc import Callable, Iterable, MutableMapping
 from dataclasses import dataclass, field
 from http.cookies import CookieError, SimpleCookie
 from typing import Any
@@ -229,6 +229,9 @@ class AccessProxy:
         self.allowed: frozenset[str] = frozenset()
         #: The admitted websockets and their roles (gone with their connection).
         self._roles: weakref.WeakKeyDictionary[ServerConnection, str] = weakref.WeakKeyDictionary()
+        #: `pages(path, role) -> (status, html)` answers `GET /reports/…` (in a worker thread:
+        #: a report may take seconds to build); None: viser answers every path.
+        self.pages: Callable[[str, str], tuple[int, str]] | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._stop: asyncio.Event | None = None
         self._thread: threading.Thread | None = None
@@ -313,7 +316,20 @@ class AccessProxy:
             headers["Cache-Control"] = "no-store"
             headers["Content-Length"] = "0"
             return Response(303, "See Other", headers, b"")
+        if self.pages is not None and urlsplit(request.path).path.startswith("/reports/"):
+            return await self._page(self.pages, request.path, role)
         return await self._fetch(request)
+
+    async def _page(
+        self, pages: Callable[[str, str], tuple[int, str]], path: str, role: str
+    ) -> Response:
+        status, page = await asyncio.to_thread(pages, path, role)
+        body = page.encode("utf-8")
+        headers = Headers()
+        headers["Content-Type"] = "text/html; charset=utf-8"
+        headers["Content-Length"] = str(len(body))
+        headers["Cache-Control"] = "no-store"
+        return Response(status, http.HTTPStatus(status).phrase, headers, body)
 
     def _unauthorized(self, connection: ServerConnection) -> Response:
         return self._refuse(

@@ -7,7 +7,7 @@ never the dashboard's scene, threads or clients.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 from legcap.dashboard.context import DashboardContext
 from legcap.dashboard.guided_calibration import GuidedCalibration
@@ -17,6 +17,10 @@ from legcap.dashboard.traces import TraceWindow
 from legcap.pipeline import PipelineFrame
 from legcap.statistics import RunningStatistics
 from legcap.types import Array
+
+if TYPE_CHECKING:  # the Sessions panel's module imports this one
+    from legcap.dashboard.reports import ReportPages
+    from legcap.dashboard.sessions_panel import SessionBrowser
 
 
 class PanelState(Protocol):
@@ -45,6 +49,16 @@ class PanelState(Protocol):
 
     @property
     def traces(self) -> TraceWindow: ...
+
+    @property
+    def sessions(self) -> SessionBrowser:
+        """The data folder's session index (Sessions panel)."""
+        ...
+
+    @property
+    def reports(self) -> ReportPages:
+        """The sessions' reports (built, kept, served behind the token)."""
+        ...
 
     @property
     def frame(self) -> PipelineFrame | None:

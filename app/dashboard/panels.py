@@ -83,6 +83,11 @@ def build_panel(d: PanelState, p: ClientPanel) -> None:
         )
     with tabs.add_tab("Traces"):
         _traces(d, p)
+    if not viewer:  # a viewer sees the current session only
+        from legcap.dashboard.sessions_panel import build_sessions  # it imports this module
+
+        with tabs.add_tab("Sessions"):
+            build_sessions(d, p)
     h["now"] = gui.add_markdown("")
     refresh_text(d, p)
 

@@ -129,4 +129,5 @@ def serve_dashboard(
         ) from None
     dashboard = Dashboard(server, pipeline, loop, context)
     dashboard.tokens = tokens
+    proxy.pages = dashboard.reports.answer
     return ServedDashboard(server, proxy, dashboard, tokens, host)

@@ -68,15 +68,39 @@ class SourceControls:
         return sorted(p.parent for p in root.glob("*/session.yaml"))
 
     def open_recording(self, name: object) -> str:
-        """Ask the runner to replay another recording (one of `recordings_available`)."""
-        by_name = {p.name: p for p in self.recordings_available()}
-        if not isinstance(name, str) or name not in by_name:
-            raise UserError(f"open: expected one of {', '.join(by_name) or 'no recordings'}")
-        if self.recorder is not None:
+        """Ask the runner to replay another recording: the name of one of
+        `recordings_available`, or a `Path` to a session folder directly in the data folder's
+        sessions/ (the Sessions panel). Refused on live sensors (the stream and any recording
+        go on) and while recording."""
+        if isinstance(name, Path):
+            path, label = self._data_session(name), name.name
+        else:
+            by_name = {p.name: p for p in self.recordings_available()}
+            if not isinstance(name, str) or name not in by_name:
+                raise UserError(f"open: expected one of {', '.join(by_name) or 'no recordings'}")
+            path, label = by_name[name], name
+        if self.ctx.replay is None:
+            raise UserError(
+                "open: this dashboard shows live sensors; it keeps streaming (replay a session "
+                "with `legcap replay SESSION`)"
+            )
+        if self.recorder is not None or self.pipeline.recorder is not None:
             raise UserError("open: stop the recording first")
-        self.open_request = by_name[name]
+        self.open_request = path
         self._on_loop(self.pipeline.stop)
-        return f"opening {name} …"
+        return f"opening {label} …"
+
+    def _data_session(self, path: Path) -> Path:
+        """`path` when it is a session folder directly in the data folder's sessions/."""
+        sessions = self.ctx.data.sessions
+        try:
+            resolved = path.resolve()
+            inside = resolved.parent == sessions.resolve() and resolved.name == path.name
+        except (OSError, RuntimeError):  # a symlink loop names no session
+            inside = False
+        if not inside or not (path / "session.yaml").is_file():
+            raise UserError(f"open: expected a session in {sessions}, got {excerpt(str(path))}")
+        return path
 
     def replay_toggle(self) -> None:
         r = self.ctx.replay

@@ -39,7 +39,9 @@ from legcap.dashboard.panels import (
     sync_controls,
 )
 from legcap.dashboard.parameters import Parameters
+from legcap.dashboard.reports import ReportPages
 from legcap.dashboard.scene import Scene
+from legcap.dashboard.sessions_panel import SessionBrowser
 from legcap.dashboard.source_controls import SourceControls
 from legcap.dashboard.traces import TRACE_CAPACITY_S, TraceWindow
 from legcap.dashboard.upstream_gate import claimed_role
@@ -82,6 +84,8 @@ class Dashboard:
             time_s=lambda: self.frame.time_s if self.frame is not None else 0.0,
         )  # fmt: skip
         self.calibration = GuidedCalibration()
+        self.sessions = SessionBrowser(lambda: self.ctx)
+        self.reports = ReportPages(lambda: self.ctx)
         self.scene = Scene(server, context.reference is not None)
         self._stop = threading.Event()
         self.attach(pipeline, context)
@@ -239,3 +243,4 @@ class Dashboard:
         self._thread.join(2.0)
         self.parameters.close()
         self.sources.close()
+        self.sessions.close()

@@ -12,6 +12,7 @@ from pathlib import Path
 from legcap import runner
 from legcap.config import load_config
 from legcap.dashboard import ServedDashboard
+from legcap.datafolder import DataFolder
 from legcap.formats.session import read_session
 from legcap.pipeline import Consumer, Pipeline
 from legcap.processing import read_recordings
@@ -33,6 +34,7 @@ class BackgroundReplay:
         tls: ssl.SSLContext | None = None,
         duration_s: float | None = None,
         extra_sinks: list[Consumer] | None = None,
+        data: DataFolder | None = None,
     ) -> None:
         self.session = read_session(session_dir, load_config())
         self.recordings = read_recordings(self.session)
@@ -40,6 +42,7 @@ class BackgroundReplay:
         self.tls = tls
         self.duration_s = duration_s
         self.extra_sinks = extra_sinks or []
+        self.data = data  # the dashboard's data folder (default: DataFolder.choose())
         self.served: ServedDashboard | None = None
         self.pipeline: Pipeline | None = None
         self.source: ReplaySource | None = None
@@ -81,7 +84,7 @@ class BackgroundReplay:
         wired = runner.replay(
             self.session, self.recordings, title=f"replay of {self.session.path.name}",
             recorded_by="background", loop=self.looping, record=self.record,
-            sinks=self.extra_sinks, sink_queue=100_000,
+            sinks=self.extra_sinks, sink_queue=100_000, data=self.data,
         )  # fmt: skip
         self.source, self.pipeline = wired.source, wired.pipeline
         async with runner.serving(

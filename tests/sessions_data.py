@@ -25,7 +25,8 @@ def make_data_folder(root: Path) -> Path:
     SUBJECT) and BROKEN (a session.yaml that is not YAML). Returns `root`."""
     sessions = root / "sessions"
     first = write_simulation(
-        sessions / SESSIONS[0][0], simulate(SimulationSettings(seconds=12.0, seed=5, standing_s=3.0))
+        sessions / SESSIONS[0][0],
+        simulate(SimulationSettings(seconds=12.0, seed=5, standing_s=3.0)),
     )
     for name, _ in SESSIONS[1:]:
         shutil.copytree(first, sessions / name)

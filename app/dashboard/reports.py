@@ -16,6 +16,7 @@ import logging
 import threading
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 from urllib.parse import unquote, urlsplit
 
 from legcap import escaping
@@ -25,15 +26,19 @@ from legcap.datafolder import MAX_NAME_CHARS, bare_name
 from legcap.errors import UserError
 from legcap.writing import write_text
 
+if TYPE_CHECKING:
+    from legcap.formats.session import Session
+
 log = logging.getLogger("legcap.dashboard")
 
 #: The address prefix the proxy hands to `ReportPages.answer`.
 PREFIX = "/reports/"
 
 
-def report_html(session_dir: Path) -> str:
-    """The report page of the session in `session_dir` (the configuration it was recorded
-    with; the smoother as that configuration says), built in memory."""
+def report_html(session_dir: Path, data_root: Path) -> str:
+    """The report page of the session in `session_dir` of the data folder `data_root` (the
+    configuration it was recorded with; the smoother as that configuration says; the subject's
+    progress up to this session), built in memory."""
     from legcap.config import load_config
     from legcap.evaluation import evaluate
     from legcap.formats.session import read_session
@@ -52,7 +57,29 @@ def report_html(session_dir: Path) -> str:
         evaluation = evaluate(session, cfg, recordings=recordings)
         cdf = score_session(recordings, reference, cfg).error_cdf_cm()
     cycling = pedalling_metrics(joint_angles(run.q_filtered), cfg.rate_hz)
-    return build_report(session, run, evaluation, cycling, cdf)
+    return build_report(
+        session, run, evaluation, cycling, cdf, progress=_progress(session, data_root)
+    )
+
+
+def _progress(session: Session, data_root: Path) -> str:
+    """The report's progress section ("" without a subject; the index never fails a report)."""
+    from legcap.progress import progress_html, subject_progress
+    from legcap.session_index import SessionIndex
+
+    subject = session.recording.get("subject")
+    who = subject.get("id", "").strip() if isinstance(subject, dict) else ""
+    if not who:
+        return ""
+    try:
+        points = subject_progress(SessionIndex(data_root), who)
+    except Exception as exc:  # a cache: the report is whole without it
+        log.warning("dashboard: session index of %s: %s", data_root, exc)
+        return ""
+    here = next((e for e in points if e.name == session.path.name), None)
+    if here is not None and here.started:
+        points = [e for e in points if e.started <= here.started]
+    return progress_html(points, current=here.name if here else None)
 
 
 def _newest_mtime(folder: Path) -> float:
@@ -120,7 +147,7 @@ class ReportPages:
         if folder is None:
             raise UserError(f"report: no session named {escaping.excerpt(name)} in {self.sessions}")
         with self._build_lock:
-            page = report_html(folder)
+            page = report_html(folder, self._context().data.root)
             target = self.kept(folder.name)
             self._context().data.ensure(target.parent)
             return write_text(target, page, force=True)

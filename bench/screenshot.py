@@ -1,17 +1,64 @@
 """Take the README's screenshot of the dashboard: the demo replay in headless Chromium.
 
 python bench/screenshot.py [--out bench/dashboard.png] [--seconds 6]
+python bench/screenshot.py --progress [--out docs/progress_chart.png]   (the Sessions tab's
+    progress chart, for three simulated sessions of one subject whose knee flexion grows)
 """
 
 from __future__ import annotations
 
 import argparse
+import tempfile
 import time
 from pathlib import Path
 
+import yaml
+
 from legcap.bundled import DEMO_SESSION
+from legcap.datafolder import DataFolder
 from legcap.devtools.background import BackgroundReplay
 from legcap.devtools.browser import headless_browser
+from legcap.sources.simulator import SimulationSettings, simulate, write_simulation
+
+SUBJECT = "P-001"
+
+
+def progress_data(root: Path) -> Path:
+    """Three weekly pedalling sessions of SUBJECT, the knee bending further each week."""
+    for week, knee_max in enumerate((85.0, 97.0, 110.0), start=1):
+        settings = SimulationSettings(seconds=20.0, seed=week, knee_flexion_deg=(30.0, knee_max))
+        folder = write_simulation(root / "sessions" / f"week-{week}", simulate(settings))
+        doc = yaml.safe_load((folder / "session.yaml").read_text())
+        started = f"2026-12-{7 * week:02d}_09:00:00_000 UTC"
+        doc["recording"] = {"state": "complete", "started": started, "ended": started,
+                            "subject": {"id": SUBJECT, "affected_side": "left"}}  # fmt: skip
+        (folder / "session.yaml").write_text(yaml.safe_dump(doc, sort_keys=False))
+    return root / "sessions" / "week-3"
+
+
+def progress_shot(out: Path) -> None:
+    """The Sessions tab with SUBJECT chosen: the progress chart and its table."""
+    with tempfile.TemporaryDirectory() as tmp:
+        session = progress_data(Path(tmp))
+        with (
+            BackgroundReplay(session, data=DataFolder(Path(tmp))) as bg,
+            headless_browser() as browser,
+        ):
+            assert bg.served is not None
+            page = browser.new_page()
+            page.goto(bg.served.url())
+            page.get_by_text("Thigh L_p left (cm)").wait_for(timeout=60_000)
+            page.get_by_role("tab", name="Sessions").click()
+            page.get_by_text("3 sessions in").wait_for(timeout=120_000)
+            panel = next(iter(bg.served.dashboard.panels.values()))
+            page.locator(f'[id="{panel.handles["sessions_subject"]._impl.uuid}"]').click()
+            page.get_by_role("option", name=SUBJECT).click()
+            page.get_by_text(f"Progress of {SUBJECT}").wait_for(timeout=60_000)
+            time.sleep(1.0)
+            chart = page.locator(".uplot", has_text="Knee flexion by session").first
+            chart.scroll_into_view_if_needed()
+            out.parent.mkdir(parents=True, exist_ok=True)
+            chart.screenshot(path=str(out))
 
 
 def main() -> int:
@@ -19,7 +66,13 @@ def main() -> int:
     p.add_argument("--out", default="bench/dashboard.png")
     p.add_argument("--seconds", type=float, default=6.0, help="replay time before the shot")
     p.add_argument("--tab", default="Statistics", help="panel tab to show")
+    p.add_argument("--progress", action="store_true", help="the Sessions tab's progress chart")
     args = p.parse_args()
+    if args.progress:
+        out = Path("docs/progress_chart.png" if args.out == p.get_default("out") else args.out)
+        progress_shot(out)
+        print(f"wrote {out}")
+        return 0
     with BackgroundReplay(DEMO_SESSION) as bg, headless_browser() as browser:
         assert bg.served is not None
         page = browser.new_page()

@@ -186,6 +186,8 @@ def build_sessions(d: PanelState, p: ClientPanel) -> None:
         data=(np.zeros(2),) * (1 + len(PROGRESS_SERIES)), series=tuple(series),
         title="Knee flexion by session (°; x: session number, 1 = the oldest)",
         scales={"x": {"time": False}}, aspect=1.6, visible=False,
+        axes=({"label": "session (1 = the oldest)", "incrs": (1.0, 2.0, 5.0, 10.0, 20.0)},
+              {"label": "knee flexion (°)"}),
     )  # fmt: skip
     h["progress_table"] = gui.add_markdown("")
     h["sessions_subject"], h["sessions_pick"] = subject, pick

@@ -2,7 +2,6 @@
 sessions/ is ever answered, a viewer gets only the session the dashboard shows, and nothing is
 written into a session folder."""
 
-import hashlib
 import http.client
 import os
 from pathlib import Path
@@ -19,13 +18,9 @@ from legcap.devtools.background import BackgroundReplay
 NAME = SESSIONS[0][0]
 
 
-def _digest(folder: Path) -> str:
-    h = hashlib.sha256()
-    for f in sorted(folder.rglob("*")):
-        h.update(str(f.relative_to(folder)).encode())
-        if f.is_file():
-            h.update(f.read_bytes())
-    return h.hexdigest()
+def _contents(folder: Path) -> dict[str, bytes]:
+    """Every file directly in `folder` (a session folder holds no sub-folders here)."""
+    return {f.name: f.read_bytes() for f in sorted(folder.iterdir())}
 
 
 @pytest.fixture(scope="module")
@@ -78,10 +73,10 @@ def test_a_name_that_is_not_a_bare_child_of_sessions_is_404(pages, path):
 
 
 def test_an_operator_gets_any_sessions_report_a_viewer_only_the_shown_one(pages, data):
-    before = _digest(data / "sessions" / NAME)
+    before = _contents(data / "sessions" / NAME)
     status, page = pages.answer(f"/reports/{NAME.replace(' ', '%20')}", OPERATOR)
     assert status == 200 and page.startswith("<!DOCTYPE html>") and NAME in page
-    assert _digest(data / "sessions" / NAME) == before  # nothing written into the session
+    assert _contents(data / "sessions" / NAME) == before  # nothing written into the session
     assert (data / "reports" / f"{NAME}.html").read_text() == page  # kept in the data folder
     assert pages.answer(f"/reports/{NAME}", VIEWER)[0] == 200  # the session the dashboard shows
     other = SESSIONS[1][0]

@@ -148,15 +148,6 @@ def test_a_replay_opens_only_sessions_directly_in_the_data_folder(data):
         assert SESSIONS[2][0] in said
 
 
-def _wait_for(predicate, timeout: float = 60.0) -> None:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if predicate():
-            return
-        time.sleep(0.1)
-    raise AssertionError("condition not reached in time")
-
-
 @pytest.mark.browser
 @pytest.mark.slow
 def test_the_operators_sessions_tab_lists_filters_charts_and_opens_a_report(browser, data):

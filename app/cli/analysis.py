@@ -1,5 +1,6 @@
 """The commands that analyse a recorded session: evaluate, pedalling, calibrate, tune, report,
-export, and a subject's sessions: progress. Each reads the session, runs the batch data path and prints what its result says."""
+export. Each reads the session, runs the batch data path and prints what its result says. And
+`progress`: a subject's sessions in the data folder, through its index (legcap.session_index)."""
 
 from __future__ import annotations
 
@@ -212,8 +213,9 @@ def cmd_report(args: argparse.Namespace) -> int:
         cdf = score_session(recordings, reference, cfg).error_cdf_cm()
         say("scored against the reference")
     cycling = pedalling_metrics(joint_angles(run.q_filtered), cfg.rate_hz)
+    section = _progress_section(session, args)
     page = build_report(
-        session, run, evaluation, cycling, cdf, progress=_progress_section(session, args)
+        session, run, evaluation, cycling, cdf, extra_sections=[section] if section else []
     )
     show(write_text(out, page, force=args.force, keep=keep))
     return 0

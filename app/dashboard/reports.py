@@ -57,8 +57,9 @@ def report_html(session_dir: Path, data_root: Path) -> str:
         evaluation = evaluate(session, cfg, recordings=recordings)
         cdf = score_session(recordings, reference, cfg).error_cdf_cm()
     cycling = pedalling_metrics(joint_angles(run.q_filtered), cfg.rate_hz)
+    section = _progress(session, data_root)
     return build_report(
-        session, run, evaluation, cycling, cdf, progress=_progress(session, data_root)
+        session, run, evaluation, cycling, cdf, extra_sections=[section] if section else []
     )
 
 

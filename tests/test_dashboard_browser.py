@@ -55,7 +55,7 @@ def test_demo_page_renders_with_labelled_sliders_and_live_parameters(browser, tm
         assert pixels.std() > 5  # the grid and the legs, not a blank canvas
 
         # Pause, then lengthen the left thigh: the displayed left knee moves.
-        page.get_by_role("tab", name="Session").click()
+        page.get_by_role("tab", name="Session", exact=True).click()
         page.get_by_role("button", name="Play / pause").click()
         _wait_for(lambda: bg.source.paused)
         time.sleep(0.8)  # the text panels refresh at 2 Hz

@@ -82,6 +82,11 @@ def build_panel(d: PanelState, p: ClientPanel) -> None:
         _live_view(d, p, viewer)
     with tabs.add_tab("Guided session") as h["tab_guided"]:
         _session(d, p, viewer)
+    if not viewer:  # a viewer sees the current session only
+        from legcap.dashboard.sessions_panel import build_sessions  # it imports this module
+
+        with tabs.add_tab("Sessions") as h["tab_sessions"]:
+            build_sessions(d, p)
     with tabs.add_tab("Engineering (filter & signals)") as h["tab_engineering"]:
         _engineering(d, p, viewer)
     refresh_text(d, p)

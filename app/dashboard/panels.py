@@ -22,6 +22,7 @@ import legcap.dashboard.controls as controls
 from legcap import escaping
 from legcap.config import JOINTS, SEGMENTS, SIDES
 from legcap.dashboard.access import OPERATOR, VIEWER
+from legcap.dashboard.charts import add_trace_chart, show_trace
 from legcap.dashboard.panel_state import PanelState
 from legcap.errors import UserError
 from legcap.formats.session import REFERENCE_JOINTS
@@ -274,16 +275,12 @@ def _traces(d: PanelState, p: ClientPanel) -> None:
     sensor.on_update(_acting(p, on_sensor))
     joint.on_update(_acting(p, on_joint))
     window.on_update(_acting(p, on_window))
-    empty = (np.zeros(2),) * 9
-    quat_series: list[Series] = [{"label": "t (s)"}]
+    quat_series: list[Series] = []
     for i, c in enumerate(COMPONENTS):
         quat_series.append({"label": f"{c} raw", "stroke": SENSOR_FAINT[i], "width": 1})
         quat_series.append({"label": f"{c} filtered", "stroke": SENSOR_STRONG[i], "width": 2})
-    h["quat"] = gui.add_uplot(
-        data=empty, series=tuple(quat_series), title="Segment quaternion, raw vs filtered",
-        scales={"x": {"time": False}}, aspect=1.8,
-    )  # fmt: skip
-    pos_series: list[Series] = [{"label": "t (s)"}]
+    h["quat"] = add_trace_chart(gui, quat_series, "Segment quaternion, raw vs filtered", p.window_s)
+    pos_series: list[Series] = []
     for i, a in enumerate(AXES):
         pos_series.append({"label": f"{a} raw (cm)", "stroke": SENSOR_FAINT[i], "width": 1})
         pos_series.append({"label": f"{a} filtered (cm)", "stroke": SENSOR_STRONG[i], "width": 2})
@@ -291,12 +288,8 @@ def _traces(d: PanelState, p: ClientPanel) -> None:
         pos_series.append(
             {"label": f"{a} reference (cm)", "stroke": REF_COLOURS[i], "dash": (4, 4)}
         )
-    h["pos"] = gui.add_uplot(
-        data=(np.zeros(2),) * 10, series=tuple(pos_series),
-        title="Joint position in frame C (cm)", scales={"x": {"time": False}}, aspect=1.8,
-    )  # fmt: skip
-    ang_series: list[Series] = [{"label": "t (s)"}]
-    ang_series += [
+    h["pos"] = add_trace_chart(gui, pos_series, "Joint position in frame C (cm)", p.window_s)
+    ang_series: list[Series] = [
         {"label": f"{n} (°)", "stroke": c, "width": 2}
         for n, c in zip(
             (
@@ -311,10 +304,10 @@ def _traces(d: PanelState, p: ClientPanel) -> None:
             strict=True,
         )
     ]
-    h["angles"] = gui.add_uplot(
-        data=(np.zeros(2),) * 7, series=tuple(ang_series),
-        title="Joint angles (°, filtered; flexion first, then ab/adduction; 0° standing, knee 0° straight)",
-        scales={"x": {"time": False}}, aspect=1.8,
+    h["angles"] = add_trace_chart(
+        gui, ang_series,
+        "Joint angles (°, filtered; flexion first, then ab/adduction; 0° standing, knee 0° straight)",
+        p.window_s,
     )  # fmt: skip
 
 
@@ -399,7 +392,8 @@ MAX_POINTS = 300  # per series: a chart is ~300 px wide; more only costs bandwid
 
 
 def refresh_charts(d: PanelState, p: ClientPanel) -> None:
-    """The three trace charts of one browser (float32, at most MAX_POINTS per series)."""
+    """The three trace charts of one browser (at most MAX_POINTS per series; x fixed at
+    −window … 0 s, legcap.dashboard.charts)."""
     tr = d.traces
     idx = tr.last(p.window_s, d.rate_hz)
     if idx.size < 2:
@@ -415,14 +409,10 @@ def refresh_charts(d: PanelState, p: ClientPanel) -> None:
     # Hemisphere: show the filtered sign (q and −q are one rotation).
     flip = np.sum(qr * qf, axis=1) < 0
     qr = np.where(flip[:, None], -qr, qr)
-    h = p.handles
-
-    def f32(*arrays: np.ndarray) -> tuple[np.ndarray, ...]:
-        return tuple(np.ascontiguousarray(a, np.float32) for a in arrays)
-
-    h["quat"].data = f32(t, *[arr for i in range(4) for arr in (qr[:, i], qf[:, i])])
-    h["pos"].data = f32(t, *[arr for i in range(3) for arr in (pr[:, i], pf[:, i])], *pref.T)
-    h["angles"].data = f32(t, *ang.T)
+    h, w = p.handles, p.window_s
+    show_trace(h["quat"], t, [a for i in range(4) for a in (qr[:, i], qf[:, i])], w)
+    show_trace(h["pos"], t, [*(a for i in range(3) for a in (pr[:, i], pf[:, i])), *pref.T], w)
+    show_trace(h["angles"], t, list(ang.T), w)
 
 
 def _table1(title: str, rmse: dict[str, dict[str, list[float]]]) -> str:

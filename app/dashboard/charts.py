@@ -1,0 +1,55 @@
+"""Trace charts whose time axis is fixed: x is seconds before the newest sample, −window … 0.
+
+Why (docs/dashboard.md, "Trace charts"): viser's uPlot element keeps an auto-scaled x axis at
+the same *relative* bounds across data updates — each update reads the chart's current x scale
+back and stores it as a fraction of the previous data's span. The chart is built with width 0
+and rebuilt once its tab has been laid out; when a data update lands around that rebuild (a busy
+or GPU-less browser), the scale read back belongs to the torn-down chart or to a commit that has
+not happened yet, so the stored fraction is wrong, and every later update reproduces the wrong
+window: about 1 s of axis, beside the data, for good. A chart with a fixed x range (a `range`
+tuple makes viser's x scale non-auto) never takes that path; uPlot still rescales y on each
+redraw. Changing the window re-creates the chart once, with its new range.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import viser
+from viser.uplot import Series
+
+from legcap.types import Array
+
+#: The x series' label: the axis is relative to the newest sample.
+TIME_LABEL = "time (s; 0 = newest)"
+
+
+def _scales(window_s: float) -> dict[str, Any]:
+    return {"x": {"time": False, "range": (-float(window_s), 0.0)}}
+
+
+def add_trace_chart(
+    gui: viser.GuiApi, curves: Sequence[Series], title: str, window_s: float, aspect: float = 1.8
+) -> viser.GuiUplotHandle:
+    """A chart of `curves` over the last `window_s` seconds (the x series, `TIME_LABEL`, is
+    added here). Fill it with `show_trace`."""
+    blank = np.array([-float(window_s), 0.0])
+    return gui.add_uplot(
+        data=(blank, *(np.zeros(2),) * len(curves)),
+        series=({"label": TIME_LABEL}, *curves), title=title, scales=_scales(window_s),
+        aspect=aspect,
+    )  # fmt: skip
+
+
+def show_trace(
+    chart: viser.GuiUplotHandle, t: Array, curves: Sequence[Array], window_s: float
+) -> None:
+    """New data: times `t` `(n,)` (s, ascending) and one array `(n,)` per curve, in the chart's
+    units. Sent as float32 (half the bytes; x is relative, so small, and keeps its precision)."""
+    scales = _scales(window_s)
+    if chart.scales != scales:  # the window changed: one re-creation with the new x range
+        chart.scales = scales
+    x = t - t[-1]
+    chart.data = tuple(np.ascontiguousarray(a, np.float32) for a in (x, *curves))

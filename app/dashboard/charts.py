@@ -2,11 +2,12 @@
 
 Why (docs/dashboard.md, "Trace charts"): viser's uPlot element keeps an auto-scaled x axis at
 the same *relative* bounds across data updates — each update reads the chart's current x scale
-back and stores it as a fraction of the previous data's span. The chart is built with width 0
-and rebuilt once its tab has been laid out; when a data update lands around that rebuild (a busy
-or GPU-less browser), the scale read back belongs to the torn-down chart or to a commit that has
-not happened yet, so the stored fraction is wrong, and every later update reproduces the wrong
-window: about 1 s of axis, beside the data, for good. A chart with a fixed x range (a `range`
+back and stores it as a fraction of the previous data's span, and the next update reapplies
+that fraction. The chart is built 0 px wide and rebuilt once its tab has been laid out; on a
+busy, GPU-less browser an update can land while the scale read back is not the one just set
+(measured: the x range ends up 1 s wide, a constant offset before the data, in 1600×1000
+Chromium with both cores loaded or 4× CPU throttling), and from then on every update reproduces
+the wrong fraction: empty axes, for good. A chart with a fixed x range (a `range`
 tuple makes viser's x scale non-auto) never takes that path; uPlot still rescales y on each
 redraw. Changing the window re-creates the chart once, with its new range.
 """

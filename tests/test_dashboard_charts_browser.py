@@ -1,4 +1,4 @@
-"""The trace charts draw their curves in a real headless Chromium (software rendering), at a
+"""Every chart draws their curves in a real headless Chromium (software rendering), at a
 large and a small window, with the machine idle and with every core kept busy.
 
 Issue 14: at 1600×1000 on a loaded machine the charts showed empty axes about 1 s wide beside
@@ -31,6 +31,7 @@ CHARTS_JS = """() => [...document.querySelectorAll('.uplot')].map(root => {
     const c = tp.chart;
     return {
         title: root.querySelector('.u-title')?.textContent ?? '',
+        visible: root.getClientRects().length > 0,
         n: c.data[0].length,
         png: c.ctx.canvas.toDataURL('image/png'),
         area: [c.bbox.left, c.bbox.top, c.bbox.width, c.bbox.height],
@@ -79,35 +80,44 @@ def _wait_for(predicate, timeout: float = 60.0) -> None:
     raise AssertionError("condition not reached in time")
 
 
+#: Where the charts are: the Live view's joint angles; the engineering tab's quaternion, joint
+#: position and whole-session error CDF.
+TABS = {"Live view": 1, "Engineering (filter & signals)": 3}
+
+
 def _stroke_pixels(page, url: str, width: int, height: int) -> dict[str, dict[str, int]]:
     """Chart title → {series label: pixels of its stroke colour inside the plot area} for every
-    solid, finite series drawn at least 2 px wide (the thin raw curves may lie under them)."""
+    solid, finite series drawn at least 2 px wide (the thin raw curves may lie under them), on
+    every tab that has charts."""
     from PIL import Image
 
     page.set_viewport_size({"width": width, "height": height})
     page.goto(url)
-    tab = page.get_by_role("tab", name="Traces")
-    tab.wait_for(timeout=60_000)
-    tab.click(no_wait_after=True)  # the token redirect may still be pending on a busy machine
-    page.locator(".uplot").first.wait_for(timeout=60_000)
-
-    def filled() -> bool:
-        info = page.evaluate(CHARTS_JS)
-        return len(info) == 3 and all(c is not None and c["n"] >= 50 for c in info)
-
-    _wait_for(filled)
-    time.sleep(1.5)  # several 5 Hz updates after the window has filled
     counts: dict[str, dict[str, int]] = {}
-    for chart in page.evaluate(CHARTS_JS):
-        png = base64.b64decode(chart["png"].split(",", 1)[1])
-        left, top, w, h = (round(v) for v in chart["area"])
-        canvas = Image.open(io.BytesIO(png)).convert("RGB")
-        rgb = np.asarray(canvas.crop((left, top, left + w, top + h)), float)
-        counts[chart["title"]] = {
-            s["label"]: int((np.abs(rgb - _rgb(s["stroke"])).max(axis=2) <= 40).sum())
-            for s in chart["series"]
-            if s["finite"] and s["width"] >= 2
-        }
+    for name, n_charts in TABS.items():
+        tab = page.get_by_role("tab", name=name)
+        tab.wait_for(timeout=60_000)
+        tab.click(no_wait_after=True)  # the token redirect may still be pending on a busy machine
+        page.locator(".uplot:visible").first.wait_for(timeout=60_000)
+
+        def filled(n_charts: int = n_charts) -> bool:
+            info = [c for c in page.evaluate(CHARTS_JS) if c is not None and c["visible"]]
+            return len(info) == n_charts and all(c["n"] >= 50 for c in info)
+
+        _wait_for(filled)
+        time.sleep(1.5)  # several 5 Hz updates after the window has filled
+        for chart in page.evaluate(CHARTS_JS):
+            if chart is None or not chart["visible"]:
+                continue
+            png = base64.b64decode(chart["png"].split(",", 1)[1])
+            left, top, w, h = (round(v) for v in chart["area"])
+            canvas = Image.open(io.BytesIO(png)).convert("RGB")
+            rgb = np.asarray(canvas.crop((left, top, left + w, top + h)), float)
+            counts[chart["title"]] = {
+                s["label"]: int((np.abs(rgb - _rgb(s["stroke"])).max(axis=2) <= 40).sum())
+                for s in chart["series"]
+                if s["finite"] and s["width"] >= 2
+            }
     return counts
 
 
@@ -123,8 +133,8 @@ def test_every_trace_chart_draws_its_curves(browser, replay, size, busy):
             counts = _stroke_pixels(page, replay.served.url(), *size)
     finally:
         page.close()
-    assert len(counts) == 3, counts
+    assert len(counts) == sum(TABS.values()), counts
     for title, per_series in counts.items():
-        assert len(per_series) >= 3, (title, per_series)
+        assert len(per_series) >= 2, (title, per_series)
         blank = {label: n for label, n in per_series.items() if n < 20}
         assert not blank, f"{title}: no curve drawn for {blank} (all: {per_series})"

@@ -179,8 +179,8 @@ def _engineering(d: PanelState, p: ClientPanel, viewer: bool) -> None:
             data=(np.zeros(2), np.zeros(2), np.zeros(2)),
             series=(
                 {"label": "error (cm)"},
-                {"label": "before filtering", "stroke": "#999"},
-                {"label": "after filtering", "stroke": "#1f5fc8"},
+                {"label": "before filtering", "stroke": "#999999", "width": 2},
+                {"label": "after filtering", "stroke": "#1f5fc8", "width": 2},
             ),
             title="CDF of the 3-D joint error (whole session; x: cm)",
             scales={"x": {"time": False}},

@@ -113,6 +113,8 @@ class Pipeline:
         notice: Callable[[str], None] | None = None,
     ) -> None:
         self.source, self.config, self.recorder = source, config, recorder
+        #: The calibration applied in this run (its session.yaml entry), None before any.
+        self.calibration: dict[str, Any] | None = None
         self.notice = notice  # hears a failed recording's one line (the terminal)
         self.failed_recordings: list[SessionRecorder] = []
         self.clock = clock or MonotonicClock()
@@ -170,6 +172,8 @@ class Pipeline:
             self._recording_failed(self.recorder)  # not yet seen: the stream was quiet
         if self.recorder is not None:
             raise UserError(f"already recording to {self.recorder.path}")
+        if self.calibration is not None:  # the session says which calibration it was made with
+            recorder.add_calibration(self.calibration)
         self.recorder = recorder
 
     def recording_failed(self, recorder: SessionRecorder) -> None:
@@ -300,6 +304,7 @@ class Pipeline:
             }
             self.config = replace(self.config, sensors=sensors)
             self._mounting, self._heading = self.config.mountings(), self.config.headings()
+            self.calibration = calibration
             if self.recorder is not None:
                 self.recorder.add_calibration(calibration)
         if self.recorder is not None and pending:

@@ -29,6 +29,7 @@ from legcap.escaping import html
 from legcap.evaluation import Evaluation
 from legcap.formats.session import Session
 from legcap.kinematics import joint_angles
+from legcap.names import spoken
 from legcap.pedal_cycle import PedalCycle, average_cycle
 from legcap.pedalling import ANGLES, CyclingCheck, Revolutions
 from legcap.processing import ProcessedSession
@@ -42,15 +43,6 @@ _AXIS_WORDS = {
 }
 #: An axis within this angle (°) of a segment axis is named after it.
 _AXIS_TOLERANCE_DEG = 15.0
-
-
-def anatomical(code: str) -> str:
-    """A code name as words: "knee_flexion_left" → "left knee flexion", "thigh_right" → "right
-    thigh"; a name without a side has its underscores turned into spaces."""
-    words = code.split("_")
-    if words[-1] in ("left", "right"):
-        words = [words[-1], *words[:-1]]
-    return " ".join(words)
 
 
 def iso_time(value: object) -> str:
@@ -77,9 +69,9 @@ def mounting_words(segment: str, mounting: Sequence[float]) -> str:
     if float(mounting[0]) < 0:
         v = -v
     angle = math.degrees(2.0 * math.atan2(float(np.linalg.norm(v)), w))
-    strap = f"{anatomical(segment)} strap {angle:.0f}° from the segment"
+    strap = f"{spoken(segment)} strap {angle:.0f}° from the segment"
     if angle < 0.5:
-        return f"{anatomical(segment)} strap aligned with the segment (0°)"
+        return f"{spoken(segment)} strap aligned with the segment (0°)"
     axis = v / np.linalg.norm(v)
     nearest = int(np.argmax(np.abs(axis)))
     if math.degrees(math.acos(min(1.0, abs(float(axis[nearest]))))) > _AXIS_TOLERANCE_DEG:
@@ -234,7 +226,7 @@ def _accuracy_section(
         for joint in ("knee_right", "ankle_right", "knee_left", "ankle_left"):
             b, a = evaluation.rmse_cm[joint]["before"], evaluation.rmse_cm[joint]["after"]
             for i, axis in enumerate(axes):
-                name = anatomical(joint) if i == 0 else ""
+                name = spoken(joint) if i == 0 else ""
                 rows.append([name, axis, _fmt(b[i], 3), _fmt(a[i], 3)])
         out.append(_table(["joint", "axis", "before filtering", "after filtering"], rows))
         if evaluation.knee_flexion_rmse_deg:
@@ -302,8 +294,7 @@ def _pedal_cycle_section(cycle: PedalCycle, revs: Revolutions, rate_hz: float) -
         )
     m = revs.summary()
     rows = [
-        [anatomical(n)] + [f"{m[f'{n}_{k}_deg']:.1f}" for k in ("min", "max", "rom")]
-        for n in ANGLES
+        [spoken(n)] + [f"{m[f'{n}_{k}_deg']:.1f}" for k in ("min", "max", "rom")] for n in ANGLES
     ]
     out.append(_table(["angle", "minimum (°)", "maximum (°)", "range of motion (°)"], rows))
     out.append(

@@ -12,9 +12,9 @@ import yaml
 
 from legcap.bundled import DEMO_SESSION
 from legcap.config import JOINTS, SEGMENTS
-from legcap.dashboard.names import ANGLE_NAMES, JOINT_NAMES, SEGMENT_NAMES, code_name
 from legcap.devtools.background import BackgroundReplay
 from legcap.devtools.probe import ProbeClient
+from legcap.names import ANGLE_NAMES, JOINT_NAMES, SEGMENT_NAMES, code_name
 
 TOKEN = "clinician-view-test-token"
 CODE_NAMES = re.compile(r"_left|_right|\bknee_|\bhip_|\bankle_|\bthigh_|\bshank_")

@@ -8,6 +8,7 @@ import time
 import numpy as np
 import pytest
 
+from conftest import wait_until
 from legcap.bundled import DEMO_SESSION
 from legcap.devtools.background import BackgroundReplay
 from legcap.formats.session import read_session
@@ -23,15 +24,6 @@ def _row(page, joint: str) -> list[float]:
 def _mean_after(page) -> float:
     text = page.get_by_text("mean after filtering").first.inner_text()
     return float(re.search(r"mean after filtering\s+([\d.]+)", text).group(1))
-
-
-def _wait_for(predicate, timeout: float = 15.0) -> None:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if predicate():
-            return
-        time.sleep(0.1)
-    raise AssertionError("condition not reached in time")
 
 
 @pytest.mark.slow
@@ -53,7 +45,7 @@ def test_demo_page_renders_with_labelled_sliders_and_live_parameters(browser, tm
 
         # Pause, then lengthen the left thigh: the displayed left knee moves.
         page.get_by_role("button", name="Play / pause").click()
-        _wait_for(lambda: bg.source.paused)
+        wait_until(lambda: bg.source.paused, 15.0)
         page.get_by_role("tab", name="Engineering (filter & signals)").click()
         for label in ("log10 G (process noise)", "log10 R (measurement noise)"):
             assert page.get_by_text(label, exact=True).count() == 1, label
@@ -64,8 +56,9 @@ def test_demo_page_renders_with_labelled_sliders_and_live_parameters(browser, tm
         thigh.focus()
         page.keyboard.press("ArrowRight")  # +0.5 cm
         page.keyboard.press("End")  # to the slider's maximum, 70 cm
-        _wait_for(
-            lambda: abs(bg.served.dashboard.parameters.body.thigh_length_m["left"] - 0.70) < 1e-9
+        wait_until(
+            lambda: abs(bg.served.dashboard.parameters.body.thigh_length_m["left"] - 0.70) < 1e-9,
+            15.0,
         )
         page.get_by_role("tab", name="Engineering (filter & signals)").click()
         time.sleep(0.8)
@@ -77,8 +70,8 @@ def test_demo_page_renders_with_labelled_sliders_and_live_parameters(browser, tm
         r = page.get_by_role("slider").nth(1)  # G, R, then the traces' window
         r.focus()
         page.keyboard.press("End")  # log10 R = −1
-        _wait_for(lambda: abs(math.log10(bg.served.dashboard.parameters.r) + 1.0) < 1e-9)
-        _wait_for(lambda: _mean_after(page) != before)
+        wait_until(lambda: abs(math.log10(bg.served.dashboard.parameters.r) + 1.0) < 1e-9, 15.0)
+        wait_until(lambda: _mean_after(page) != before, 15.0)
         assert _mean_after(page) != pytest.approx(before, rel=1e-3)
 
         for _ in range(3):  # reloading never disturbs the stream or the recording

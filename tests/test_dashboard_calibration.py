@@ -6,18 +6,11 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from conftest import FakeClock
 from legcap import quaternion as quat
 from legcap.dashboard.guided_calibration import GuidedCalibration
 from legcap.errors import UserError
 from legcap.sources.simulator import SimulationSettings, simulate
-
-
-class FakeClock:
-    def __init__(self) -> None:
-        self.now = 100.0
-
-    def __call__(self) -> float:
-        return self.now
 
 
 @pytest.fixture(scope="module")

@@ -17,6 +17,7 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
+from conftest import wait_until
 from legcap.bundled import DEMO_SESSION
 from legcap.devtools.background import BackgroundReplay
 
@@ -71,15 +72,6 @@ def _rgb(colour: str) -> np.ndarray:
     return np.array([int(colour[i : i + 2], 16) for i in (1, 3, 5)], float)
 
 
-def _wait_for(predicate, timeout: float = 60.0) -> None:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if predicate():
-            return
-        time.sleep(0.2)
-    raise AssertionError("condition not reached in time")
-
-
 #: Where the charts are: the Live view's joint angles; the engineering tab's quaternion, joint
 #: position and whole-session error CDF.
 TABS = {"Live view": 1, "Engineering (filter & signals)": 3}
@@ -104,7 +96,7 @@ def _stroke_pixels(page, url: str, width: int, height: int) -> dict[str, dict[st
             info = [c for c in page.evaluate(CHARTS_JS) if c is not None and c["visible"]]
             return len(info) == n_charts and all(c["n"] >= 50 for c in info)
 
-        _wait_for(filled)
+        wait_until(filled, 60.0)
         time.sleep(1.5)  # several 5 Hz updates after the window has filled
         for chart in page.evaluate(CHARTS_JS):
             if chart is None or not chart["visible"]:

@@ -14,33 +14,25 @@ import numpy as np
 import pytest
 import yaml
 
+from conftest import FakeClock
 from legcap.calibration import Calibration
 from legcap.config import SEGMENTS
 from legcap.dashboard.guided_calibration import GuidedCalibration
 from legcap.dashboard.guided_panel import report_link
 from legcap.dashboard.guided_session import (
     GuidedInputs,
-    RecordingSummary,
     calibration_words,
     current_step,
     finish_text,
     sensors_text,
     step_texts,
-    summarise,
     warnings,
 )
-from legcap.sources.simulator import SimulationSettings, simulate, write_simulation
+from legcap.session_index import SessionEntry
+from legcap.sources.simulator import SimulationSettings, simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 GUIDED = ROOT / "recordings" / "sim_guided_40s"
-
-
-class FakeClock:
-    def __init__(self) -> None:
-        self.now = 50.0
-
-    def __call__(self) -> float:
-        return self.now
 
 
 @pytest.fixture(scope="module")
@@ -73,7 +65,7 @@ def _record_step(cal: GuidedCalibration, clock: FakeClock, sim, start_s: float) 
 
 
 def test_the_steps_walk_from_calibrating_to_recording_and_say_the_straps_angles(crooked):
-    clock = FakeClock()
+    clock = FakeClock(50.0)
     cal = GuidedCalibration(clock)
     cal.timing = (1.0, 3.0, 8.0)
     assert current_step(_inputs(cal)) == "calibrate"  # a replay: nothing to do for the sensors
@@ -101,17 +93,18 @@ def test_the_steps_walk_from_calibrating_to_recording_and_say_the_straps_angles(
     cal.apply(entries.append, recording=False)
     assert cal.applied and current_step(_inputs(cal)) == "record"
     assert current_step(_inputs(cal, recording="/data/sessions/s1")) == "record"
-    done = RecordingSummary("s1", Path("/data/sessions/s1"), 12.0, 3600, 61.0,
-                            {"left": math.radians(80), "right": math.radians(78)})  # fmt: skip
+    done = SessionEntry("s1", Path("/data/sessions/s1"), "ok", duration_s=12.0, cadence_rpm=61.0,
+                        knee_rom_rad={"left": math.radians(80), "right": math.radians(78)})  # fmt: skip
     assert current_step(_inputs(cal, finished=done)) == "finish"
+    assert finish_text(None, pending=True) == "Summarising the recording …"
     text = finish_text(done, "Progress of P01: 2 session(s)")
-    assert "12 s, 3600 samples" in text and "pedalling at 61 rpm" in text
+    assert "s1: 12 s" in text and "pedalling at 61 rpm" in text
     assert "left knee flexion ROM 80°" in text and "right knee flexion ROM 78°" in text
     assert "Progress of P01" in text
 
 
 def test_moving_while_standing_is_refused_with_the_reason_and_the_step_is_ready_again(crooked):
-    clock = FakeClock()
+    clock = FakeClock(50.0)
     cal = GuidedCalibration(clock)
     cal.timing = (0.5, 2.0, 8.0)
     cal.start("standing")
@@ -155,7 +148,7 @@ def test_the_sensors_step_names_the_missing_dots_and_is_current_until_they_are_f
     assert text.startswith("**Missing:** left shank.")
     assert "| left shank | D4:22:CD:00:00:03 | **no** | 80 % |" in text
     assert "| pelvis | D4:22:CD:00:00:00 | yes | ? |" in text
-    cal = GuidedCalibration(FakeClock())
+    cal = GuidedCalibration(FakeClock(50.0))
     assert current_step(_inputs(cal, live=health)) == "sensors"
     health[3].connected = True
     assert sensors_text(health).startswith("**Found:** all five DOTs.")
@@ -164,35 +157,14 @@ def test_the_sensors_step_names_the_missing_dots_and_is_current_until_they_are_f
 
 
 def test_texts_escape_what_comes_from_files_and_browsers():
-    cal = GuidedCalibration(FakeClock())
+    cal = GuidedCalibration(FakeClock(50.0))
     texts = step_texts(_inputs(cal, recording="/data/sessions/<b>x*"), Path("/d"))
     assert "&lt;b&gt;x\\*" in texts["record"][0]
-    broken = RecordingSummary("a_b", Path("/d/a_b"), math.nan, 0, math.nan, {}, problem="<i>bad")
+    broken = SessionEntry("a_b", Path("/d/a_b"), "broken", problem="<i>bad")
     assert finish_text(broken) == "a\\_b: &lt;i&gt;bad"
     assert (
         report_link("x)(y [z]") == "[Open the report of this session](reports/x%29%28y%20%5Bz%5D)"
     )
-
-
-@pytest.fixture(scope="module")
-def written(tmp_path_factory):
-    """A written session: 4 s standing, then pedalling at 60 rpm (knee 30–110°)."""
-    sim = simulate(SimulationSettings(seconds=24, seed=4, standing_s=4.0))
-    return write_simulation(tmp_path_factory.mktemp("s") / "pedal", sim)
-
-
-def test_the_summary_of_a_recorded_session_is_read_back_from_its_files(written, tmp_path):
-    s = summarise(written)
-    assert s.problem == "" and s.name == "pedal"
-    assert s.duration_s == pytest.approx(24.0, abs=0.1)
-    assert s.samples == 5 * 24 * 60
-    assert s.cadence_rpm == pytest.approx(60.0, rel=0.05)
-    for side in ("left", "right"):
-        assert math.degrees(s.knee_rom_rad[side]) == pytest.approx(80.0, abs=8.0)
-    (tmp_path / "broken").mkdir()
-    (tmp_path / "broken" / "session.yaml").write_text("format: [")
-    bad = summarise(tmp_path / "broken")
-    assert bad.problem and "\n" not in bad.problem
 
 
 def test_the_bundled_guided_session_is_what_its_readme_command_writes(tmp_path):

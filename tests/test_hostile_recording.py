@@ -39,6 +39,7 @@ from legcap.formats.session import read_session
 from legcap.pipeline import Pipeline
 from legcap.processing import read_recordings
 from legcap.recorder import SessionRecorder
+from legcap.session_summary import summarise
 from legcap.sources.replay import ReplaySource
 
 NO_SPACE = os.strerror(errno.ENOSPC)
@@ -358,3 +359,24 @@ def test_every_dashboard_shows_a_failed_recording_and_operators_are_notified(fai
     assert not any(b"Recording stopped" in m for m in map(_msgpack_part, viewer))
     back = read_session(where / "sessions" / "trial")
     assert back.recording["state"] == "interrupted" and back.recording["reason"] == reason
+
+
+def test_a_recording_started_after_a_calibration_carries_it_and_is_listed_as_calibrated(
+    private_home,
+):
+    """Regression (issue 14): a calibration applied before Start recording changed the stream but
+    the session folder did not say so; the Sessions tab listed it as not calibrated."""
+    turned = [0.9659258, 0.0, 0.0, 0.2588190]  # 30° about z
+    entry = {"mounting": {seg: turned for seg in SEGMENTS}}
+    with BackgroundReplay(DEMO_SESSION, token="operator-token-for-tests") as bg:
+        d = bg.served.dashboard
+        bg.call(lambda: d.pipeline.set_calibration(entry))
+        _until(lambda: d.pipeline.calibration is not None)
+        path = Path(d.sources.start_recording("calibrated", {"id": "P01"}))
+        frames = d.frames_shown
+        _until(lambda: d.frames_shown > frames + 120)  # two seconds recorded
+        d.sources.stop_recording()
+    session = read_session(path)
+    assert session.calibrations == [entry]
+    listed = summarise(path)
+    assert listed.state == "ok" and listed.calibrated, listed

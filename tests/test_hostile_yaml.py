@@ -386,3 +386,15 @@ def test_text_that_reads_as_a_number_is_written_quoted_and_reads_back_as_text(te
     out = io.StringIO()
     yamlfile.dump_yaml({"subject": {"id": text}}, out)
     assert yamlfile.load_yaml(out.getvalue()) == {"subject": {"id": text}}
+
+
+def test_a_value_shared_by_two_keys_is_written_twice_and_reads_back():
+    """Regression (issue 14): PyYAML wrote an anchor and an alias for a list shared by the five
+    segments of a calibration, and our own reader (rightly) refused the session it had written."""
+    shared = [0.96, 0.0, 0.0, 0.26]
+    out = io.StringIO()
+    yamlfile.dump_yaml({"mounting": {"pelvis": shared, "thigh_left": shared}}, out)
+    assert "&" not in out.getvalue() and "*" not in out.getvalue()
+    assert yamlfile.load_yaml(out.getvalue()) == {
+        "mounting": {"pelvis": shared, "thigh_left": shared}
+    }

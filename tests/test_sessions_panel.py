@@ -155,7 +155,7 @@ def test_the_operators_sessions_tab_lists_filters_charts_and_opens_a_report(brow
         served = bg.served
         page = browser.new_page()
         page.goto(served.url("operator"))
-        page.get_by_text("Thigh L_p left (cm)").wait_for(timeout=30_000)
+        page.get_by_text("Left thigh (hip to knee) L_p (cm)").wait_for(timeout=30_000)
         page.get_by_role("tab", name="Sessions").click()
         page.get_by_text("4 sessions in").wait_for(timeout=60_000)
         table = page.locator("table", has_text="Calibrated")

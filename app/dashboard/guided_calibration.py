@@ -22,8 +22,8 @@ import numpy as np
 
 from legcap import quaternion as quat
 from legcap.calibration import Calibration, calibrate
-from legcap.dashboard.guided_session import RecordingSummary
 from legcap.errors import UserError
+from legcap.session_index import SessionEntry
 from legcap.types import Array
 
 #: Seconds: the countdown before a step, the standing pose, the functional bout (pedalling,
@@ -82,9 +82,10 @@ class GuidedCalibration:
         self.result: Calibration | None = None
         self.status = "Not calibrated in this run."
         self.applied = False  # a result went to the pipeline in this run
-        self.finished: RecordingSummary | None = None  # the last recording stopped in this run
+        self.finished: SessionEntry | None = None  # the last recording stopped in this run
         self.subject = ""  # its subject's pseudonym
         self.progress_text = ""  # the subject's progress after it (markdown)
+        self.summarising = False  # the stopped recording is being summarised
         self._began = 0.0  # when the step that records now began (host clock, s)
 
     def start(self, step: str) -> str:

@@ -8,7 +8,7 @@ legcap.dashboard.guided_session, the current one marked and expanded.
 4. Finish: the summary of the session just recorded, a link to its report (served by the
    dashboard at `reports/<folder name>`), the subject's progress.
 
-Every callback goes through legcap.dashboard.panels' `_acting` (a viewer changes nothing).
+Every callback goes through legcap.dashboard.callbacks' `acting` (a viewer changes nothing).
 """
 
 from __future__ import annotations
@@ -19,19 +19,23 @@ from pathlib import Path
 from urllib.parse import quote
 
 from legcap.config import SEGMENTS
+from legcap.dashboard.callbacks import ClientPanel, Event, acting, notify, notifying
+from legcap.dashboard.guided_calibration import GuidedCalibration
 from legcap.dashboard.guided_session import (
-    SEGMENT_WORDS,
     STEPS,
     TITLES,
     GuidedInputs,
     current_step,
     progress_line,
     step_texts,
-    summarise,
 )
 from legcap.dashboard.panel_state import PanelState
-from legcap.dashboard.panels import ClientPanel, Event, _acting, _notify, _notifying
+from legcap.dashboard.sessions_panel import reload
 from legcap.errors import UserError
+from legcap.names import SEGMENT_NAMES
+from legcap.progress import subject_progress
+from legcap.session_index import SessionIndex
+from legcap.session_summary import summarise
 
 
 def build_guided_session(d: PanelState, p: ClientPanel, viewer: bool) -> None:
@@ -39,7 +43,9 @@ def build_guided_session(d: PanelState, p: ClientPanel, viewer: bool) -> None:
     gui, h = p.client.gui, p.handles
     h["guided_now"] = gui.add_markdown("")
     for step in STEPS:
-        folder = gui.add_folder(TITLES[step], expand_by_default=step == "calibrate")
+        # all open: viser does not reopen a folder the user has not opened (expand_by_default
+        # is read once), and a therapist must not have to hunt for the step marked now
+        folder = gui.add_folder(TITLES[step], expand_by_default=True)
         h[f"guided_folder_{step}"] = folder
         with folder:
             h[f"guided_{step}_now"] = gui.add_markdown("")
@@ -61,24 +67,24 @@ def _sensors(d: PanelState, p: ClientPanel, viewer: bool) -> None:
 
     def reassign(segment: str) -> Callable[[Event], None]:
         def handler(e: Event) -> None:
-            _notify(e, "Sensor", lambda: src.reassign(segment, e.target.value))
+            notify(e, "Sensor", lambda: src.reassign(segment, e.target.value))
 
         return handler
 
     for seg in SEGMENTS:
         pick = gui.add_dropdown(
-            SEGMENT_WORDS[seg], addresses, initial_value=mapping.get(seg, addresses[0]),
+            SEGMENT_NAMES[seg], addresses, initial_value=mapping.get(seg, addresses[0]),
             disabled=viewer, hint="choosing another DOT swaps the two sensors",
         )  # fmt: skip
-        pick.on_update(_acting(p, reassign(seg)))
-        blink = gui.add_button(f"Identify {SEGMENT_WORDS[seg]}", disabled=viewer)
-        blink.on_click(_notifying(p, "Identify", functools.partial(src.identify, seg)))
+        pick.on_update(acting(p, reassign(seg)))
+        blink = gui.add_button(f"Identify {SEGMENT_NAMES[seg]}", disabled=viewer)
+        blink.on_click(notifying(p, "Identify", functools.partial(src.identify, seg)))
         h[f"sensor_{seg}"] = pick
     scan = gui.add_button("Scan for DOTs nearby", disabled=viewer)
-    scan.on_click(_notifying(p, "Scan", src.scan))
+    scan.on_click(notifying(p, "Scan", src.scan))
     reset = gui.add_button("Heading reset (all DOTs)", disabled=viewer,
                            hint="gives every sensor one heading; do it before calibrating")  # fmt: skip
-    reset.on_click(_notifying(p, "Heading reset", src.heading_reset))
+    reset.on_click(notifying(p, "Heading reset", src.heading_reset))
     gui.add_markdown("Save the mapping with *Save current values* (Engineering).")
 
 
@@ -89,9 +95,9 @@ def _calibrate(d: PanelState, p: ClientPanel, viewer: bool) -> None:
         (f"Move: pedal, walk or extend the knees ({cal.timing[2]:.0f} s)", "functional"),
     ):
         b = gui.add_button(label, disabled=viewer)
-        b.on_click(_notifying(p, "Calibration", functools.partial(cal.start, step)))
+        b.on_click(notifying(p, "Calibration", functools.partial(cal.start, step)))
     apply = gui.add_button("Apply calibration", disabled=viewer)
-    apply.on_click(_notifying(p, "Calibration", d.apply_calibration))
+    apply.on_click(notifying(p, "Calibration", d.apply_calibration))
 
 
 def _record(d: PanelState, p: ClientPanel, viewer: bool) -> None:
@@ -116,17 +122,32 @@ def _record(d: PanelState, p: ClientPanel, viewer: bool) -> None:
         path = src.stop_recording()
         if path is None:
             raise UserError("stop: not recording")
-        cal.finished = summarise(Path(path))
-        cal.progress_text = progress_line(d.ctx.data.root, cal.subject)
+        cal.finished, cal.progress_text, cal.summarising = None, "", True
+        d.sessions.submit(functools.partial(_summarise, cal, Path(path)))
+        if "sessions_status" in p.handles:  # then this operator's Sessions tab lists it
+            reload(d, p, refresh=False)
         return path
 
     def mark() -> str:
         src.add_marker(marker_text.value)
         return str(marker_text.value) or "marker"
 
-    start.on_click(_notifying(p, "Recording", record))
-    stop.on_click(_notifying(p, "Recording stopped", finish))
-    marker.on_click(_notifying(p, "Marker", mark))
+    start.on_click(notifying(p, "Recording", record))
+    stop.on_click(notifying(p, "Recording stopped", finish))
+    marker.on_click(notifying(p, "Marker", mark))
+
+
+def _summarise(cal: GuidedCalibration, path: Path, index: SessionIndex) -> None:
+    """The Finish step's summary of the session recorded at `path`, through the data folder's
+    session index (so the Sessions tab lists it too), and the subject's progress after it; runs
+    on the session browser's worker thread."""
+    try:
+        entry = index.update(path)
+    except UserError:  # not a folder of the data folder's sessions/: summarised on its own
+        entry = summarise(path)
+    if cal.subject:
+        cal.progress_text = progress_line(cal.subject, subject_progress(index, cal.subject))
+    cal.finished, cal.summarising = entry, False
 
 
 def _finish(d: PanelState, p: ClientPanel, viewer: bool) -> None:
@@ -149,6 +170,7 @@ def refresh_guided(d: PanelState, p: ClientPanel) -> None:
         recording=recording,
         finished=cal.finished,
         progress=cal.progress_text,
+        pending=cal.summarising,
     )
     now = current_step(inputs)
     texts = step_texts(inputs, d.ctx.data.sessions)
@@ -157,7 +179,6 @@ def refresh_guided(d: PanelState, p: ClientPanel) -> None:
         label = ("▶ " if step == now else "") + TITLES[step] + (" (now)" if step == now else "")
         if folder.label != label:
             folder.label = label
-            folder.expand_by_default = step == now
         what, found = texts[step]
         h[f"guided_{step}_now"].content = f"**Now:** {what}" if step == now else what
         h[f"guided_{step}_found"].content = found

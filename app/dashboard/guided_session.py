@@ -12,12 +12,11 @@ every string in it that comes from a file, a device or a browser is escaped here
 
 from __future__ import annotations
 
-import importlib
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
@@ -25,7 +24,8 @@ from legcap import escaping
 from legcap import quaternion as quat
 from legcap.calibration import MAX_AXIS_SE_DEG, Calibration
 from legcap.config import SEGMENTS, SIDES
-from legcap.errors import UserError
+from legcap.names import SEGMENT_NAMES, in_words
+from legcap.session_index import SessionEntry
 
 if TYPE_CHECKING:  # guided_calibration keeps the finished summary: no cycle at run time
     from legcap.dashboard.guided_calibration import GuidedCalibration
@@ -37,14 +37,6 @@ TITLES = {
     "calibrate": "2. Stand still, then move",
     "record": "3. Record",
     "finish": "4. Finish",
-}
-#: Each segment's name on a clinician's screen.
-SEGMENT_WORDS = {
-    "pelvis": "pelvis",
-    "thigh_left": "left thigh",
-    "thigh_right": "right thigh",
-    "shank_left": "left shank",
-    "shank_right": "right shank",
 }
 #: A strap turned further than this from its segment is flagged (°): a DOT put on sideways or
 #: upside down, or a pose that was not the standing pose.
@@ -67,32 +59,18 @@ class SensorHealthLike(Protocol):
 
 
 @dataclass(frozen=True)
-class RecordingSummary:
-    """What the Finish step shows of the session just recorded: duration (s), samples (all
-    sensors), cadence (rpm, NaN when not pedalling), knee flexion ROM per side (rad, per
-    revolution when pedalling, else over the session; NaN when unknown)."""
-
-    name: str
-    path: Path
-    duration_s: float
-    samples: int
-    cadence_rpm: float
-    knee_rom_rad: dict[str, float]
-    problem: str = ""  # one line when the folder could not be read
-
-
-@dataclass(frozen=True)
 class GuidedInputs:
     """The state the steps are read from. `live`: the live sensors' health (None on a replay);
     `recording`: the folder being recorded to (None when not recording); `finished`: the summary
     of the recording that stopped last in this run (None before); `progress`: the subject's
-    progress line (legcap.dashboard.guided_panel.progress_line)."""
+    progress line (`progress_line`)."""
 
     calibration: GuidedCalibration
     live: Sequence[SensorHealthLike] | None
     recording: str | None
-    finished: RecordingSummary | None
+    finished: SessionEntry | None
     progress: str = ""
+    pending: bool = False  # a stopped recording is being summarised
 
 
 def current_step(s: GuidedInputs) -> str:
@@ -102,7 +80,7 @@ def current_step(s: GuidedInputs) -> str:
         return "calibrate"
     if s.recording is not None:
         return "record"
-    if s.finished is not None:
+    if s.finished is not None or s.pending:
         return "finish"
     if s.live is not None and missing(s.live) and not cal.applied:
         return "sensors"
@@ -128,12 +106,12 @@ def sensors_text(live: Sequence[SensorHealthLike] | None) -> str:
         rssi = getattr(h, "rssi_dbm", None)  # the BLE layer reports it where it can
         signal = "–" if rssi is None else f"{rssi} dBm"
         lines.append(
-            f"| {SEGMENT_WORDS.get(h.segment, h.segment)} | {escaping.markdown(h.address or '–')} | "
+            f"| {SEGMENT_NAMES.get(h.segment, h.segment)} | {escaping.markdown(h.address or '–')} | "
             f"{'yes' if h.connected else '**no**'} | {battery} | {signal} |"
         )
     gone = missing(live)
     found = (
-        f"**Missing:** {', '.join(SEGMENT_WORDS[s] for s in gone)}."
+        f"**Missing:** {', '.join(SEGMENT_NAMES[s] for s in gone)}."
         if gone
         else "**Found:** all five DOTs."
     )
@@ -157,12 +135,12 @@ def calibration_words(result: Calibration) -> list[str]:
     lines = [
         "Straps: "
         + "; ".join(
-            f"{SEGMENT_WORDS[s]} strap {a:.0f}° from the segment" for s, a in angles.items()
+            f"{SEGMENT_NAMES[s]} strap {a:.0f}° from the segment" for s, a in angles.items()
         )
         + "."
     ]
     turned = [
-        f"{SEGMENT_WORDS[seg]} {math.degrees(float(result.heading[j])):+.0f}°"
+        f"{SEGMENT_NAMES[seg]} {math.degrees(float(result.heading[j])):+.0f}°"
         for j, seg in enumerate(SEGMENTS)
         if abs(float(result.heading[j])) > 1e-9
     ]
@@ -185,7 +163,7 @@ def warnings(result: Calibration, angles: dict[str, float] | None = None) -> lis
     """What looks implausible in a calibration, one sentence each."""
     angles = angles or strap_angles_deg(result)
     out = [
-        f"The {SEGMENT_WORDS[s]} strap sits {a:.0f}° off its segment (more than "
+        f"The {SEGMENT_NAMES[s]} strap sits {a:.0f}° off its segment (more than "
         f"{STRAP_WARN_DEG:.0f}°): check that the DOT is on the right segment and the right way up."
         for s, a in angles.items()
         if a > STRAP_WARN_DEG
@@ -203,9 +181,9 @@ def warnings(result: Calibration, angles: dict[str, float] | None = None) -> lis
 def calibrate_text(cal: GuidedCalibration) -> tuple[str, str]:
     """The calibrate step's "what to do now" and "what it found"."""
     if cal.phase.startswith("countdown-"):  # the countdown's own words
-        now = escaping.markdown(anatomical(cal.status))
+        now = escaping.markdown(in_words(cal.status))
     elif cal.phase in ("standing", "functional"):
-        now = f"{escaping.markdown(anatomical(cal.status))} ({100 * cal.progress():.0f} % recorded)"
+        now = f"{escaping.markdown(in_words(cal.status))} ({100 * cal.progress():.0f} % recorded)"
     elif cal.applied:
         now = "Calibrated. Go on to Record (or calibrate again)."
     elif cal.result is not None and cal.functional is None:
@@ -218,7 +196,7 @@ def calibrate_text(cal: GuidedCalibration) -> tuple[str, str]:
     else:
         now = "Subject standing, legs straight, facing forward: press Stand still."
     found = (
-        escaping.markdown(anatomical(cal.status))
+        escaping.markdown(in_words(cal.status))
         if cal.phase == "idle" and cal.result is None
         else ""
     )
@@ -237,16 +215,14 @@ def record_text(s: GuidedInputs, sessions_dir: Path) -> str:
     )
 
 
-def finish_text(summary: RecordingSummary | None, progress: str = "") -> str:
-    """The finish step: the session's summary (duration, samples, cadence and knee ROM when
-    pedalling) and the subject's progress line."""
+def finish_text(summary: SessionEntry | None, progress: str = "", pending: bool = False) -> str:
+    """The finish step: the session's summary (duration, cadence and knee ROM when pedalling)
+    and the subject's progress line; `pending` while the stopped recording is being summarised."""
     if summary is None:
-        return "Nothing recorded yet in this run."
+        return "Summarising the recording …" if pending else "Nothing recorded yet in this run."
     if summary.problem:
         return f"{escaping.markdown(summary.name)}: {escaping.markdown(summary.problem)}"
-    parts = [
-        f"{escaping.markdown(summary.name)}: {summary.duration_s:.0f} s, {summary.samples} samples",
-    ]
+    parts = [f"{escaping.markdown(summary.name)}: {summary.duration_s:.0f} s"]
     if math.isfinite(summary.cadence_rpm):
         parts.append(f"pedalling at {summary.cadence_rpm:.0f} rpm")
     roms = [
@@ -274,68 +250,16 @@ def step_texts(s: GuidedInputs, sessions_dir: Path) -> dict[str, tuple[str, str]
         "record": (record_text(s, sessions_dir), ""),
         "finish": (
             "Open the report, or record another session." if s.finished else "Record first.",
-            finish_text(s.finished, s.progress),
+            finish_text(s.finished, s.progress, s.pending),
         ),
     }
 
 
-def anatomical(text: str) -> str:
-    """`text` with the segments' code names ("thigh_left") in a clinician's words."""
-    for seg, words in SEGMENT_WORDS.items():
-        text = text.replace(seg, words)
-    return text
-
-
-def summarise(path: Path) -> RecordingSummary:
-    """The Finish step's summary of the session folder at `path`, read back from its files (as
-    `legcap pedalling` reads it); a folder that cannot be read gives the reason in `problem`.
-
-    The session index (legcap.session_index, issue 14's "index" part) summarises folders the
-    same way; once it is merged this becomes `SessionIndex(root).update(path)`."""
-    from legcap.formats.session import read_session
-    from legcap.kinematics import joint_angles
-    from legcap.pedalling import pedalling_metrics
-    from legcap.processing import process_session, read_recordings
-
-    nan = float("nan")
-    try:
-        session = read_session(path)
-        recordings = read_recordings(session)
-        run = process_session(recordings, session.config)
-    except (UserError, OSError, ValueError) as exc:
-        return RecordingSummary(path.name, path, nan, 0, nan, {}, problem=str(exc) or "unreadable")
-    angles = joint_angles(run.q_filtered)
-    rate = session.config.rate_hz
-    duration = run.aligned.n_ticks / rate
-    samples = sum(int(r.rows) for r in recordings.values())
-    _check, revs = pedalling_metrics(angles, rate)
-    if revs is not None and revs.cadence_rpm.size:
-        cadence = float(np.mean(revs.cadence_rpm))
-        rom = {side: float(np.mean(revs.rom[f"knee_flexion_{side}"])) for side in SIDES}
-    else:
-        cadence = nan
-        rom = {
-            side: float(np.nanmax(a) - np.nanmin(a)) if np.isfinite(a).any() else nan
-            for side in SIDES
-            for a in [angles[f"knee_flexion_{side}"]]
-        }
-    return RecordingSummary(path.name, path, duration, samples, cadence, rom)
-
-
-def progress_line(root: Path, subject: str) -> str:
-    """A short markdown line on the subject's progress over their sessions in the data folder
-    `root` (legcap.progress.subject_progress), "" without a subject or before the session index
-    (issue 14's "index" part) is merged."""
+def progress_line(subject: str, points: Sequence[SessionEntry]) -> str:
+    """A short markdown line on `subject`'s progress over their sessions `points` (oldest first,
+    legcap.progress.subject_progress): the mean knee flexion ROM of each."""
     if not subject:
         return ""
-    try:
-        index_module: Any = importlib.import_module("legcap.session_index")
-        progress_module: Any = importlib.import_module("legcap.progress")
-    except ImportError:
-        return "Progress: shown once the session index is available."
-    index = index_module.SessionIndex(root)
-    index.refresh()
-    points = progress_module.subject_progress(index, subject)
     roms = [
         math.degrees(float(np.nanmean(list(p.knee_rom_rad.values()) or [math.nan]))) for p in points
     ]

@@ -2,7 +2,7 @@
 large readouts, limb lengths, replay, display, joint angles), "Guided session" (calibration,
 recording, sensors) and "Engineering (filter & signals)" (G/R, gain, saving, statistics, Table 1,
 CDF, quaternion and joint-position traces). Clinician-facing words are anatomical
-(legcap.dashboard.names).
+(legcap.names).
 
 Lengths are shown in cm, angles in degrees, G and R as log10 of the per-tick variance; the
 labels say so. A viewer gets the same panels with every control disabled (and the access proxy
@@ -14,55 +14,44 @@ from __future__ import annotations
 import functools
 import math
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
-import viser
 from viser.uplot import Series
 
 import legcap.dashboard.controls as controls
 from legcap import escaping
 from legcap.config import JOINTS, SEGMENTS, SIDES
-from legcap.dashboard.access import OPERATOR, VIEWER
+from legcap.dashboard.access import VIEWER
+from legcap.dashboard.callbacks import (
+    ClientPanel,
+    Event,
+    acting,
+    flag_from_browser,
+    from_browser,
+    notifying,
+)
 from legcap.dashboard.charts import add_trace_chart, show_trace
-from legcap.dashboard.names import (
+from legcap.dashboard.guided_panel import build_guided_session, refresh_guided
+from legcap.dashboard.panel_state import PanelState
+from legcap.dashboard.readouts import from_traces
+from legcap.dashboard.readouts import markdown as readouts_markdown
+from legcap.dashboard.scene import legend_text
+from legcap.dashboard.sessions_panel import build_sessions
+from legcap.errors import UserError
+from legcap.formats.session import REFERENCE_JOINTS
+from legcap.names import (
     ANGLE_NAMES,
     JOINT_NAMES,
     SEGMENT_NAMES,
     code_name,
     display_names,
 )
-from legcap.dashboard.panel_state import PanelState
-from legcap.dashboard.readouts import from_traces
-from legcap.dashboard.readouts import markdown as readouts_markdown
-from legcap.dashboard.scene import legend_text
-from legcap.errors import UserError
-from legcap.formats.session import REFERENCE_JOINTS
 from legcap.pedalling import ANGLES, pedalling_metrics
-
-#: A browser's GUI event (viser's, for any kind of control).
-Event = viser.GuiEvent[Any]
 
 COMPONENTS = "wxyz"
 AXES = "xyz"
 SCORED_LABELS = {"knee_right": "Right knee", "ankle_right": "Right ankle",
                  "knee_left": "Left knee", "ankle_left": "Left ankle"}  # fmt: skip
-
-
-@dataclass
-class ClientPanel:
-    """One browser's controls (viser GUI elements are per client so that a viewer's are
-    disabled and each browser picks its own sensor, joint and window)."""
-
-    client: viser.ClientHandle
-    role: str
-    handles: dict[str, Any] = field(default_factory=dict)
-    sensor: str = "thigh_left"
-    joint: str = "knee_left"
-    window_s: float = 10.0
-    failures_told: int = 0  # failed recordings this browser has been notified of
 
 
 def _fmt(v: float, digits: int = 2) -> str:
@@ -84,8 +73,6 @@ def build_panel(d: PanelState, p: ClientPanel) -> None:
     with tabs.add_tab("Guided session") as h["tab_guided"]:
         _session(d, p, viewer)
     if not viewer:  # a viewer sees the current session only
-        from legcap.dashboard.sessions_panel import build_sessions  # it imports this module
-
         with tabs.add_tab("Sessions") as h["tab_sessions"]:
             build_sessions(d, p)
     with tabs.add_tab("Engineering (filter & signals)") as h["tab_engineering"]:
@@ -102,8 +89,8 @@ def _live_view(d: PanelState, p: ClientPanel, viewer: bool) -> None:
     with gui.add_folder("Display"):
         axes = gui.add_checkbox("Segment axes", d.shown("axes"), disabled=viewer)
         raw = gui.add_checkbox("Raw skeleton (faint)", d.shown("raw"), disabled=viewer)
-        axes.on_update(_flag_from_browser(p, functools.partial(d.show, "axes")))
-        raw.on_update(_flag_from_browser(p, functools.partial(d.show, "raw")))
+        axes.on_update(flag_from_browser(p, functools.partial(d.show, "axes")))
+        raw.on_update(flag_from_browser(p, functools.partial(d.show, "raw")))
         h["legend"] = gui.add_markdown(legend_text(d.shown("raw"), d.ctx.reference is not None))
     h["angles"] = add_trace_chart(
         gui, ANGLE_SERIES, "Joint angles (°, filtered; 0° standing, knee 0° straight)", p.window_s
@@ -125,13 +112,13 @@ def _replay(d: PanelState, p: ClientPanel, viewer: bool) -> None:
     if r is None:
         return
     play = gui.add_button("Play / pause", disabled=viewer)
-    play.on_click(_from_browser(p, lambda _v: src.replay_toggle()))
+    play.on_click(from_browser(p, lambda _v: src.replay_toggle()))
     speed = gui.add_slider("Speed (×)", 0.25, 8.0, 0.25, r.speed, disabled=viewer)
-    speed.on_update(_from_browser(p, src.replay_speed))
+    speed.on_update(from_browser(p, src.replay_speed))
     seek = gui.add_slider("Seek (s)", 0.0, round(r.duration_s, 1), 0.5, 0.0, disabled=viewer)
-    seek.on_update(_from_browser(p, src.replay_seek))
+    seek.on_update(from_browser(p, src.replay_seek))
     loop = gui.add_checkbox("Loop", r.loop, disabled=viewer)
-    loop.on_update(_flag_from_browser(p, src.replay_loop))
+    loop.on_update(flag_from_browser(p, src.replay_loop))
     h["speed"], h["seek"] = speed, seek
 
 
@@ -150,21 +137,21 @@ def _lengths(d: PanelState, p: ClientPanel, viewer: bool) -> None:
                 round(100 * lengths[side], 1), disabled=viewer,
                 hint=f"{'hip to knee' if kind == 'thigh' else 'knee to ankle'}, {side} leg, cm",
             )  # fmt: skip
-            s.on_update(_from_browser(p, functools.partial(params.set_length, kind, side)))
+            s.on_update(from_browser(p, functools.partial(params.set_length, kind, side)))
             h[f"{kind}_{side}"] = s
     lock = gui.add_checkbox("Same lengths for both legs", params.same_both_legs, disabled=viewer)
 
     def set_lock(value: bool) -> None:
         params.same_both_legs = value
 
-    lock.on_update(_flag_from_browser(p, set_lock))
+    lock.on_update(flag_from_browser(p, set_lock))
     h["lock"] = lock
     height = gui.add_number(
         "Body height (m)", 1.75, min=controls.HEIGHT.low, max=controls.HEIGHT.high, step=0.01,
         disabled=viewer, hint="fills thigh/shank lengths and hip spacing from Winter (2009), Fig. 4.1",
     )  # fmt: skip
     fill = gui.add_button("Fill lengths from height", disabled=viewer)
-    fill.on_click(_from_browser(p, lambda _v: params.set_height(height.value)))
+    fill.on_click(from_browser(p, lambda _v: params.set_height(height.value)))
     h["height"] = height
 
 
@@ -203,14 +190,14 @@ def _filter(d: PanelState, p: ClientPanel, viewer: bool) -> None:
         "log10 R (measurement noise)", math.log10(controls.R_LIMITS.low), math.log10(controls.R_LIMITS.high),
         0.05, round(math.log10(params.r), 2), disabled=viewer, hint="per-tick variance of each quaternion component",
     )  # fmt: skip
-    g.on_update(_from_browser(p, functools.partial(params.set_noise, "G")))
-    r.on_update(_from_browser(p, functools.partial(params.set_noise, "R")))
+    g.on_update(from_browser(p, functools.partial(params.set_noise, "G")))
+    r.on_update(from_browser(p, functools.partial(params.set_noise, "R")))
     h["G"], h["R"] = g, r
     h["gain"] = gui.add_markdown(_gain_text(d))
     if d.ctx.recordings is not None:
         tune = gui.add_button("Tune G and R from this session", disabled=viewer,
                               hint="maximises the likelihood of the filter's innovations")  # fmt: skip
-        tune.on_click(_notifying(p, "Tuned", params.tune_noise))
+        tune.on_click(notifying(p, "Tuned", params.tune_noise))
     path = gui.add_text(
         "Save to", "", disabled=viewer,
         hint="a file name in the data folder's configs/ (empty: a time stamp)",
@@ -226,7 +213,7 @@ def _filter(d: PanelState, p: ClientPanel, viewer: bool) -> None:
         except UserError as exc:
             e.client.add_notification("Not saved", str(exc), color="red", auto_close_seconds=6.0)
 
-    save.on_click(_acting(p, do_save))
+    save.on_click(acting(p, do_save))
 
 
 def _session(d: PanelState, p: ClientPanel, viewer: bool) -> None:
@@ -242,9 +229,7 @@ def _session(d: PanelState, p: ClientPanel, viewer: bool) -> None:
             disabled=viewer,
         )  # fmt: skip
         open_button = gui.add_button("Open this recording", disabled=viewer)
-        open_button.on_click(_notifying(p, "Open", lambda: src.open_recording(pick.value)))
-    from legcap.dashboard.guided_panel import build_guided_session  # it builds on this module
-
+        open_button.on_click(notifying(p, "Open", lambda: src.open_recording(pick.value)))
     build_guided_session(d, p, viewer)
     h["health"] = gui.add_markdown("")
 
@@ -270,9 +255,9 @@ def _traces(d: PanelState, p: ClientPanel) -> None:
         if v is not None:
             p.window_s = v
 
-    sensor.on_update(_acting(p, on_sensor))
-    joint.on_update(_acting(p, on_joint))
-    window.on_update(_acting(p, on_window))
+    sensor.on_update(acting(p, on_sensor))
+    joint.on_update(acting(p, on_joint))
+    window.on_update(acting(p, on_window))
     quat_series: list[Series] = []
     for i, c in enumerate(COMPONENTS):
         quat_series.append({"label": f"{c} raw", "stroke": SENSOR_FAINT[i], "width": 1})
@@ -294,52 +279,6 @@ def _traces(d: PanelState, p: ClientPanel) -> None:
 SENSOR_FAINT = ("#bbbbbb", "#f4a6a6", "#a6d8a6", "#c7b3e0")
 SENSOR_STRONG = ("#444444", "#d62728", "#2ca02c", "#9467bd")
 REF_COLOURS = ("#116611", "#118811", "#11aa11")
-
-
-def _acting(p: ClientPanel, handler: Callable[[Event], object]) -> Callable[[Event], None]:
-    """Every control's callback goes through here: it runs only for an event that this panel's
-    own browser sent with the operator's role. A viewer's update that reached viser anyway (its
-    messages are dropped at viser's port, legcap.dashboard.upstream_gate) changes nothing."""
-
-    def guarded(event: Event) -> None:
-        client = event.client
-        if client is None or client.client_id != p.client.client_id or p.role != OPERATOR:
-            return  # Python's own assignments echo back with no client; a viewer may not act
-        handler(event)
-
-    return guarded
-
-
-def _notify(e: Event, title: str, action: Callable[[], object]) -> None:
-    """Run a button's action; the browser that pressed it gets the outcome as a notification
-    (plain text: viser's notifications render no markdown)."""
-    if e.client is None:
-        return
-    try:
-        e.client.add_notification(title, str(action()), auto_close_seconds=4.0)
-    except UserError as exc:
-        e.client.add_notification(title, str(exc), color="red", auto_close_seconds=6.0)
-
-
-def _notifying(p: ClientPanel, title: str, action: Callable[[], object]) -> Callable[[Event], None]:
-    """A button's callback that runs `action` and notifies (`_notify`)."""
-    return _acting(p, lambda e: _notify(e, title, action))
-
-
-def _from_browser(p: ClientPanel, apply: Callable[[object], object]) -> Callable[[Event], None]:
-    """A control's callback that applies the value the operator's browser sent."""
-    return _acting(p, lambda event: apply(getattr(event.target, "value", None)))
-
-
-def _flag_from_browser(p: ClientPanel, apply: Callable[[bool], object]) -> Callable[[Event], None]:
-    """A checkbox's callback: `_from_browser`, for booleans only."""
-
-    def handler(event: Event) -> None:
-        value = event.target.value
-        if isinstance(value, bool):
-            apply(value)
-
-    return _acting(p, handler)
 
 
 def _gain_text(d: PanelState) -> str:
@@ -561,8 +500,6 @@ def refresh_text(d: PanelState, p: ClientPanel) -> None:
     h["source"].content = source_text(d)
     _tell_recording_failures(d, p)
     h["health"].content = health_text(d)
-    from legcap.dashboard.guided_panel import refresh_guided
-
     refresh_guided(d, p)
     s = d.parameters.scores
     if s is not None and h["cdf"].visible:

@@ -23,9 +23,9 @@ from viser.uplot import Series
 
 from legcap import escaping
 from legcap.config import SIDES
+from legcap.dashboard.callbacks import ClientPanel, Event, acting, notify, notifying
 from legcap.dashboard.context import DashboardContext
 from legcap.dashboard.panel_state import PanelState
-from legcap.dashboard.panels import ClientPanel, Event, _acting, _notify, _notifying
 from legcap.dashboard.reports import PREFIX
 from legcap.progress import subject_progress
 from legcap.session_index import SessionEntry, SessionIndex
@@ -70,7 +70,12 @@ class SessionBrowser:
                 log.warning("dashboard: session list: %s: %s", type(exc).__name__, exc)
                 return None
 
-        return self._pool.submit(run)
+        try:
+            return self._pool.submit(run)
+        except RuntimeError:  # closed: a browser's panel still being built as the dashboard ends
+            done: Future[object] = Future()
+            done.set_result(None)
+            return done
 
     def close(self) -> None:
         self._pool.shutdown(wait=False, cancel_futures=True)
@@ -205,21 +210,21 @@ def build_sessions(d: PanelState, p: ClientPanel) -> None:
         name = chosen()
         h["sessions_link"].content = "" if name is None else report_link(name)
 
-    subject.on_update(_acting(p, lambda _e: reload(d, p, refresh=False)))
-    refresh.on_click(_acting(p, lambda _e: reload(d, p, refresh=True)))
-    pick.on_update(_acting(p, on_pick))
-    open_replay.on_click(_notifying(p, "Open", open_in_replay))
-    rebuild.on_click(_acting(p, lambda e: _rebuild(d, e, chosen())))
+    subject.on_update(acting(p, lambda _e: reload(d, p, refresh=False)))
+    refresh.on_click(acting(p, lambda _e: reload(d, p, refresh=True)))
+    pick.on_update(acting(p, on_pick))
+    open_replay.on_click(notifying(p, "Open", open_in_replay))
+    rebuild.on_click(acting(p, lambda e: _rebuild(d, e, chosen())))
     reload(d, p, refresh=True)
 
 
 def _rebuild(d: PanelState, e: Event, name: str | None) -> None:
     """Build the report on a thread of its own (seconds), then tell the browser."""
     if name is None:
-        _notify(e, "Report", lambda: "choose a session first")
+        notify(e, "Report", lambda: "choose a session first")
         return
     threading.Thread(
-        target=_notify, args=(e, "Report", lambda: f"wrote {d.reports.rebuild(name)}"),
+        target=notify, args=(e, "Report", lambda: f"wrote {d.reports.rebuild(name)}"),
         name="legcap-report", daemon=True,
     ).start()  # fmt: skip
 

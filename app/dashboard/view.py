@@ -29,15 +29,10 @@ import viser
 
 from legcap.config import SEGMENTS
 from legcap.dashboard.access import OPERATOR, VIEWER, Tokens
+from legcap.dashboard.callbacks import ClientPanel
 from legcap.dashboard.context import DashboardContext
 from legcap.dashboard.guided_calibration import GuidedCalibration
-from legcap.dashboard.panels import (
-    ClientPanel,
-    build_panel,
-    refresh_charts,
-    refresh_text,
-    sync_controls,
-)
+from legcap.dashboard.panels import build_panel, refresh_charts, refresh_text, sync_controls
 from legcap.dashboard.parameters import Parameters
 from legcap.dashboard.reports import ReportPages
 from legcap.dashboard.scene import Scene

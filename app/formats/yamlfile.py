@@ -118,7 +118,12 @@ BoundedLoader.yaml_constructors = {
 
 
 class Dumper(yaml.SafeDumper):
-    """PyYAML's safe dumper that quotes text the reader would take for a number (`"2e3"`)."""
+    """PyYAML's safe dumper that quotes text the reader would take for a number (`"2e3"`) and
+    writes an object met twice in full each time: the reader refuses anchors and aliases, and
+    PyYAML would otherwise write one for a list shared by two keys."""
+
+    def ignore_aliases(self, data: Any) -> bool:
+        return True
 
 
 Dumper.add_implicit_resolver("tag:yaml.org,2002:float", _FLOAT_WITH_EXPONENT, _FLOAT_FIRST)

@@ -1,7 +1,7 @@
 """The words a clinician reads for the code's names: segments, joints and angles.
 
 The code names (config.SEGMENTS, config.JOINTS, pedalling.ANGLES) stay inside; the dashboard's
-clinician-facing tabs show these ("left thigh", "left knee", "left knee flexion"). A name that
+clinician-facing tabs and the report show these ("left thigh", "left knee", "left knee flexion"). A name that
 comes back from a browser's dropdown is mapped back with `code_name`, which accepts only the
 names shown.
 """
@@ -13,8 +13,9 @@ from collections.abc import Iterable, Mapping
 from legcap.config import JOINTS, SEGMENTS
 
 
-def _spoken(code: str) -> str:
-    """ "knee_flexion_left" → "left knee flexion"; "pelvis" → "pelvis"."""
+def spoken(code: str) -> str:
+    """A code name in words: "knee_flexion_left" → "left knee flexion", "thigh_right" → "right
+    thigh"; a name without a side has its underscores turned into spaces."""
     words = code.split("_")
     if words[-1] in ("left", "right"):
         words = [words[-1], *words[:-1]]
@@ -22,10 +23,10 @@ def _spoken(code: str) -> str:
 
 
 #: Display name per code name, for every segment, joint and joint angle the dashboard shows.
-SEGMENT_NAMES: dict[str, str] = {s: _spoken(s) for s in SEGMENTS}
-JOINT_NAMES: dict[str, str] = {j: _spoken(j) for j in JOINTS}
+SEGMENT_NAMES: dict[str, str] = {s: spoken(s) for s in SEGMENTS}
+JOINT_NAMES: dict[str, str] = {j: spoken(j) for j in JOINTS}
 ANGLE_NAMES: dict[str, str] = {
-    a: _spoken(a).replace("abduction", "ab/adduction")
+    a: spoken(a).replace("abduction", "ab/adduction")
     for a in (
         "knee_flexion_left", "knee_flexion_right", "hip_flexion_left", "hip_flexion_right",
         "hip_abduction_left", "hip_abduction_right",
@@ -36,6 +37,13 @@ ANGLE_NAMES: dict[str, str] = {
 def display_names(codes: Iterable[str], names: Mapping[str, str]) -> tuple[str, ...]:
     """The display names of `codes`, in their order."""
     return tuple(names[c] for c in codes)
+
+
+def in_words(text: str) -> str:
+    """`text` (a status line, a message) with every segment's code name in words."""
+    for code, words in SEGMENT_NAMES.items():
+        text = text.replace(code, words)
+    return text
 
 
 def code_name(shown: object, names: Mapping[str, str]) -> str | None:

@@ -42,9 +42,17 @@ def _f(value: float, digits: int = 1, sign: bool = False) -> str:
     return f"{value:+.{digits}f}" if sign else f"{value:.{digits}f}"
 
 
+#: Said wherever uncalibrated sessions sit among calibrated ones: their angles are not comparable.
+UNCALIBRATED_NOTE = (
+    "sessions marked 'no' under calibrated were recorded without a sensor-to-segment calibration: "
+    "their angles assume straps aligned with the segments and are not comparable with the "
+    "calibrated ones"
+)
+
 _HEAD = (
     "date",
     "session",
+    "calibrated",
     "knee peak L (°)",
     "knee peak R (°)",
     "knee ROM L (°)",
@@ -58,6 +66,7 @@ def _cells(e: SessionEntry) -> list[str]:
     return [
         e.date or "–",
         e.name,
+        "yes" if e.calibrated else "no",
         _f(_deg(e.knee_peak_rad["left"])),
         _f(_deg(e.knee_peak_rad["right"])),
         _f(_deg(e.knee_rom_rad["left"])),
@@ -84,7 +93,14 @@ def progress_table(points: list[SessionEntry]) -> str:
         "knee ROM: mean per pedal revolution (the whole session's range when not pedalling); "
         "symmetry (R − L)/mean of the knee ROM"
     )
+    if mixed(points):
+        lines.append(UNCALIBRATED_NOTE)
     return "\n".join(lines)
+
+
+def mixed(points: list[SessionEntry]) -> bool:
+    """Whether some of `points` are calibrated and some are not."""
+    return len({e.calibrated for e in points}) > 1
 
 
 def progress_json(subject: str, points: list[SessionEntry]) -> dict[str, Any]:
@@ -100,6 +116,7 @@ def progress_json(subject: str, points: list[SessionEntry]) -> dict[str, Any]:
                 "name": e.name,
                 "started": e.started or None,
                 "state": e.state,
+                "calibrated": e.calibrated,
                 "duration_s": num(e.duration_s),
                 "knee_peak_deg": {s: num(_deg(e.knee_peak_rad[s])) for s in SIDES},
                 "knee_rom_deg": {s: num(_deg(e.knee_rom_rad[s])) for s in SIDES},
@@ -186,6 +203,7 @@ def progress_html(points: list[SessionEntry], current: str | None = None) -> str
             f"<p>{len(points)} session(s) of this subject in the same data folder, oldest first. "
             "Knee ROM is the mean per pedal revolution (the whole session's range when not "
             "pedalling); symmetry index (R − L)/mean of the knee ROM.</p>",
+            f"<p><b>Note:</b> {html(UNCALIBRATED_NOTE)}.</p>" if mixed(points) else "",
             _chart(points, current),
             f"<table><tr>{head}</tr>",
             *rows,

@@ -96,6 +96,16 @@ def _describe(value: object) -> str:
     return str(value)
 
 
+def _interval(value: object) -> str:
+    """A calibration's (first, last) time as "12.3–15.3 s"; "–" when it has none."""
+    if isinstance(value, list | tuple) and len(value) == 2:
+        try:
+            return f"{float(value[0]):.1f}–{float(value[1]):.1f} s"
+        except (TypeError, ValueError):
+            pass
+    return "–" if value is None else _describe(value)
+
+
 def _fmt(v: float, digits: int = 2) -> str:
     return "–" if not math.isfinite(v) else f"{v:.{digits}f}"
 
@@ -197,8 +207,9 @@ def _calibration_section(session: Session, cfg: Config) -> list[str]:
             c = {}
         out.append(
             f"<p>{len(session.calibrations)} calibration(s); the latest is applied: standing "
-            f"{html(_describe(c.get('standing_s', '–')))} s, pedalling "
-            f"{html(_describe(c.get('functional_s') or '–'))}, forward from "
+            f"{html(_interval(c.get('standing_s')))}, {html(str(c.get('motion') or 'moving'))} "
+            f"{html(_interval(c.get('functional_s')))} (times on the clock of the stream it was "
+            "made on: a replay's position, or the live stream's time), forward from "
             f"{html(_describe(c.get('forward_from', '–')))}.</p>"
         )
         if c.get("heading_note"):
@@ -358,17 +369,20 @@ def _appendix(session: Session, run: ProcessedSession, revs: Revolutions | None)
         ],
     ]
     meta += [
-        [f"device tag {seg}", str(cfg.sensors[seg].device_tag)]
+        [f"device tag, {spoken(seg)}", str(cfg.sensors[seg].device_tag)]
         for seg in SEGMENTS
         if cfg.sensors[seg].device_tag
     ]
     meta += [[f"event {i + 1}", _describe(e)] for i, e in enumerate(session.events)]
     missing = [int(m) for m in run.filtered.missing]
     meta.append(
-        ["missing samples", ", ".join(f"{s} {m}" for s, m in zip(SEGMENTS, missing, strict=True))]
+        [
+            "missing samples",
+            ", ".join(f"{spoken(s)} {m}" for s, m in zip(SEGMENTS, missing, strict=True)),
+        ]
     )
     quaternions = [
-        [seg, ", ".join(f"{v:+.4f}" for v in cfg.sensors[seg].mounting)] for seg in SEGMENTS
+        [spoken(seg), ", ".join(f"{v:+.4f}" for v in cfg.sensors[seg].mounting)] for seg in SEGMENTS
     ]
     out = [
         "<h2>Appendix: technical details</h2>",
@@ -388,6 +402,12 @@ def _appendix(session: Session, run: ProcessedSession, revs: Revolutions | None)
             + [_fmt(knee_si[i], 1)]
             for i in range(revs.cadence_rpm.size)
         ]
-        head = ["rev.", "start (s)", "length (s)", *(f"{n} ROM (°)" for n in ANGLES), "SI knee (%)"]
+        head = [
+            "rev.",
+            "start (s)",
+            "length (s)",
+            *(f"{spoken(n)} ROM (°)" for n in ANGLES),
+            "SI knee (%)",
+        ]
         out.append(_table(head, rows))
     return out

@@ -7,6 +7,7 @@ import shutil
 import time
 from typing import Any
 
+import numpy as np
 import pytest
 import yaml
 
@@ -107,3 +108,19 @@ def test_a_picked_anatomical_name_maps_back_to_its_code_name_and_nothing_else_do
     assert JOINT_NAMES["ankle_right"] == "right ankle" and SEGMENT_NAMES["pelvis"] == "pelvis"
     for hostile in ("knee_left", "<b>left knee</b>", None, 3, ["left knee"]):
         assert code_name(hostile, JOINT_NAMES) is None
+
+
+def test_the_letters_l_and_r_stand_beside_the_left_and_the_right_leg_facing_the_camera():
+    from legcap.dashboard.scene import CAMERA_DIRECTION, LETTER_STROKES, side_letters
+
+    strokes = side_letters()
+    n_left = len(LETTER_STROKES["L"])
+    left, right = strokes[:n_left], strokes[n_left:]
+    # display frame: y is the subject's left (docs/conventions.md)
+    assert (left[..., 1] > 0.2).all() and (right[..., 1] < -0.2).all()
+    assert (strokes[..., 2] >= 0).all() and strokes[..., 2].max() > 0.1  # upright on the floor
+    # each letter lies in a plane square to the camera's horizontal direction (readable)
+    toward = np.array([CAMERA_DIRECTION[0], CAMERA_DIRECTION[1], 0.0])
+    for letter in (left, right):
+        along = (letter.reshape(-1, 3) - letter[0, 0]) @ toward
+        assert np.allclose(along, 0.0, atol=1e-9)

@@ -14,6 +14,7 @@ import pytest
 import viser
 import websockets
 
+from conftest import wait_until
 from legcap.bundled import DEMO_SESSION
 from legcap.config import load_config
 from legcap.dashboard import controls
@@ -510,3 +511,23 @@ def test_segment_axes_are_drawn_in_the_display_frame_whatever_the_subjects_headi
     for leg in drawn[1:]:
         np.testing.assert_allclose(quat.rotate(leg, [1.0, 0, 0]), [0, 0, -1.0], atol=1e-12)
         np.testing.assert_allclose(quat.rotate(leg, [0, 1.0, 0]), [0, 1.0, 0], atol=1e-12)
+
+
+def test_the_seek_slider_follows_the_playhead_so_typing_0_goes_back_to_the_start(protected):
+    """Regression (issue 14 trial): the slider always showed 0, so typing 0 sent nothing."""
+    from legcap.dashboard.panels import refresh_text
+
+    d = protected.served.dashboard
+    port = protected.served.proxy.port
+
+    async def look() -> tuple[float, float]:
+        token = protected.served.tokens.operator
+        async with ProbeClient(f"ws://127.0.0.1:{port}/?token={token}") as c:
+            await c.receive_for(0.5)
+            panel = next(p for p in d.panels.values() if "seek" in p.handles)
+            await asyncio.to_thread(wait_until, lambda: protected.source.position_s > 3.0)
+            await asyncio.to_thread(refresh_text, d, panel)
+            return float(panel.handles["seek"].value), protected.source.position_s
+
+    shown, position = asyncio.run(look())
+    assert shown >= 2.5 and abs(shown - position) <= 1.5, (shown, position)

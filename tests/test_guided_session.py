@@ -17,8 +17,9 @@ import yaml
 from conftest import FakeClock
 from legcap.calibration import Calibration
 from legcap.config import SEGMENTS
+from legcap.dashboard.access import OPERATOR, VIEWER
 from legcap.dashboard.guided_calibration import GuidedCalibration
-from legcap.dashboard.guided_panel import report_link
+from legcap.dashboard.guided_panel import finish_link, report_link
 from legcap.dashboard.guided_session import (
     GuidedInputs,
     calibration_words,
@@ -187,3 +188,12 @@ def test_the_bundled_guided_session_is_what_its_readme_command_writes(tmp_path):
     assert again["recording"]["true_mounting"] == bundled["recording"]["true_mounting"]
     assert bundled["recording"]["simulation"]["standing_s"] == 6.0
     assert bundled["recording"]["simulation"]["mounting_error_deg"] == 20.0
+
+
+def test_only_an_operator_gets_the_link_to_the_new_sessions_report():
+    """Regression (issue 14 trial): a viewer's link answered 404 (viewers may open the replayed
+    session's report only)."""
+    done = SessionEntry("s1", Path("/data/sessions/s1"), "ok", duration_s=12.0)
+    assert finish_link(done, OPERATOR) == report_link("s1")
+    assert finish_link(done, VIEWER) == ""
+    assert finish_link(SessionEntry("s2", Path("/d/s2"), "broken", problem="bad"), OPERATOR) == ""

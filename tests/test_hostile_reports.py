@@ -34,6 +34,8 @@ def data(tmp_path_factory) -> Path:
     for f in (root / "sessions" / NAME).iterdir():
         (outside / f.name).write_bytes(f.read_bytes())
     os.symlink(outside, root / "sessions" / "linked")  # a session folder that is elsewhere
+    # a link to a sibling: the index lists it as broken, so its report is not served either
+    os.symlink(root / "sessions" / NAME, root / "sessions" / "sibling")
     return root
 
 
@@ -59,6 +61,7 @@ HOSTILE = [
     "/reports/" + "%61" * 150,
     "/reports/.hidden",
     "/reports/linked",
+    "/reports/sibling",
     "/reports/%ff%fe",
     "/reports/no-such-session",
     "/reports/%5c..%5csecret.html",

@@ -135,3 +135,25 @@ def test_a_hostile_or_unused_subject_is_one_line_and_exit_2(argv, tmp_path, caps
     assert status == 2 and out == ""
     assert err.count("\n") == 1 and "\x1b" not in err and len(err) < 400
     assert not (tmp_path / "OUT").exists()
+
+
+def test_uncalibrated_sessions_among_calibrated_ones_are_marked_and_said_not_comparable():
+    """Regression (issue 14 trial): sessions on crooked straps, uncalibrated, read as progress."""
+    from pathlib import Path
+
+    from legcap.escaping import html
+    from legcap.progress import UNCALIBRATED_NOTE, progress_html, progress_json, progress_table
+    from legcap.session_index import SessionEntry
+
+    points = [
+        SessionEntry("a", Path("/d/sessions/a"), "ok", subject="P", started="2026-12-01T09:00:00Z",
+                     duration_s=60.0, calibrated=True),
+        SessionEntry("b", Path("/d/sessions/b"), "ok", subject="P", started="2026-12-08T09:00:00Z",
+                     duration_s=60.0, calibrated=False),
+    ]  # fmt: skip
+    table = progress_table(points).splitlines()
+    assert "calibrated" in table[0] and " yes " in table[1] and " no " in table[2]
+    assert table[-1] == UNCALIBRATED_NOTE
+    assert html(UNCALIBRATED_NOTE) in progress_html(points)
+    assert [s["calibrated"] for s in progress_json("P", points)["sessions"]] == [True, False]
+    assert UNCALIBRATED_NOTE not in progress_table(points[:1])

@@ -51,7 +51,8 @@ def test_the_table_lists_every_session_with_broken_ones_marked_and_their_reason(
     newest = rows[0]
     assert "2026\\-12\\-15 09:00" in newest and SUBJECT.replace("-", "\\-") in newest
     knee = round(math.degrees(entries[0].knee_rom_rad["left"]))
-    assert f"| {knee} |" in newest
+    right = round(math.degrees(entries[0].knee_rom_rad["right"]))
+    assert f"| {knee} / {right} |" in newest
 
 
 def test_every_value_from_a_folder_is_escaped_in_the_table():

@@ -88,7 +88,12 @@ def _parents() -> _Parents:
     web.add_argument(
         "--no-dashboard", action="store_true", help="terminal output only, no dashboard"
     )
-    web.add_argument("--duration", type=_DURATION, metavar="S", help="stop after S seconds")
+    web.add_argument(
+        "--duration",
+        type=_DURATION,
+        metavar="S",
+        help="stop after S seconds of wall-clock time (a replay at --speed X covers X·S s of the recording)",
+    )
     web.add_argument(
         "--data-dir", metavar="DIR",
         help="data folder for recordings and saved configurations (a bare --record NAME goes "

@@ -19,6 +19,7 @@ from pathlib import Path
 from urllib.parse import quote
 
 from legcap.config import SEGMENTS
+from legcap.dashboard.access import OPERATOR
 from legcap.dashboard.callbacks import ClientPanel, Event, acting, notify, notifying
 from legcap.dashboard.guided_calibration import GuidedCalibration
 from legcap.dashboard.guided_session import (
@@ -34,7 +35,7 @@ from legcap.dashboard.sessions_panel import reload
 from legcap.errors import UserError
 from legcap.names import SEGMENT_NAMES
 from legcap.progress import subject_progress
-from legcap.session_index import SessionIndex
+from legcap.session_index import SessionEntry, SessionIndex
 from legcap.session_summary import summarise
 
 
@@ -160,6 +161,14 @@ def report_link(name: str) -> str:
     return f"[Open the report of this session](reports/{quote(name, safe='')})"
 
 
+def finish_link(finished: SessionEntry | None, role: str) -> str:
+    """The Finish step's link to the new session's report: operators only (a viewer may open
+    the replayed session's report alone, so the link would be dead for them)."""
+    if role != OPERATOR or finished is None or finished.problem:
+        return ""
+    return report_link(finished.name)
+
+
 def refresh_guided(d: PanelState, p: ClientPanel) -> None:
     """The steps' texts, and the current step marked (called from panels.refresh_text)."""
     h, cal = p.handles, d.calibration
@@ -184,6 +193,4 @@ def refresh_guided(d: PanelState, p: ClientPanel) -> None:
         h[f"guided_{step}_found"].content = found
     h["guided_now"].content = f"**{TITLES[now]}** — {texts[now][0]}"
     finished = cal.finished
-    h["guided_report"].content = (
-        report_link(finished.name) if finished is not None and not finished.problem else ""
-    )
+    h["guided_report"].content = finish_link(finished, p.role)

@@ -498,6 +498,7 @@ def refresh_text(d: PanelState, p: ClientPanel) -> None:
     h["legend"].content = legend_text(d.shown("raw"), d.ctx.reference is not None)
     h["now"].content = current_text(d) + "\n\n" + pedalling_text(d, p.window_s)
     h["source"].content = source_text(d)
+    _follow_playhead(d, p)
     _tell_recording_failures(d, p)
     h["health"].content = health_text(d)
     refresh_guided(d, p)
@@ -505,6 +506,17 @@ def refresh_text(d: PanelState, p: ClientPanel) -> None:
     if s is not None and h["cdf"].visible:
         prob, cdf = s.cdf
         h["cdf"].data = _cdf_series(prob, cdf)
+
+
+def _follow_playhead(d: PanelState, p: ClientPanel) -> None:
+    """The Seek slider shows where the replay is: typing 0 into a slider that still showed 0
+    sent nothing, so a therapist could not go back to the start."""
+    seek, r = p.handles.get("seek"), d.ctx.replay
+    if seek is None or r is None:
+        return
+    position = round(2.0 * r.position_s) / 2.0  # the slider's step, 0.5 s
+    if abs(float(seek.value) - position) >= 1.0:
+        seek.value = min(position, float(seek.max))
 
 
 def _tell_recording_failures(d: PanelState, p: ClientPanel) -> None:

@@ -116,8 +116,8 @@ class ReportPages:
         return self._context().data.root / "reports" / f"{name}.html"
 
     def session_dir(self, name: object) -> Path | None:
-        """The session folder `sessions/<name>` when `name` names one directly (not through a
-        symlink out of sessions/), else None."""
+        """The session folder `sessions/<name>` when `name` names one directly, else None: never
+        through a symlink (the session index lists one as broken; its report is not served)."""
         try:
             checked = bare_name(name, "report")
         except UserError:
@@ -126,7 +126,7 @@ class ReportPages:
             return None
         folder = self.sessions / checked
         try:
-            inside = folder.resolve().parent == self.sessions.resolve()
+            inside = not folder.is_symlink() and folder.resolve().parent == self.sessions.resolve()
             return folder if inside and (folder / "session.yaml").is_file() else None
         except OSError:
             return None

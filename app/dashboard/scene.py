@@ -4,8 +4,10 @@ Display frame (docs/conventions.md): gravity up, pelvis heading forward — fram
 rotated by the pelvis orientation without its heading, lifted so that a straight leg stands on
 the floor grid. Filtered skeleton solid, raw one faint, the reference (when the session has one)
 green. An arrow on the floor points the way the subject faces (+x: the heading is taken out, so
-it never turns). No viser scene labels: with one in the scene, the page's 3-D view stayed blank
-in headless Chromium (offline); the Live view's legend says which leg is which instead.
+it never turns), and a letter L and R stands on the floor beside each leg. The letters are drawn
+as line strokes, not viser scene labels: with a label in the scene the page's 3-D view stayed
+blank in headless Chromium (its text renderer fetches a font from the network, which a clinic PC
+offline does not reach either).
 
 Framing: the pelvis is drawn at a fixed place ([0, 0, lift], lift ≈ 1 m), so a fixed camera keeps
 the legs framed whatever the subject does (the floor grid is not what it frames). The camera
@@ -35,6 +37,17 @@ FILTERED_RGB, RAW_RGB, REFERENCE_RGB = (30, 90, 200), (185, 185, 185), (40, 170,
 CAMERA_LOOK_AT = (0.05, 0.0, 0.55)
 CAMERA_DIRECTION = (0.72, -0.62, 0.31)  # front right, a little above: both legs, unhidden
 CAMERA_DISTANCE_M = 0.95  # viser's vertical field of view is 75°
+#: The letters' strokes, in a unit box (x right, y up on the screen).
+LETTER_STROKES = {
+    "L": ((0.0, 1.0, 0.0, 0.0), (0.0, 0.0, 0.7, 0.0)),
+    "R": (
+        (0.0, 0.0, 0.0, 1.0), (0.0, 1.0, 0.55, 1.0), (0.55, 1.0, 0.7, 0.85),
+        (0.7, 0.85, 0.7, 0.65), (0.7, 0.65, 0.55, 0.5), (0.55, 0.5, 0.0, 0.5), (0.3, 0.5, 0.7, 0.0),
+    ),
+}  # fmt: skip
+#: Where each side's letter stands on the floor (display frame, m): beside that leg's foot.
+LETTER_PLACES = {"left": (0.1, 0.32, 0.0), "right": (0.1, -0.32, 0.0)}
+LETTER_HEIGHT_M = 0.12
 
 
 def _heading_turn(q_pelvis: Array) -> Array:
@@ -90,6 +103,10 @@ class Scene:
         sc.add_arrows(
             "/facing/arrow", np.array([[[0.0, 0.0, 0.01], [0.45, 0.0, 0.01]]]), (90, 90, 90),
             shaft_radius=0.008, head_radius=0.025, head_length=0.06,
+        )  # fmt: skip
+        sc.add_line_segments(
+            "/facing/sides", side_letters(), colors=(60, 60, 60), thickness=3.0,
+            thickness_units="screen",
         )  # fmt: skip
         self.frame_camera(server.initial_camera)
 
@@ -156,6 +173,22 @@ class Scene:
                 self.h_axes.batched_positions = pts[[0, 1, 2, 3, 4]].astype(np.float32)
 
 
+def side_letters() -> Array:
+    """The strokes of "L" beside the left leg and "R" beside the right, `(S, 2, 3)` (m, display
+    frame), upright and facing the camera (its horizontal direction, CAMERA_DIRECTION)."""
+    toward = np.array([CAMERA_DIRECTION[0], CAMERA_DIRECTION[1], 0.0])
+    right = np.cross(-toward, [0.0, 0.0, 1.0])  # the screen's right, seen from the camera
+    right /= np.linalg.norm(right)
+    up = np.array([0.0, 0.0, 1.0])
+    strokes = []
+    for side, letter in (("left", "L"), ("right", "R")):
+        base = np.array(LETTER_PLACES[side])
+        for x0, y0, x1, y1 in LETTER_STROKES[letter]:
+            ends = [base + LETTER_HEIGHT_M * (x * right + y * up) for x, y in ((x0, y0), (x1, y1))]
+            strokes.append(ends)
+    return np.array(strokes)
+
+
 def legend_text(raw: bool, reference: bool) -> str:
     """The Live view's legend for the skeletons shown (markdown)."""
     parts = ["**blue, solid**: filtered (the estimate)"]
@@ -166,6 +199,6 @@ def legend_text(raw: bool, reference: bool) -> str:
     return (
         "Skeletons — "
         + "; ".join(parts)
-        + ". Seen from the front right: the subject's right leg is nearer the camera; the floor "
-        "arrow points the way the subject faces."
+        + ". Seen from the front right: the letters L and R on the floor stand beside the "
+        "subject's left and right leg; the floor arrow points the way the subject faces."
     )

@@ -27,7 +27,7 @@ from legcap.dashboard.callbacks import ClientPanel, Event, acting, notify, notif
 from legcap.dashboard.context import DashboardContext
 from legcap.dashboard.panel_state import PanelState
 from legcap.dashboard.reports import PREFIX
-from legcap.progress import subject_progress
+from legcap.progress import UNCALIBRATED_NOTE, mixed, subject_progress
 from legcap.session_index import SessionEntry, SessionIndex
 
 if TYPE_CHECKING:
@@ -94,27 +94,34 @@ def _date(iso: str) -> str:
     return iso[:16].replace("T", " ") if iso else "–"
 
 
+#: Longer names are cut in the table (with "…") so that every column stays on the panel.
+SHOWN_NAME_CHARS, SHOWN_PROBLEM_CHARS = 24, 80
+
+
+def _cut(text: str, n: int) -> str:
+    return escaping.markdown(text if len(text) <= n else text[: n - 1] + "…")
+
+
 def sessions_table(entries: list[SessionEntry]) -> str:
-    """The markdown table of `entries` (every value from a folder escaped)."""
+    """The markdown table of `entries` (every value from a folder escaped; long names cut)."""
     if not entries:
         return "*No sessions in the data folder yet.*"
     lines = [
-        "| Session | Subject | Date (UTC) | Duration (s) | Calibrated | Cadence (rpm) "
-        "| Left knee flexion ROM (°) | Right knee flexion ROM (°) | State |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| Session | Subject | Date (UTC) | Length (s) | Calibrated | Cadence (rpm) "
+        "| Knee ROM left / right (°) | State |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for e in entries:
-        state = STATES.get(e.state, e.state)
-        if e.problem:
-            state = f"**{escaping.markdown(state)}**: {escaping.markdown(e.problem)}"
-        else:
-            state = escaping.markdown(state)
+        state = escaping.markdown(STATES.get(e.state, e.state))
+        if e.problem:  # the folder is in the row already: its path is left out of the reason
+            problem = e.problem.replace(f"{e.path}/", "").replace(str(e.path), "")
+            state = f"**{state}**: {_cut(problem, SHOWN_PROBLEM_CHARS)}"
         lines.append(
-            f"| {escaping.markdown(e.name)} | {escaping.markdown(e.subject) or '–'} "
+            f"| {_cut(e.name, SHOWN_NAME_CHARS)} | {_cut(e.subject, SHOWN_NAME_CHARS) or '–'} "
             f"| {escaping.markdown(_date(e.started))} | {_fmt(e.duration_s)} "
             f"| {'yes' if e.calibrated else 'no'} | {_fmt(e.cadence_rpm, 1)} "
-            f"| {_deg(e.knee_rom_rad.get('left', math.nan))} "
-            f"| {_deg(e.knee_rom_rad.get('right', math.nan))} | {state} |"
+            f"| {_deg(e.knee_rom_rad.get('left', math.nan))} / "
+            f"{_deg(e.knee_rom_rad.get('right', math.nan))} | {state} |"
         )
     return "\n".join(lines)
 
@@ -144,20 +151,21 @@ def progress_text(subject: str, points: list[SessionEntry]) -> str:
     lines = [
         f"**Progress of {escaping.markdown(subject)}** (session 1 = the oldest)",
         "",
-        "| Session | Date (UTC) | Left knee peak flexion (°) | Right knee peak flexion (°) "
-        "| Left knee flexion ROM (°) | Right knee flexion ROM (°) "
-        "| Knee symmetry index (%) | Cadence (rpm) |",
-        "|---|---|---|---|---|---|---|---|",
+        "| Session | Date (UTC) | Calibrated | Knee peak flexion left / right (°) "
+        "| Knee flexion ROM left / right (°) | Knee symmetry index (%) | Cadence (rpm) |",
+        "|---|---|---|---|---|---|---|",
     ]
     for i, e in enumerate(points, start=1):
         lines.append(
-            f"| {i} | {escaping.markdown(_date(e.started))} "
-            f"| {_deg(e.knee_peak_rad.get('left', math.nan))} "
-            f"| {_deg(e.knee_peak_rad.get('right', math.nan))} "
-            f"| {_deg(e.knee_rom_rad.get('left', math.nan))} "
-            f"| {_deg(e.knee_rom_rad.get('right', math.nan))} "
+            f"| {i} | {escaping.markdown(_date(e.started))} | {'yes' if e.calibrated else 'no'} "
+            f"| {_deg(e.knee_peak_rad.get('left', math.nan))} / "
+            f"{_deg(e.knee_peak_rad.get('right', math.nan))} "
+            f"| {_deg(e.knee_rom_rad.get('left', math.nan))} / "
+            f"{_deg(e.knee_rom_rad.get('right', math.nan))} "
             f"| {_fmt(e.symmetry_index_pct, 1)} | {_fmt(e.cadence_rpm, 1)} |"
         )
+    if mixed(points):
+        lines += ["", f"*Note: {escaping.markdown(UNCALIBRATED_NOTE)}.*"]
     return "\n".join(lines)
 
 

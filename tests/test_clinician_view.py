@@ -66,7 +66,7 @@ def _texts(container: Any) -> list[str]:
 def test_the_live_view_is_the_first_tab_then_guided_session_then_engineering(panel):
     _, p = panel
     tabs = [p.handles[k]._label for k in ("tab_live", "tab_guided", "tab_engineering")]
-    assert tabs == ["Live view", "Guided session", "Engineering (filter & signals)"]
+    assert tabs == ["Live view", "Guided session", "Filter & signals"]
     assert p.handles["tab_live"]._parent._tab_handles[0] is p.handles["tab_live"]
 
 

@@ -46,7 +46,7 @@ def test_demo_page_renders_with_labelled_sliders_and_live_parameters(browser, tm
         # Pause, then lengthen the left thigh: the displayed left knee moves.
         page.get_by_role("button", name="Play / pause").click()
         wait_until(lambda: bg.source.paused, 15.0)
-        page.get_by_role("tab", name="Engineering (filter & signals)").click()
+        page.get_by_role("tab", name="Filter & signals").click()
         for label in ("log10 G (process noise)", "log10 R (measurement noise)"):
             assert page.get_by_text(label, exact=True).count() == 1, label
         time.sleep(0.8)  # the text panels refresh at 2 Hz
@@ -60,7 +60,7 @@ def test_demo_page_renders_with_labelled_sliders_and_live_parameters(browser, tm
             lambda: abs(bg.served.dashboard.parameters.body.thigh_length_m["left"] - 0.70) < 1e-9,
             15.0,
         )
-        page.get_by_role("tab", name="Engineering (filter & signals)").click()
+        page.get_by_role("tab", name="Filter & signals").click()
         time.sleep(0.8)
         moved = np.array(_row(page, "knee_left")) - np.array(knee)
         assert np.linalg.norm(moved[:3]) == pytest.approx(25.0, abs=0.2)  # 45 → 70 cm

@@ -74,7 +74,7 @@ def _rgb(colour: str) -> np.ndarray:
 
 #: Where the charts are: the Live view's joint angles; the engineering tab's quaternion, joint
 #: position and whole-session error CDF.
-TABS = {"Live view": 1, "Engineering (filter & signals)": 3}
+TABS = {"Live view": 1, "Filter & signals": 3}
 
 
 def _stroke_pixels(page, url: str, width: int, height: int) -> dict[str, dict[str, int]]:

@@ -86,7 +86,7 @@ def _sensors(d: PanelState, p: ClientPanel, viewer: bool) -> None:
     reset = gui.add_button("Heading reset (all DOTs)", disabled=viewer,
                            hint="gives every sensor one heading; do it before calibrating")  # fmt: skip
     reset.on_click(notifying(p, "Heading reset", src.heading_reset))
-    gui.add_markdown("Save the mapping with *Save current values* (Engineering).")
+    gui.add_markdown("Save the mapping with *Save current values* (Filter & signals).")
 
 
 def _calibrate(d: PanelState, p: ClientPanel, viewer: bool) -> None:

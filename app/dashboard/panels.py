@@ -1,6 +1,6 @@
 """One browser's panels (viser GUI, per client) in three tabs: "Live view" (the clinician's:
 large readouts, limb lengths, replay, display, joint angles), "Guided session" (calibration,
-recording, sensors) and "Engineering (filter & signals)" (G/R, gain, saving, statistics, Table 1,
+recording, sensors) and "Filter & signals" (G/R, gain, saving, statistics, Table 1,
 CDF, quaternion and joint-position traces). Clinician-facing words are anatomical
 (legcap.names).
 
@@ -59,7 +59,7 @@ def _fmt(v: float, digits: int = 2) -> str:
 
 
 def build_panel(d: PanelState, p: ClientPanel) -> None:
-    """Tabs: "Live view" (the clinician's), "Guided session", "Engineering (filter & signals)"."""
+    """Tabs: "Live view" (the clinician's), "Guided session", "Filter & signals"."""
     gui, h = p.client.gui, p.handles
     viewer = p.role == VIEWER
     gui.configure_theme(control_width="large", show_share_button=False, dark_mode=False)
@@ -75,7 +75,7 @@ def build_panel(d: PanelState, p: ClientPanel) -> None:
     if not viewer:  # a viewer sees the current session only
         with tabs.add_tab("Sessions") as h["tab_sessions"]:
             build_sessions(d, p)
-    with tabs.add_tab("Engineering (filter & signals)") as h["tab_engineering"]:
+    with tabs.add_tab("Filter & signals") as h["tab_engineering"]:
         _engineering(d, p, viewer)
     refresh_text(d, p)
 

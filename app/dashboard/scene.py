@@ -92,7 +92,7 @@ class Scene:
         self.h_raw = lines("/legs/raw", RAW_RGB, 2.0)
         self.h_reference = lines("/legs/reference", REFERENCE_RGB, 3.0, with_reference)
         self.h_joints = sc.add_point_cloud(
-            "/legs/joints", np.zeros((7, 3), np.float32), colors=(20, 40, 120), point_size=0.035,
+            "/legs/joints", np.zeros((7, 3), np.float32), colors=(20, 40, 120), point_size=0.022,
             point_shape="circle", precision="float32",
         )  # fmt: skip
         self.h_axes = sc.add_batched_axes(

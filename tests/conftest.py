@@ -113,6 +113,9 @@ def browser() -> Iterator[Any]:
         "playwright not installed (pip install -e '.[test]')",
     )
     with headless_browser(1400, 900) as ctx:
+        # A guard, not a timing: software WebGL on two busy cores (CI runs two browser modules
+        # at once) can hold a click for longer than Playwright's 30 s default.
+        ctx.set_default_timeout(90_000)
         yield ctx
 
 

@@ -72,17 +72,19 @@ def test_a_guided_session_on_a_replay_calibrates_records_and_finishes(browser, t
         wait_until(lambda: d.calibration.applied)
         page.get_by_text("▶ 3. Record (now)").wait_for(timeout=10_000)
 
-        # Record 10 s with a pseudonym.
+        # Record 10 s of pedalling with a pseudonym (from 12 s on: the replay loops at 40 s back
+        # to the standing pose, which a slow machine would otherwise reach while recording).
         _field(page, "Subject ID (pseudonym)").fill(SUBJECT)
         page.keyboard.press("Tab")
         _field(page, "Session name").fill("guided_one")
         page.keyboard.press("Tab")
         time.sleep(0.5)  # the fields reach the server
+        bg.call(lambda: bg.source.seek(12.0))
         page.get_by_role("button", name="Start recording").click()
         sessions = tmp_path / "data" / "sessions"
         wait_until(lambda: (sessions / "guided_one" / "session.yaml").is_file())
         started = bg.source.position_s
-        wait_until(lambda: bg.source.position_s - started >= 10.0 or bg.source.position_s < started)
+        wait_until(lambda: bg.source.position_s - started >= 10.0)
         page.get_by_role("button", name="Stop recording").click()
         page.get_by_text("▶ 4. Finish (now)").wait_for(timeout=30_000)
         summary = page.get_by_text("guided_one:").first.inner_text()

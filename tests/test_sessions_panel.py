@@ -188,6 +188,6 @@ def test_the_operators_sessions_tab_lists_filters_charts_and_opens_a_report(brow
         viewer = browser.new_page()
         viewer.goto(served.url("viewer"))
         viewer.get_by_text("View only").first.wait_for(timeout=20_000)
-        viewer.get_by_role("tab", name="Statistics").wait_for()
+        viewer.get_by_role("tab", name="Live view").wait_for()
         assert viewer.get_by_role("tab", name="Sessions").count() == 0
         viewer.close()

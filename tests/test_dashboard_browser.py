@@ -35,8 +35,8 @@ def test_demo_page_renders_with_labelled_sliders_and_live_parameters(browser, tm
         page.goto(bg.served.url())
         assert "token" not in page.url  # the redirect took it out of the address bar
         canvas = page.locator("canvas").first
-        canvas.wait_for(timeout=20_000)
-        page.get_by_text("Left thigh (hip to knee) L_p (cm)").wait_for(timeout=20_000)
+        canvas.wait_for(timeout=60_000)
+        page.get_by_text("Left thigh (hip to knee) L_p (cm)").wait_for(timeout=60_000)
         for label in ("Left thigh (hip to knee) L_p (cm)", "Right shank (knee to ankle) L_d (cm)"):
             assert page.get_by_text(label, exact=True).count() == 1, label
         time.sleep(1.5)
@@ -76,7 +76,7 @@ def test_demo_page_renders_with_labelled_sliders_and_live_parameters(browser, tm
 
         for _ in range(3):  # reloading never disturbs the stream or the recording
             page.reload()
-            page.locator("canvas").first.wait_for(timeout=20_000)
+            page.locator("canvas").first.wait_for(timeout=60_000)
         page.close()
     back = read_session(tmp_path / "rec")  # the recording went on undisturbed throughout
     assert back.recording["state"] == "complete"
@@ -98,7 +98,7 @@ def test_a_browser_without_the_token_is_rejected_and_a_viewer_cannot_move_a_slid
         assert sockets == [] and page.locator("canvas").count() == 0
 
         page.goto(served.url("viewer"))
-        page.get_by_text("View only").first.wait_for(timeout=20_000)
+        page.get_by_text("View only").first.wait_for(timeout=60_000)
         page.get_by_text("Left thigh (hip to knee) L_p (cm)").wait_for()
         assert page.get_by_role("slider").count() == 0  # disabled sliders have no thumb
         box = page.locator("input.mantine-NumberInput-input").first

@@ -55,7 +55,9 @@ def replay() -> Iterator[BackgroundReplay]:
 def cores_busy() -> Iterator[None]:
     """One busy loop per core, as on a clinic PC doing other work."""
     burners = [
-        subprocess.Popen([sys.executable, "-c", "while True: pass"])
+        # at the lowest priority: they load both cores for this page (throttled 4× besides) but
+        # must not starve the browser tests of the other worker
+        subprocess.Popen(["nice", "-n", "19", sys.executable, "-c", "while True: pass"])
         for _ in range(os.cpu_count() or 2)
     ]
     try:

@@ -45,9 +45,10 @@ def test_a_guided_session_on_a_replay_calibrates_records_and_finishes(browser, t
 
         # Standing: the replay's first 6 s are the standing pose.
         stand.click()
-        page.get_by_role("tab", name="Live view").click()
-        page.get_by_role("button", name="Play / pause").click()
-        page.get_by_role("tab", name="Guided session").click()
+        # play at once (the step's 3 s run on the host's clock, and a slow browser would switch
+        # tabs for Play / pause after them); Play / pause itself is clicked in the other tests
+        wait_until(lambda: d.calibration.phase != "idle")  # the click reached the server
+        bg.call(bg.source.resume)
         wait_until(lambda: d.calibration.result is not None or "✗" in d.calibration.status)
         assert d.calibration.result is not None, (d.calibration.status, bg.source.position_s)
         page.get_by_text("left thigh strap").first.wait_for(timeout=20_000)

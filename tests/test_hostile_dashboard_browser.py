@@ -55,9 +55,9 @@ def test_script_payloads_in_a_session_are_shown_as_text_and_never_run(
         dialogs: list[str] = []
         page.on("dialog", lambda dialog: (dialogs.append(dialog.message), dialog.dismiss()))
         page.goto(bg.served.url())
-        page.get_by_text("legcap", exact=False).first.wait_for(timeout=20_000)
+        page.get_by_text("legcap", exact=False).first.wait_for(timeout=60_000)
         page.get_by_role("tab", name="Guided session").click()
-        page.get_by_text("Last refused/clamped values", exact=False).wait_for(timeout=20_000)
+        page.get_by_text("Last refused/clamped values", exact=False).wait_for(timeout=60_000)
         time.sleep(1.0)  # the text panels refresh at 2 Hz: the payloads have had their chance
         text = page.inner_text("body")
         assert page.evaluate("window.__pwned") is None

@@ -90,7 +90,7 @@ def test_a_guided_session_on_a_replay_calibrates_records_and_finishes(browser, t
         page.get_by_text("▶ 4. Finish (now)").wait_for(timeout=30_000)
         summary = page.get_by_text("guided_one:").first.inner_text()
         seconds = float(re.search(r"guided_one: (\d+) s", summary).group(1))
-        assert 9 <= seconds <= 13, summary
+        assert 9 <= seconds < 28, summary  # 10 s of replay from 12 s on, before its end at 40 s
         assert "pedalling at" in summary and "knee flexion ROM" in summary, summary
         link = page.get_by_role("link", name="Open the report of this session")
         assert link.get_attribute("href") == "reports/guided_one"

@@ -8,12 +8,14 @@ with the reason where it is absent — and fails instead when LEGCAP_REQUIRE_ALL
 
 from __future__ import annotations
 
+import asyncio
 import hashlib
 import importlib.util
 import os
 import shutil
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -81,6 +83,16 @@ def wait_until(predicate: Callable[[], object], timeout: float = 30.0) -> None:
             return
         time.sleep(0.1)
     raise AssertionError("condition not reached in time")
+
+
+async def stream_while(pipeline: Any, served: Any, operate: Callable[[], None]) -> None:
+    """Run `pipeline` (at most 20 s; `operate` stops it) while `operate` acts on the dashboard
+    `served` from a thread of its own, then close the dashboard."""
+    worker = threading.Thread(target=operate)
+    worker.start()
+    await pipeline.run(20.0)
+    await asyncio.to_thread(worker.join)
+    await asyncio.to_thread(served.close)
 
 
 class FakeClock:

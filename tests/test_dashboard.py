@@ -14,7 +14,7 @@ import pytest
 import viser
 import websockets
 
-from conftest import wait_until
+from conftest import stream_while, wait_until
 from legcap.bundled import DEMO_SESSION
 from legcap.config import load_config
 from legcap.dashboard import controls
@@ -350,7 +350,6 @@ def test_opening_another_recording_from_the_dashboard_replaces_the_replay():
 
 
 def test_live_sensors_can_be_identified_swapped_and_saved_from_the_dashboard(tmp_path):
-    import threading
     from dataclasses import replace
 
     import yaml
@@ -393,11 +392,7 @@ def test_live_sensors_can_be_identified_swapped_and_saved_from_the_dashboard(tmp
             out["saved"] = d.parameters.save_config("mapping")  # into the (test's) data folder
             pipeline.stop()
 
-        worker = threading.Thread(target=operate)
-        worker.start()
-        await pipeline.run(20.0)
-        await asyncio.to_thread(worker.join)
-        await asyncio.to_thread(served.close)
+        await stream_while(pipeline, served, operate)
 
     asyncio.run(run())
     assert "| Battery % | Clock | Notify |" in out["health"] and "| acquire |" in out["health"]

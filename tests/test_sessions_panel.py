@@ -3,7 +3,6 @@
 
 import asyncio
 import math
-import threading
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -12,6 +11,7 @@ import numpy as np
 import pytest
 from sessions_data import BROKEN, SESSIONS, SUBJECT, make_data_folder
 
+from conftest import stream_while
 from legcap.config import load_config
 from legcap.dashboard.sessions_panel import progress_series, progress_text, sessions_table
 from legcap.datafolder import DataFolder
@@ -122,11 +122,7 @@ def test_opening_a_data_folder_session_on_live_sensors_is_refused_and_the_stream
             d.sources.stop_recording()
             pipeline.stop()
 
-        worker = threading.Thread(target=operate)
-        worker.start()
-        await pipeline.run(20.0)
-        await asyncio.to_thread(worker.join)
-        await asyncio.to_thread(served.close)
+        await stream_while(pipeline, served, operate)
 
     asyncio.run(run())
     assert out["request"] is None and out["more"] > 30  # the stream went on at 60 Hz

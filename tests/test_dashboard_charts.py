@@ -28,3 +28,26 @@ def test_time_is_seconds_before_the_newest_sample_and_the_range_follows_the_wind
     show_trace(chart, t, [np.zeros(3)], 20.0)
     assert chart.sent == ["data", "scales", "data"]
     assert chart.scales["x"]["range"] == (-20.0, 0.0)
+
+
+def test_every_curve_starts_finite_and_keeps_every_other_value():
+    """uPlot's y range became NaN, and the chart empty, when a curve started with NaN (a raw
+    sample missing at the window's start; no reference at all in a live session)."""
+    nan = np.nan
+    raw = np.array([nan, nan, 2.0, nan, 4.0])  # a leading gap and one inside
+    filtered = np.array([1.0, 2.0, 3.0, 4.0, 5.0])
+    reference = np.full(5, nan)  # absent
+    chart = Chart()
+    show_trace(chart, np.arange(5.0), [raw, filtered, reference], 10.0)
+    _, raw_sent, filtered_sent, reference_sent = chart.data
+    assert all(a.dtype == np.float32 for a in chart.data)
+    np.testing.assert_array_equal(raw_sent, [2.0, nan, 2.0, nan, 4.0])
+    np.testing.assert_array_equal(filtered_sent, filtered)
+    # one value the chart already shows (the first finite one), so the y extent is unchanged
+    np.testing.assert_array_equal(reference_sent, [2.0, nan, nan, nan, nan])
+
+
+def test_a_chart_with_no_finite_value_is_sent_zeros_at_its_start():
+    chart = Chart()
+    show_trace(chart, np.arange(3.0), [np.full(3, np.nan)], 10.0)
+    np.testing.assert_array_equal(chart.data[1], [0.0, np.nan, np.nan])

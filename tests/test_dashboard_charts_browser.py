@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from conftest import wait_until
-from legcap.bundled import DEMO_SESSION
+from legcap.bundled import DEMO_SESSION, recording
 from legcap.devtools.background import BackgroundReplay
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
@@ -36,10 +36,14 @@ CHARTS_JS = """() => [...document.querySelectorAll('.uplot')].map(root => {
         n: c.data[0].length,
         png: c.ctx.canvas.toDataURL('image/png'),
         area: [c.bbox.left, c.bbox.top, c.bbox.width, c.bbox.height],
+        scales: Object.fromEntries(Object.entries(c.scales).map(([k, s]) => [k, [s.min, s.max]])),
+        size: [c.width, c.height],
         series: c.series.slice(1).map((s, i) => ({
             label: s.label, width: s.width,
             stroke: typeof s.stroke === 'function' ? s.stroke(c, i + 1) : s.stroke,
             finite: Array.from(c.data[i + 1]).some(Number.isFinite),
+            range: (d => d.length ? [Math.min(...d), Math.max(...d)] : null)(
+                Array.from(c.data[i + 1]).filter(Number.isFinite)),
         })),
     };
 })"""
@@ -48,6 +52,13 @@ CHARTS_JS = """() => [...document.querySelectorAll('.uplot')].map(root => {
 @pytest.fixture(scope="module")
 def replay() -> Iterator[BackgroundReplay]:
     with BackgroundReplay(DEMO_SESSION) as bg:
+        yield bg
+
+
+@pytest.fixture(scope="module")
+def replay_without_reference() -> Iterator[BackgroundReplay]:
+    """Real DOT recordings, as every live session: no reference positions."""
+    with BackgroundReplay(recording("qmt_legs")) as bg:
         yield bg
 
 
@@ -75,20 +86,25 @@ def _rgb(colour: str) -> np.ndarray:
 
 
 #: Where the charts are: the Live view's joint angles; the engineering tab's quaternion, joint
-#: position and whole-session error CDF.
+#: position and whole-session error CDF (which needs a reference).
 TABS = {"Live view": 1, "Filter & signals": 3}
+TABS_WITHOUT_REFERENCE = {"Live view": 1, "Filter & signals": 2}
 
 
-def _stroke_pixels(page, url: str, width: int, height: int) -> dict[str, dict[str, int]]:
+def _stroke_pixels(
+    page, url: str, width: int, height: int, tabs: dict[str, int] = TABS
+) -> tuple[dict, dict]:
     """Chart title → {series label: pixels of its stroke colour inside the plot area} for every
     solid, finite series drawn at least 2 px wide (the thin raw curves may lie under them), on
-    every tab that has charts."""
+    every tab that has charts; and chart title → its uPlot state (scales, size, data ranges), for
+    the failure message."""
     from PIL import Image
 
     page.set_viewport_size({"width": width, "height": height})
     page.goto(url)
     counts: dict[str, dict[str, int]] = {}
-    for name, n_charts in TABS.items():
+    states: dict[str, dict] = {}
+    for name, n_charts in tabs.items():
         tab = page.get_by_role("tab", name=name)
         tab.wait_for(timeout=60_000)
         tab.click(no_wait_after=True)  # the token redirect may still be pending on a busy machine
@@ -112,7 +128,14 @@ def _stroke_pixels(page, url: str, width: int, height: int) -> dict[str, dict[st
                 for s in chart["series"]
                 if s["finite"] and s["width"] >= 2
             }
-    return counts
+            if os.environ.get("LEGCAP_CHART_PNG"):  # for a person debugging a failure
+                canvas.save(
+                    os.path.join(os.environ["LEGCAP_CHART_PNG"], f"{chart['title'][:20]}.png")
+                )
+            states[chart["title"]] = {k: chart[k] for k in ("n", "area", "size", "scales")} | {
+                "ranges": {s["label"]: s["range"] for s in chart["series"]}
+            }
+    return counts, states
 
 
 @pytest.mark.parametrize("busy", [False, True], ids=["idle", "busy"])
@@ -124,11 +147,28 @@ def test_every_trace_chart_draws_its_curves(browser, replay, size, busy):
         cdp.send("Emulation.setCPUThrottlingRate", {"rate": 4})
     try:
         with cores_busy() if busy else contextlib.nullcontext():
-            counts = _stroke_pixels(page, replay.served.url(), *size)
+            counts, states = _stroke_pixels(page, replay.served.url(), *size)
     finally:
         page.close()
-    assert len(counts) == sum(TABS.values()), counts
+    _assert_every_curve_drawn(counts, states)
+
+
+def test_the_charts_draw_without_a_reference(browser, replay_without_reference):
+    """The reference curves are NaN throughout; uPlot's y range was NaN, the position chart empty."""
+    page = browser.new_page()
+    try:
+        url = replay_without_reference.served.url()
+        counts, states = _stroke_pixels(page, url, 1600, 1000, TABS_WITHOUT_REFERENCE)
+    finally:
+        page.close()
+    _assert_every_curve_drawn(counts, states, TABS_WITHOUT_REFERENCE)
+
+
+def _assert_every_curve_drawn(counts: dict, states: dict, tabs: dict[str, int] = TABS) -> None:
+    assert len(counts) == sum(tabs.values()), counts
     for title, per_series in counts.items():
         assert len(per_series) >= 2, (title, per_series)
         blank = {label: n for label, n in per_series.items() if n < 20}
-        assert not blank, f"{title}: no curve drawn for {blank} (all: {per_series})"
+        assert not blank, (
+            f"{title}: no curve drawn for {blank} (all: {per_series}); {states[title]}"
+        )

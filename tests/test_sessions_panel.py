@@ -11,9 +11,14 @@ import numpy as np
 import pytest
 from sessions_data import BROKEN, SESSIONS, SUBJECT, make_data_folder
 
-from conftest import stream_while
+from conftest import stream_while, wait_until
 from legcap.config import load_config
-from legcap.dashboard.sessions_panel import progress_series, progress_text, sessions_table
+from legcap.dashboard.sessions_panel import (
+    progress_scales,
+    progress_series,
+    progress_text,
+    sessions_table,
+)
 from legcap.datafolder import DataFolder
 from legcap.devtools.background import BackgroundReplay
 from legcap.errors import UserError
@@ -75,6 +80,16 @@ def test_the_progress_chart_has_one_point_per_session_in_degrees_oldest_first(en
     text = progress_text(SUBJECT, points)
     assert text.count("\n| ") == 4  # a head and three sessions
     assert "| 1 | 2026\\-12\\-01 09:00 |" in text
+
+
+def test_the_progress_chart_scales_are_fixed_around_the_finite_values():
+    """uPlot's auto y range was NaN, and the chart empty, when a first session lacked a value."""
+    nan = math.nan
+    x = np.array([1.0, 2.0, 3.0])
+    scales = progress_scales((x, np.array([nan, 92.0, 97.0]), np.array([nan, nan, 61.0])))
+    assert scales["x"]["range"] == (0.5, 3.5)
+    assert scales["y"]["range"] == (50.0, 110.0)  # 61 − 5 and 97 + 5, on 10° steps
+    assert progress_scales((x, np.full(3, nan)))["y"]["range"] == (0.0, 180.0)
 
 
 def test_opening_a_data_folder_session_on_live_sensors_is_refused_and_the_stream_goes_on(
@@ -171,6 +186,13 @@ def test_the_operators_sessions_tab_lists_filters_charts_and_opens_a_report(brow
         chart = panel.handles["progress_chart"]
         assert chart.visible and list(chart.data[0]) == [1.0, 2.0, 3.0]
         assert np.isfinite(np.asarray(chart.data[1:])).all()
+        y_range = (
+            "uuid => { const c = window.__viserTestpoints?.uplots?.[uuid]?.chart;"
+            " return c ? [c.scales.y.min, c.scales.y.max] : null; }"
+        )
+        wait_until(lambda: page.evaluate(y_range, chart._impl.uuid) is not None, 30.0)
+        low, high = page.evaluate(y_range, chart._impl.uuid)
+        assert math.isfinite(low) and math.isfinite(high) and low < high  # drawn, not NaN
 
         with page.context.expect_page() as opened:
             page.get_by_role("link", name=f"Open the report of {SESSIONS[2][0]}").click()

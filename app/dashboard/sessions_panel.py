@@ -144,6 +144,22 @@ def progress_series(points: list[SessionEntry]) -> tuple[Array, ...]:
     return (x, *(np.asarray(y, float) for y in ys))
 
 
+def progress_scales(series: tuple[Array, ...]) -> dict[str, Any]:
+    """Fixed x and y ranges for `progress_series`' data: half a session beyond the first and the
+    last, and the finite values' extent padded by 5° on 10° steps (0–180° when none is finite).
+
+    Why fixed (legcap.dashboard.charts): uPlot's auto y range is NaN when a series starts with
+    NaN (a first session without that knee's value), which left the chart empty. A chart whose
+    scales change is re-created, which costs nothing at one update per subject."""
+    x, ys = series[0], np.asarray(series[1:], float)
+    finite = ys[np.isfinite(ys)]
+    lo, hi = (finite.min() - 5.0, finite.max() + 5.0) if finite.size else (0.0, 180.0)
+    return {
+        "x": {"time": False, "range": (0.5, float(x.size) + 0.5)},
+        "y": {"range": (10.0 * math.floor(lo / 10.0), 10.0 * math.ceil(hi / 10.0))},
+    }
+
+
 def progress_text(subject: str, points: list[SessionEntry]) -> str:
     """The progress chart's numbers as a markdown table."""
     if not points:
@@ -294,5 +310,8 @@ def _show_progress(p: ClientPanel, subject: str | None, points: list[SessionEntr
     h["progress_head"].content = ""
     h["progress_table"].content = progress_text(subject, points)
     if points:
-        h["progress_chart"].data = progress_series(points)
+        series = progress_series(points)
+        if h["progress_chart"].scales != (scales := progress_scales(series)):
+            h["progress_chart"].scales = scales
+        h["progress_chart"].data = series
     h["progress_chart"].visible = bool(points)

@@ -51,11 +51,12 @@ def check_target(path: Path, *, force: bool, keep: Iterable[tuple[Path, str]] = 
     for kept, what in keep:
         if same_file(path, kept):
             raise UserError(f"{path}: is {what}; it is never replaced (choose another file)")
-    if path.is_symlink() or (path.exists() and not path.is_file()):
-        raise UserError(f"{path}: not a regular file; choose a file name for --out")
-    if path.exists() and not force:
-        raise UserError(f"{path}: already exists; choose another --out or add --force")
-    return check_parent(path)
+    with reported(path, "cannot be a target"):  # a name too long, a folder we may not enter
+        if path.is_symlink() or (path.exists() and not path.is_file()):
+            raise UserError(f"{path}: not a regular file; choose a file name for --out")
+        if path.exists() and not force:
+            raise UserError(f"{path}: already exists; choose another --out or add --force")
+        return check_parent(path)
 
 
 def check_parent(path: Path) -> Path:

@@ -77,6 +77,14 @@ def test_a_guided_session_on_a_replay_calibrates_records_and_finishes(browser, t
         # to the standing pose, which a slow machine would otherwise reach while recording).
         _field(page, "Subject ID (pseudonym)").fill(SUBJECT)
         page.keyboard.press("Tab")
+        # A name that is not a bare name is refused, on the step itself (issue 15 trial: a
+        # notification alone went unseen on a slow PC, and nothing seemed to happen).
+        _field(page, "Session name").fill("guided/one")
+        page.keyboard.press("Tab")
+        time.sleep(0.5)  # the field reaches the server
+        page.get_by_role("button", name="Start recording").click()
+        page.get_by_text("✗ Not started: session name: expected a bare name").wait_for()
+        assert not (tmp_path / "data" / "sessions" / "guided").exists()
         _field(page, "Session name").fill("guided_one")
         page.keyboard.press("Tab")
         time.sleep(0.5)  # the fields reach the server

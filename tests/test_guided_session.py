@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -166,6 +167,15 @@ def test_texts_escape_what_comes_from_files_and_browsers():
     assert (
         report_link("x)(y [z]") == "[Open the report of this session](reports/x%29%28y%20%5Bz%5D)"
     )
+
+
+def test_a_refused_start_is_said_on_the_record_step_escaped():
+    cal = GuidedCalibration(FakeClock(50.0))
+    inputs = replace(_inputs(cal), record_problem="session name: expected a bare name, got 'a/<b>'")
+    now = step_texts(inputs, Path("/d"))["record"][0]
+    assert now.startswith("**✗ Not started:** session name: expected a bare name")
+    assert "&lt;b&gt;" in now and "<b>" not in now
+    assert "Not started" not in step_texts(_inputs(cal), Path("/d"))["record"][0]
 
 
 def test_the_bundled_guided_session_is_what_its_readme_command_writes(tmp_path):

@@ -106,6 +106,10 @@ def test_a_calibration_window_that_is_not_in_the_recording_is_one_line(
         (["export", "{session}", "--to", "csv", "--out", "{file}/x.csv"], "{file}: not a folder"),
         (["report", "{session}", "--out", "/proc/legcap-x.html"], "/proc/legcap-x.html: cannot"),
         (["export", "{session}", "--to", "sto", "--out", "/sys/legcap.sto"], "/sys/legcap.sto"),
+        # issue 15 trial: "internal error: OSError: [Errno 36] File name too long"
+        (["export", "{session}", "--to", "csv", "--out", "x" * 300 + ".csv"], "File name too long"),
+        (["report", "{session}", "--out", "y" * 300 + ".html"], "File name too long"),
+        (["simulate", "z" * 300, "--seconds", "1"], "File name too long"),
     ],
 )
 def test_an_output_path_that_cannot_be_written_is_one_line_naming_it(

@@ -19,6 +19,7 @@ import sys
 from legcap.cli.parser import build_parser, refuse_unused
 from legcap.errors import UserError
 from legcap.escaping import terminal
+from legcap.writing import reason
 
 __all__ = ["main"]
 
@@ -52,14 +53,27 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         _error("legcap: interrupted")
         return 130
+    except OSError as exc:
+        if debug:
+            raise
+        if exc.filename is None:
+            return _internal(exc)
+        # A path the operating system refused (a name too long, a folder one may not enter) that
+        # a check did not foresee: the user's to change, so one line naming it (issue 15 trial).
+        _error(f"legcap: error: {terminal(str(exc.filename))}: {terminal(reason(exc))}")
+        return 2
     except Exception as exc:
         if debug:
             raise
-        _error(
-            f"legcap: internal error: {type(exc).__name__}: {terminal(exc)} "
-            "(run with --debug for the traceback)"
-        )
-        return 1
+        return _internal(exc)
+
+
+def _internal(exc: Exception) -> int:
+    _error(
+        f"legcap: internal error: {type(exc).__name__}: {terminal(exc)} "
+        "(run with --debug for the traceback)"
+    )
+    return 1
 
 
 def _error(line: str) -> None:

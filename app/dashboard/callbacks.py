@@ -7,6 +7,7 @@ modules (legcap.dashboard.panels, guided_panel, sessions_panel) build on this on
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -15,6 +16,8 @@ import viser
 
 from legcap.dashboard.access import OPERATOR
 from legcap.errors import UserError
+
+log = logging.getLogger("legcap.dashboard")
 
 #: A browser's GUI event (viser's, for any kind of control).
 Event = viser.GuiEvent[Any]
@@ -50,13 +53,15 @@ def acting(p: ClientPanel, handler: Callable[[Event], object]) -> Callable[[Even
 
 def notify(e: Event, title: str, action: Callable[[], object]) -> None:
     """Run a button's action; the browser that pressed it gets the outcome as a notification
-    (plain text: viser's notifications render no markdown)."""
+    (plain text: viser's notifications render no markdown). A refusal stays until it is closed
+    (on a busy PC the click may land long after it was made) and goes to the log."""
     if e.client is None:
         return
     try:
         e.client.add_notification(title, str(action()), auto_close_seconds=4.0)
     except UserError as exc:
-        e.client.add_notification(title, str(exc), color="red", auto_close_seconds=6.0)
+        log.warning("dashboard: %s refused: %s", title, exc)
+        e.client.add_notification(title, str(exc), color="red")
 
 
 def notifying(p: ClientPanel, title: str, action: Callable[[], object]) -> Callable[[Event], None]:

@@ -86,6 +86,7 @@ class GuidedCalibration:
         self.subject = ""  # its subject's pseudonym
         self.progress_text = ""  # the subject's progress after it (markdown)
         self.summarising = False  # the stopped recording is being summarised
+        self.record_problem = ""  # why the last Start recording was refused (plain text)
         self._began = 0.0  # when the step that records now began (host clock, s)
 
     def start(self, step: str) -> str:

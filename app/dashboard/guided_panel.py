@@ -115,8 +115,12 @@ def _record(d: PanelState, p: ClientPanel, viewer: bool) -> None:
 
     def record() -> str:
         details = {"id": subject.value, "affected_side": side.value, "notes": notes.value}
-        path = src.start_recording(name.value, details)
-        cal.finished, cal.subject = None, str(subject.value).strip()
+        try:
+            path = src.start_recording(name.value, details)
+        except UserError as exc:  # stays on the step until the next Start, beside the notice
+            cal.record_problem = str(exc)
+            raise
+        cal.finished, cal.subject, cal.record_problem = None, str(subject.value).strip(), ""
         return path
 
     def finish() -> str:
@@ -180,6 +184,7 @@ def refresh_guided(d: PanelState, p: ClientPanel) -> None:
         finished=cal.finished,
         progress=cal.progress_text,
         pending=cal.summarising,
+        record_problem=cal.record_problem,
     )
     now = current_step(inputs)
     texts = step_texts(inputs, d.ctx.data.sessions)

@@ -71,6 +71,7 @@ class GuidedInputs:
     finished: SessionEntry | None
     progress: str = ""
     pending: bool = False  # a stopped recording is being summarised
+    record_problem: str = ""  # why the last Start recording was refused (plain text)
 
 
 def current_step(s: GuidedInputs) -> str:
@@ -209,9 +210,12 @@ def record_text(s: GuidedInputs, sessions_dir: Path) -> str:
     """The record step: whether it records and where it is saved."""
     if s.recording is not None:
         return f"Recording to {escaping.markdown(s.recording)}. Add markers as you go; press Stop when done."
+    refused = (
+        f"**✗ Not started:** {escaping.markdown(s.record_problem)}  \n" if s.record_problem else ""
+    )
     return (
-        f"Enter the subject's pseudonym, affected side and notes, then Start. Saved under "
-        f"{escaping.markdown(str(sessions_dir))}."
+        f"{refused}Enter the subject's pseudonym, affected side and notes, then Start. Saved "
+        f"under {escaping.markdown(str(sessions_dir))}."
     )
 
 

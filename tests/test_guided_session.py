@@ -20,7 +20,7 @@ from legcap.calibration import Calibration
 from legcap.config import SEGMENTS
 from legcap.dashboard.access import OPERATOR, VIEWER
 from legcap.dashboard.guided_calibration import GuidedCalibration
-from legcap.dashboard.guided_panel import finish_link, report_link
+from legcap.dashboard.guided_panel import _start_step, finish_link, report_link
 from legcap.dashboard.guided_session import (
     GuidedInputs,
     calibration_words,
@@ -30,6 +30,7 @@ from legcap.dashboard.guided_session import (
     step_texts,
     warnings,
 )
+from legcap.errors import UserError
 from legcap.session_index import SessionEntry
 from legcap.sources.simulator import SimulationSettings, simulate
 
@@ -176,6 +177,26 @@ def test_a_refused_start_is_said_on_the_record_step_escaped():
     assert now.startswith("**✗ Not started:** session name: expected a bare name")
     assert "&lt;b&gt;" in now and "<b>" not in now
     assert "Not started" not in step_texts(_inputs(cal), Path("/d"))["record"][0]
+
+
+@pytest.mark.parametrize(
+    ("ended", "paused", "says"),
+    [
+        (True, False, "the replay has ended; to play it again"),
+        (False, True, "the replay is paused"),
+    ],
+)
+def test_a_calibration_step_is_refused_on_a_replay_that_feeds_it_nothing(ended, paused, says):
+    """Issue 15 trial: on a replay that had ended, the countdown ran and failed with "only 0
+    frames arrived", and nothing said why."""
+    cal = GuidedCalibration(FakeClock(50.0))
+    replay = SimpleNamespace(ended=ended, paused=paused)
+    d = SimpleNamespace(ctx=SimpleNamespace(replay=replay), calibration=cal)
+    with pytest.raises(UserError, match=says):
+        _start_step(d, "standing")
+    assert cal.phase == "idle"
+    replay.ended = replay.paused = False
+    assert _start_step(d, "standing").startswith("Stand still")
 
 
 def test_the_bundled_guided_session_is_what_its_readme_command_writes(tmp_path):

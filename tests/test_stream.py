@@ -133,7 +133,9 @@ def test_replay_plays_every_sample_in_time_order_at_the_requested_speed(simulate
     recs = read_recordings(sess)
     clock = VirtualClock()
     src = ReplaySource(recs, sess.config, speed=4.0, clock=clock)
+    assert not src.ended
     items = asyncio.run(collect(src))
+    assert src.ended  # the dashboard says so (it said "playing")
     assert len(items) == sum(r.rows for r in recs.values())
     t = [i.time_us for i in items]
     assert t == sorted(t)
@@ -146,6 +148,7 @@ def test_a_looping_replay_continues_the_clock(simulated_session):
     n = sum(r.rows for r in recs.values())
     src = ReplaySource(recs, sess.config, loop=True, clock=VirtualClock())
     items = asyncio.run(collect(src, limit=n + 50))
+    assert not src.ended
     t = [i.time_us for i in items]
     assert t == sorted(t) and t[n] - t[0] == pytest.approx(src.duration_s * 1e6, abs=1)
 

@@ -83,7 +83,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
     check_door(args)
     session = read_session(Path(args.session), base_config(args))
-    return _replay(args, session, loop=args.loop, title=f"replay of {session.path}")
+    return _replay(args, session, loop=args.loop, title=f"replay of {session.path.name}")
 
 
 def _replay(args: argparse.Namespace, session: Session, *, loop: bool, title: str) -> int:
@@ -113,7 +113,7 @@ def _replay(args: argparse.Namespace, session: Session, *, loop: bool, title: st
 
     def reopen(path: Path) -> tuple[Pipeline, DashboardContext]:
         other = read_session(path, base_config(args))
-        replay = wire(other, None, f"replay of {other.path}")
+        replay = wire(other, None, f"replay of {other.path.name}")
         return replay.pipeline, replay.context
 
     first = wire(session, record, title)

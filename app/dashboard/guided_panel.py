@@ -23,6 +23,7 @@ from legcap.dashboard.access import OPERATOR
 from legcap.dashboard.callbacks import ClientPanel, Event, acting, notify, notifying
 from legcap.dashboard.guided_calibration import GuidedCalibration
 from legcap.dashboard.guided_session import (
+    REPLAY_AGAIN,
     STEPS,
     TITLES,
     GuidedInputs,
@@ -96,9 +97,20 @@ def _calibrate(d: PanelState, p: ClientPanel, viewer: bool) -> None:
         (f"Move: pedal, walk or extend the knees ({cal.timing[2]:.0f} s)", "functional"),
     ):
         b = gui.add_button(label, disabled=viewer)
-        b.on_click(notifying(p, "Calibration", functools.partial(cal.start, step)))
+        b.on_click(notifying(p, "Calibration", functools.partial(_start_step, d, step)))
     apply = gui.add_button("Apply calibration", disabled=viewer)
     apply.on_click(notifying(p, "Calibration", d.apply_calibration))
+
+
+def _start_step(d: PanelState, step: str) -> str:
+    """Begin a calibration step, unless a replay would feed it nothing (issue 15 trial: the
+    countdown ran and failed with "0 frames" on a replay that had ended)."""
+    replay = d.ctx.replay
+    if replay is not None and replay.ended:
+        raise UserError(f"calibration: the replay has ended; {REPLAY_AGAIN}")
+    if replay is not None and replay.paused:
+        raise UserError("calibration: the replay is paused; press Play / pause first")
+    return d.calibration.start(step)
 
 
 def _record(d: PanelState, p: ClientPanel, viewer: bool) -> None:

@@ -45,6 +45,10 @@ STRAP_WARN_DEG = 60.0
 AXIS_WARN_DEG = 0.5 * MAX_AXIS_SE_DEG
 
 
+#: How a replay that ended plays again (the Recording control beside the source's line).
+REPLAY_AGAIN = "to play it again: Recording, then Open this recording"
+
+
 class SensorHealthLike(Protocol):
     """What the Sensors step reads of one live sensor (legcap.ble.acquisition.SensorHealth)."""
 

@@ -32,6 +32,7 @@ from legcap.dashboard.callbacks import (
 )
 from legcap.dashboard.charts import add_trace_chart, show_trace
 from legcap.dashboard.guided_panel import build_guided_session, refresh_guided
+from legcap.dashboard.guided_session import REPLAY_AGAIN
 from legcap.dashboard.panel_state import PanelState
 from legcap.dashboard.readouts import from_traces
 from legcap.dashboard.readouts import markdown as readouts_markdown
@@ -438,6 +439,8 @@ def source_text(d: PanelState) -> str:
     out = [f"**Source**: {escaping.markdown(d.ctx.title)}"]
     if r is not None:
         state = "paused" if r.paused else f"playing at {r.speed:g}×"
+        if r.ended:  # issue 15 trial: it said "playing" while nothing came
+            state = f"ended ({REPLAY_AGAIN})"
         out.append(
             f"Playhead {r.position_s:.1f} / {r.duration_s:.1f} s, {state}{', looping' if r.loop else ''}"
         )

@@ -63,6 +63,7 @@ class ReplaySource:
         self._pass = 0
         self._paused = False
         self._seek_to: float | None = None
+        self._ended = False
 
     # -- controls (call from the event loop's thread) ------------------------------------------
     def set_speed(self, speed: float) -> None:
@@ -81,6 +82,12 @@ class ReplaySource:
     @property
     def paused(self) -> bool:
         return self._paused
+
+    @property
+    def ended(self) -> bool:
+        """The stream has delivered its last sample (never while looping); no control plays it
+        again: the dashboard opens the recording anew for that."""
+        return self._ended
 
     def seek(self, position_s: float) -> None:
         """Jump to `position_s` from the start of the recording (clamped to it)."""
@@ -120,6 +127,7 @@ class ReplaySource:
                 continue
             if self._index >= n:
                 if not self.loop:
+                    self._ended = True
                     return
                 self._index = 0
                 self._pass += 1

@@ -233,3 +233,20 @@ def test_without_bluetooth_scan_and_live_say_so_in_one_line(tmp_path, command):
     assert out.returncode == 2, out.stderr
     assert "Bluetooth is not available" in out.stderr and "--emulate" in out.stderr
     assert "Traceback" not in out.stderr and len(out.stderr.strip().splitlines()) == 1
+
+
+def test_a_bundled_recording_is_found_by_its_name_from_any_folder(tmp_path, monkeypatch):
+    """Issue 15 trial: after `pip install`, `legcap replay recordings/sim_guided_40s` (the
+    README's spelling) and `legcap replay qmt_legs` found no such folder."""
+    from legcap.bundled import recording
+    from legcap.cli import main
+    from legcap.cli.common import session_folder
+
+    monkeypatch.chdir(tmp_path)
+    assert session_folder("qmt_legs") == recording("qmt_legs")
+    assert session_folder("recordings/sim_guided_40s") == recording("sim_guided_40s")
+    assert session_folder("elsewhere/qmt_legs") == Path("elsewhere/qmt_legs")  # a path stays one
+    (tmp_path / "qmt_legs").mkdir()  # a folder of that name here is the user's: it wins
+    assert session_folder("qmt_legs") == Path("qmt_legs")
+    monkeypatch.chdir(tmp_path.parent)
+    assert main(["replay", "sim_guided_40s", "--no-dashboard", "--duration", "0.2", "--quiet"]) == 0

@@ -137,6 +137,19 @@ def describe_noise(cfg: Config) -> str:
     )
 
 
+def session_folder(text: str) -> Path:
+    """SESSION of a command: a folder, or the name of a bundled recording (`legcap.bundled`,
+    also as `recordings/<name>`, the README's spelling) when no such folder is here — after
+    `pip install` the bundled ones live inside the package."""
+    from legcap.bundled import RECORDINGS, recording
+
+    path = Path(text)
+    name = path.name if path.parent in (Path("."), Path("recordings")) else ""
+    if name in RECORDINGS and not path.exists():
+        return recording(name)
+    return path
+
+
 def new_folder(text: str) -> Path:
     """OUT_DIR of a command that creates a session: it must not exist yet."""
     out = Path(text)

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, NoReturn, TypeAlias
 
 from legcap import __version__
+from legcap.bundled import RECORDINGS
 from legcap.cli.analysis import (
     cmd_calibrate,
     cmd_evaluate,
@@ -26,6 +27,9 @@ from legcap.cli.files import cmd_import, cmd_inspect, cmd_simulate
 from legcap.cli.serving import cmd_demo, cmd_live, cmd_replay, cmd_scan
 from legcap.errors import UserError
 from legcap.sources.motions import MOTIONS
+
+#: SESSION's help (legcap.cli.common.session_folder).
+SESSION_HELP = f"session folder, or a bundled recording: {', '.join(RECORDINGS)}"
 
 
 class _Parser(argparse.ArgumentParser):
@@ -101,7 +105,7 @@ def _parents() -> _Parents:
     )  # fmt: skip
 
     scored = _Parser(add_help=False)
-    scored.add_argument("session", metavar="SESSION", help="session folder")
+    scored.add_argument("session", metavar="SESSION", help=SESSION_HELP)
     scored.add_argument("--G", metavar="g", help="process noise: a number or four comma-separated")
     scored.add_argument(
         "--R", metavar="r", help="measurement noise: a number or four comma-separated"
@@ -159,7 +163,7 @@ def _replay(sub: _Subparsers, parents: _Parents) -> None:
         "replay", parents=[parents.common, parents.web],
         help="play a session through the live pipeline",
     )  # fmt: skip
-    r.add_argument("session", metavar="SESSION", help="session folder")
+    r.add_argument("session", metavar="SESSION", help=SESSION_HELP)
     r.add_argument("--speed", type=_SPEED, help="playback speed, 0.25–8 (default 1)")
     r.add_argument("--loop", action="store_true", help="start again at the end")
     r.add_argument("--record", metavar="DIR", help="record the stream into a new session folder")
@@ -306,7 +310,7 @@ def _calibrate(sub: _Subparsers, parents: _Parents) -> None:
         "calibrate", parents=[parents.common],
         help="sensor mountings from a standing pose (and a functional motion)",
     )  # fmt: skip
-    cb.add_argument("session", metavar="SESSION", help="session folder (its calibrations grow)")
+    cb.add_argument("session", metavar="SESSION", help=SESSION_HELP + " (its calibrations grow)")
     cb.add_argument("--standing", required=True, metavar="START,END", help="still standing, s")
     cb.add_argument(
         "--functional", "--pedalling", dest="functional", metavar="START,END",
@@ -318,7 +322,7 @@ def _calibrate(sub: _Subparsers, parents: _Parents) -> None:
 
 def _report(sub: _Subparsers, parents: _Parents) -> None:
     rp = sub.add_parser("report", parents=[parents.common], help="one self-contained HTML report")
-    rp.add_argument("session", metavar="SESSION", help="session folder")
+    rp.add_argument("session", metavar="SESSION", help=SESSION_HELP)
     rp.add_argument(
         "--out", metavar="FILE", help="file to write (default SESSION/exports/report.html)"
     )
@@ -354,7 +358,7 @@ def _export(sub: _Subparsers, parents: _Parents) -> None:
         "export", parents=[parents.common],
         help="joint angles/positions (csv) or orientations (OpenSense sto)",
     )  # fmt: skip
-    ex.add_argument("session", metavar="SESSION", help="session folder")
+    ex.add_argument("session", metavar="SESSION", help=SESSION_HELP)
     ex.add_argument("--to", required=True, choices=["csv", "sto"], help="what to write")
     ex.add_argument("--out", metavar="PATH", help="file to write (default SESSION/exports/…)")
     ex.add_argument("--force", action="store_true", help="replace an existing file")
@@ -367,7 +371,7 @@ def _tune(sub: _Subparsers, parents: _Parents) -> None:
         "tune", parents=[parents.common],
         help="G and R tuned from the session itself (no truth needed)",
     )  # fmt: skip
-    tu.add_argument("session", metavar="SESSION", help="session folder")
+    tu.add_argument("session", metavar="SESSION", help=SESSION_HELP)
     tu.add_argument("--json", action="store_true", help="print one JSON object")
     tu.set_defaults(func=cmd_tune)
 

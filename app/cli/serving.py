@@ -14,7 +14,14 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from legcap.bundled import DEMO_SESSION
-from legcap.cli.common import base_config, describe_noise, progress, subject_of, warn
+from legcap.cli.common import (
+    base_config,
+    describe_noise,
+    progress,
+    session_folder,
+    subject_of,
+    warn,
+)
 from legcap.config import load_config
 from legcap.datafolder import DataFolder
 from legcap.errors import UserError
@@ -70,7 +77,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         print(result.table(with_paper=True))
         print(
             "\nThe paper's numbers come from a real subject on a rehabilitation bicycle; ours from the"
-            "\nsimulator (recordings/README.md). Next: `legcap evaluate SESSION --G g --R r`."
+            f"\nsimulator ({DEMO_SESSION / 'README.md'}). Next: `legcap evaluate SESSION --G g --R r`."
         )
         return 0
     return _replay(
@@ -82,7 +89,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from legcap.formats.session import read_session
 
     check_door(args)
-    session = read_session(Path(args.session), base_config(args))
+    session = read_session(session_folder(args.session), base_config(args))
     return _replay(args, session, loop=args.loop, title=f"replay of {session.path.name}")
 
 

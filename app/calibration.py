@@ -30,6 +30,7 @@ turns are zero.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -184,7 +185,8 @@ def _check_still(seg: str, q: Array, omega: Array | None) -> float:
         if rate > MAX_STILL_RATE_RAD_S:
             raise UserError(
                 f"calibration rejected: {seg} moved during the standing pose (turning at "
-                f"{rate:.2f} rad/s RMS, limit {MAX_STILL_RATE_RAD_S}); stand still and repeat"
+                f"{math.degrees(rate):.0f}°/s on average, limit "
+                f"{math.degrees(MAX_STILL_RATE_RAD_S):.0f}°/s); stand still and repeat"
             )
         return rate
     mean = mean_orientation(q)

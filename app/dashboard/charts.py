@@ -22,7 +22,7 @@ such a lone value is not drawn.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import viser
@@ -46,7 +46,7 @@ def add_trace_chart(
     added here). Fill it with `show_trace`."""
     blank = np.array([-float(window_s), 0.0])
     # no point markers: uPlot draws them on sparse data, and would mark the anchors
-    series = [{"points": {"show": False}, **c} for c in curves]
+    series = [cast(Series, {"points": {"show": False}, **c}) for c in curves]
     return gui.add_uplot(
         data=(blank, *(np.zeros(2),) * len(curves)),
         series=({"label": TIME_LABEL}, *series), title=title, scales=_scales(window_s),
@@ -66,7 +66,7 @@ def show_trace(
     chart.data = (np.ascontiguousarray(x, np.float32), *finite_start(curves))
 
 
-def finite_start(curves: Sequence[Array]) -> tuple[NDArray[np.float32], ...]:
+def finite_start(curves: Sequence[Array]) -> tuple[NDArray[Any], ...]:
     """The curves `(n,)` each as float32 whose first value is finite (see the module's
     docstring): a leading NaN becomes the curve's first finite value, and a curve with none
     takes the first finite value of the chart (0 when there is none), so no y extent grows.

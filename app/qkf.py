@@ -400,39 +400,97 @@ def _state_outputs(
         out_P[t, j] = P[j]
 
 
+#: Ticks per block of `_advance_isotropic`: each sensor runs a block with its state in registers
+#: (sensors outer, ticks inner); a block of all sensors' inputs and outputs (~200 kB) stays in
+#: the L2 cache, so the strided per-sensor access does not re-read memory once per sensor.
+_BLOCK_TICKS = 256
+
+
 @njit(cache=True)
 def _advance_isotropic(
     Z: Array, W: Array, valid: BoolArray, T: Array, g: Array, r: Array, max_gap: float,
     tol: float, Q: Array, p: Array, omega: Array, since: Array, out_Q: Array, out_P: Array,
     out_K: Array, out_nu: Array, out_S: Array, out_updated: BoolArray, counts: IntArray,
 ) -> None:  # fmt: skip
-    """The scalar recursion p⁻ = p(1 + |h|²) + g, k = p⁻/(p⁻ + r), p = (1 − k)p⁻."""
+    """The scalar recursion p⁻ = p(1 + |h|²) + g, k = p⁻/(p⁻ + r), p = (1 − k)p⁻.
+
+    The same per-tick rules as `_advance_full` (`_begin_tick`, `_keep_rate`, `_restart`, …),
+    written out on scalars: a sensor's state (Q, p, ω, time since its last accepted sample) lives
+    in local variables through a block of ticks instead of in the state arrays, which numba cannot
+    keep in registers (it cannot prove they do not alias the outputs): about 1.7× faster than the
+    per-tick helpers on the state arrays (README, "Speed").
+    """
     N, n = valid.shape
-    m, nu = np.empty(4), np.empty(4)
-    for t in range(N):
+    nan = np.nan
+    for b0 in range(0, N, _BLOCK_TICKS):
+        b1 = min(N, b0 + _BLOCK_TICKS)
         for j in range(n):
-            ok, norm, fresh, elapsed = _begin_tick(Z, valid, T, t, j, tol, max_gap, since, counts)
-            _no_update(out_K, out_S, out_nu, out_updated, t, j)
-            if ok and not fresh:
-                _restart(Z, W, t, j, norm, Q, omega, since, counts)
-                p[j] = r[j]
-            else:
-                hx, hy, hz = _predict_quaternion(Q, omega, j, T[t, j], m)
-                pm = p[j] * (1.0 + hx * hx + hy * hy + hz * hz) + g[j]
-                if ok:
-                    _innovation(Z, t, j, m, nu)
-                    k = pm / (pm + r[j])
-                    for i in range(4):
-                        m[i] += k * nu[i]
-                    p[j] = (1.0 - k) * pm
-                    _keep_rate(W, t, j, omega, False)
-                    since[j] = 0.0
-                    _update_outputs(out_K, out_S, out_nu, out_updated, t, j, k, pm + r[j], nu)
+            q0, q1, q2, q3 = Q[j, 0], Q[j, 1], Q[j, 2], Q[j, 3]
+            w0, w1, w2 = omega[j, 0], omega[j, 1], omega[j, 2]
+            pj, last, gj, rj = p[j], since[j], g[j], r[j]
+            for t in range(b0, b1):
+                z0, z1, z2, z3 = Z[t, j, 0], Z[t, j, 1], Z[t, j, 2], Z[t, j, 3]
+                norm = math.sqrt(z0 * z0 + z1 * z1 + z2 * z2 + z3 * z3)
+                present = valid[t, j]
+                ok = present and math.isfinite(norm) and abs(norm - 1.0) <= tol
+                if not present:
+                    counts[j, 0] += 1
+                elif not ok:
+                    counts[j, 1] += 1
+                elapsed = last + T[t, j]
+                fresh = elapsed <= max_gap
+                a0, a1, a2 = W[t, j, 0], W[t, j, 1], W[t, j, 2]
+                rate_known = math.isfinite(a0) and math.isfinite(a1) and math.isfinite(a2)
+                fused = False
+                k = s_ = n0 = n1 = n2 = n3 = nan
+                if ok and not fresh:  # (re)start from the measurement, P = R
+                    q0, q1, q2, q3 = z0 / norm, z1 / norm, z2 / norm, z3 / norm
+                    if rate_known:
+                        w0, w1, w2 = a0, a1, a2
+                    else:
+                        w0, w1, w2 = 0.0, 0.0, 0.0
+                    last = 0.0
+                    counts[j, 2] += 1
+                    pj = rj
                 else:
-                    p[j] = pm
-                    since[j] = elapsed
-                _renormalise(m, Q, j)
-            _state_outputs(out_Q, out_P, t, j, Q, p, not (ok or fresh))
+                    tj = T[t, j]
+                    hx, hy, hz = 0.5 * tj * w0, 0.5 * tj * w1, 0.5 * tj * w2
+                    m0 = q0 - q1 * hx - q2 * hy - q3 * hz  # Q ⊗ [1, ωT/2] (eqs. 1, 4)
+                    m1 = q1 + q0 * hx + q2 * hz - q3 * hy
+                    m2 = q2 - q1 * hz + q0 * hy + q3 * hx
+                    m3 = q3 + q1 * hy - q2 * hx + q0 * hz
+                    pm = pj * (1.0 + hx * hx + hy * hy + hz * hz) + gj
+                    if ok:
+                        # Z into the hemisphere of the prediction
+                        sign = -1.0 if z0 * m0 + z1 * m1 + z2 * m2 + z3 * m3 < 0.0 else 1.0
+                        n0, n1 = sign * z0 - m0, sign * z1 - m1
+                        n2, n3 = sign * z2 - m2, sign * z3 - m3
+                        k = pm / (pm + rj)
+                        m0, m1, m2, m3 = m0 + k * n0, m1 + k * n1, m2 + k * n2, m3 + k * n3
+                        pj = (1.0 - k) * pm
+                        s_ = pm + rj
+                        if rate_known:
+                            w0, w1, w2 = a0, a1, a2
+                        last = 0.0
+                        fused = True
+                    else:
+                        pj = pm
+                        last = elapsed
+                    qn = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2 + m3 * m3)
+                    q0, q1, q2, q3 = m0 / qn, m1 / qn, m2 / qn, m3 / qn
+                out_K[t, j], out_S[t, j], out_updated[t, j] = k, s_, fused
+                out_nu[t, j, 0], out_nu[t, j, 1] = n0, n1
+                out_nu[t, j, 2], out_nu[t, j, 3] = n2, n3
+                if ok or fresh:
+                    out_Q[t, j, 0], out_Q[t, j, 1] = q0, q1
+                    out_Q[t, j, 2], out_Q[t, j, 3] = q2, q3
+                    out_P[t, j] = pj
+                else:  # not started, or silent beyond the gap limit
+                    out_Q[t, j, 0] = out_Q[t, j, 1] = out_Q[t, j, 2] = out_Q[t, j, 3] = nan
+                    out_P[t, j] = nan
+            Q[j, 0], Q[j, 1], Q[j, 2], Q[j, 3] = q0, q1, q2, q3
+            omega[j, 0], omega[j, 1], omega[j, 2] = w0, w1, w2
+            p[j], since[j] = pj, last
 
 
 @njit(cache=True)

@@ -140,6 +140,33 @@ def test_batch_and_steps_match_the_reference_loop_on_long_random_input(seed):
     assert batch.restarts.tolist() == [1, 2, 1]  # the 40-tick gap (0.67 s) restarts sensor 1
 
 
+def test_the_scalar_kernel_gives_every_output_of_the_4x4_one():
+    """The isotropic kernel (sensors in blocks of ticks, state in locals) against the general
+    4×4 kernel with the same isotropic noise, on everything the filter handles: losses, a long
+    gap (restart), rejected samples, unknown rates, an odd sensor count and a partial block."""
+    N, n = 1300, 3
+    Z, W, valid = random_session(N, n, 7, gap=(500, 40, 2))
+    Z[[100, 700], 0], valid[[100, 700], 0] = (1.5, 0.0, 0.0, 0.0), True  # off unit norm: rejected
+    W[300:310, 1] = np.nan  # rates unknown while the samples arrive
+    T = np.where(np.arange(N)[:, None] % 97 == 0, 0.02, T60) * np.ones(n)
+    settings = FilterSettings(G=1e-6, R=4e-4)
+    scalar = run_batch(Z, W, valid, T, settings)
+    general = FilterBank(n, settings)
+    general._full = True  # the 4×4 path with the same (isotropic) G and R
+    full = general.advance(Z, W, valid, T)
+    eye = np.eye(4)
+    np.testing.assert_allclose(scalar.Q, full.Q, atol=1e-12, rtol=0, equal_nan=True)
+    np.testing.assert_allclose(scalar.innovation, full.innovation, atol=1e-12, equal_nan=True)
+    for name in ("P", "K", "S"):
+        expected = getattr(full, name)
+        got = getattr(scalar, name)[..., None, None] * eye
+        np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-15, equal_nan=True)
+    np.testing.assert_array_equal(scalar.updated, full.updated)
+    for name in ("missing", "rejected", "restarts"):
+        np.testing.assert_array_equal(getattr(scalar, name), getattr(full, name))
+    assert scalar.rejected[0] == 2 and scalar.restarts[2] == 2
+
+
 def test_diagonal_noise_follows_the_general_equations():
     N, n = 1500, 2
     Z, W, valid = random_session(N, n, 3)

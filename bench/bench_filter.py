@@ -14,11 +14,19 @@ default, i.e. 36000 ticks × 5 = 180000 sensor-samples):
    CPU time per tick (`time.process_time`) → mean and p99 per tick and the share of one core at
    60 Hz;
 5. the zero-lag smoother of recorded sessions (`run_batch` + `legcap.qkf.smooth`) against the
-   filter alone, at half the session and the whole (its cost: ≤ 2× the filter's, and linear).
+   filter alone, at half the session and the whole (its cost: ≤ 2× the filter's, and linear);
+6. the ceiling: a plain compiled loop (numba, defined here, not in the package) of the bare scalar
+   recursion, one sensor at a time on contiguous per-sensor arrays, filtered quaternions only —
+   no gaps, restarts, rejection, counts or covariance/gain/innovation outputs. It says how much of
+   `run_batch`'s time is the recursion itself and how much the package's features.
+
+Every contender runs on one thread (VQF's `updateBatch` is single-threaded; `run_batch` too).
 
 Throughputs are the best wall time of `--repeats` runs. Before any timing the script checks that
-the timed `run_batch` output agrees with stepping `FilterBank` and that the filterpy loop computes
-the same filter, and stops (exit 1) if not: a benchmark of a wrong answer is worthless.
+the timed `run_batch` output agrees with stepping `FilterBank`, that the filterpy loop computes
+the same filter, and that the ceiling computes the same filter as `run_batch` over the whole
+session (which loses and rejects nothing, so the package's features are not exercised), and
+stops (exit 1) if not: a benchmark of a wrong answer is worthless.
 
 Run from the project root, after `pip install -e ".[bench]"`:
 
@@ -33,6 +41,7 @@ import argparse
 import gc
 import importlib
 import json
+import math
 import os
 import platform
 import sys
@@ -43,6 +52,7 @@ from importlib import metadata
 from typing import Any
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
@@ -58,7 +68,7 @@ T_S = 1.0 / RATE_HZ
 SETTINGS = FilterSettings(G=1e-6, R=4e-4)
 #: The project's tests ask batch and stepping to agree to 1e-9 (atol on Q); so does the benchmark.
 AGREEMENT_TOLERANCE = 1e-9
-TARGET_VS_VQF = 1.5
+TARGET_VS_VQF = 5.0  # issue 15, part 3
 TARGET_VS_FILTERPY = 50.0
 TARGET_LIVE_CPU_PERCENT = 2.0
 TARGET_SMOOTHER_RATIO = 2.0  # filter + backward pass over the filter alone, same session
@@ -103,10 +113,11 @@ class Checks:
     ticks: int
     batch: float
     filterpy: float
+    ceiling: float  # against run_batch, over the whole session
 
     @property
     def ok(self) -> bool:
-        return max(self.batch, self.filterpy) <= AGREEMENT_TOLERANCE
+        return max(self.batch, self.filterpy, self.ceiling) <= AGREEMENT_TOLERANCE
 
 
 # ------------------------------------------------------------------------------------------------
@@ -366,6 +377,70 @@ def time_filterpy(sim: Simulation, ticks: int, repeats: int) -> Throughput:
 
 
 # ------------------------------------------------------------------------------------------------
+# The ceiling: the bare recursion, compiled
+# ------------------------------------------------------------------------------------------------
+
+
+@njit(cache=False)
+def ceiling_filter(Z: Array, W: Array, T: float, g: float, r: float) -> Array:
+    """One sensor's filtered quaternions `(N, 4)` from Z `(N, 4)` and its gyroscope W `(N, 3)`
+    (rad/s), interval T (s), isotropic noise g, r.
+
+    legcap's isotropic model and nothing else, with `_advance_isotropic`'s arithmetic in the same
+    order (so the result is the same to the last bit on a clean session): Q(0) = Z(0)/|Z(0)|,
+    p(0) = r; per tick Q⁻ = Q ⊗ [1, ωT/2] with the previous tick's rate, p⁻ = p(1 + |ωT/2|²) + g,
+    k = p⁻/(p⁻ + r), Q = Q⁻ + k(±Z − Q⁻) with Z in Q⁻'s hemisphere, renormalised, p = (1 − k)p⁻.
+    """
+    N = Z.shape[0]
+    out = np.empty((N, 4))
+    norm = math.sqrt(Z[0, 0] ** 2 + Z[0, 1] ** 2 + Z[0, 2] ** 2 + Z[0, 3] ** 2)
+    q0, q1, q2, q3 = Z[0, 0] / norm, Z[0, 1] / norm, Z[0, 2] / norm, Z[0, 3] / norm
+    p = r
+    out[0, 0], out[0, 1], out[0, 2], out[0, 3] = q0, q1, q2, q3
+    for t in range(1, N):
+        hx, hy, hz = 0.5 * T * W[t - 1, 0], 0.5 * T * W[t - 1, 1], 0.5 * T * W[t - 1, 2]
+        m0 = q0 - q1 * hx - q2 * hy - q3 * hz
+        m1 = q1 + q0 * hx + q2 * hz - q3 * hy
+        m2 = q2 - q1 * hz + q0 * hy + q3 * hx
+        m3 = q3 + q1 * hy - q2 * hx + q0 * hz
+        pm = p * (1.0 + hx * hx + hy * hy + hz * hz) + g
+        z0, z1, z2, z3 = Z[t, 0], Z[t, 1], Z[t, 2], Z[t, 3]
+        sign = -1.0 if z0 * m0 + z1 * m1 + z2 * m2 + z3 * m3 < 0.0 else 1.0
+        k = pm / (pm + r)
+        m0 += k * (sign * z0 - m0)
+        m1 += k * (sign * z1 - m1)
+        m2 += k * (sign * z2 - m2)
+        m3 += k * (sign * z3 - m3)
+        qn = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2 + m3 * m3)
+        q0, q1, q2, q3 = m0 / qn, m1 / qn, m2 / qn, m3 / qn
+        p = (1.0 - k) * pm
+        out[t, 0], out[t, 1], out[t, 2], out[t, 3] = q0, q1, q2, q3
+    return out
+
+
+def ceiling_inputs(sim: Simulation) -> list[tuple[Array, Array]]:
+    """Per sensor: C-contiguous (N, 4) quaternions and (N, 3) gyroscope, as VQF gets its data."""
+    return [
+        (np.ascontiguousarray(sim.q_meas[:, j]), np.ascontiguousarray(sim.gyr_meas[:, j]))
+        for j in range(len(SEGMENTS))
+    ]
+
+
+def ceiling_Q(inputs: list[tuple[Array, Array]]) -> Array:
+    g, r = float(SETTINGS.G), float(SETTINGS.R)  # type: ignore[arg-type]
+    return np.stack([ceiling_filter(Z, W, T_S, g, r) for Z, W in inputs], axis=1)
+
+
+def time_ceiling(inputs: list[tuple[Array, Array]], repeats: int) -> Throughput:
+    def make_run() -> Callable[[], object]:
+        g, r = float(SETTINGS.G), float(SETTINGS.R)  # type: ignore[arg-type]
+        return lambda: [ceiling_filter(Z, W, T_S, g, r) for Z, W in inputs]
+
+    samples = sum(Z.shape[0] for Z, _ in inputs)
+    return Throughput("ceiling (bare loop, numba)", samples, best_time(make_run, repeats))
+
+
+# ------------------------------------------------------------------------------------------------
 # Checks and report
 # ------------------------------------------------------------------------------------------------
 
@@ -380,12 +455,15 @@ def max_abs_diff(a: Array, b: Array) -> float:
 
 
 def check(sim: Simulation, full_batch_Q: Array, ticks: int) -> Checks:
-    """Compare the timed batch output and the filterpy loop with stepping, on the first ticks."""
+    """Compare the timed batch output and the filterpy loop with stepping, on the first ticks, and
+    the ceiling with the batch output over the whole session (the simulated session loses and
+    rejects nothing, so the two must compute the same filter everywhere)."""
     reference = stepped_Q(sim, ticks)
     return Checks(
         ticks=ticks,
         batch=max_abs_diff(full_batch_Q[:ticks], reference),
         filterpy=max_abs_diff(filterpy_Q(sim, ticks), reference),
+        ceiling=max_abs_diff(ceiling_Q(ceiling_inputs(sim)), full_batch_Q),
     )
 
 
@@ -401,7 +479,7 @@ def figures(
     live: LiveCost,
     smoother: list[dict[str, float]],
 ) -> dict[str, Any]:
-    batch, vqf, fp = contenders
+    batch, vqf, fp, ceiling = contenders
     half, whole = smoother
     return {
         "machine": machine_info(),
@@ -417,6 +495,7 @@ def figures(
             "ticks": checks.ticks,
             "batch_vs_step_max_abs_dQ": checks.batch,
             "filterpy_vs_step_max_abs_dQ": checks.filterpy,
+            "ceiling_vs_batch_max_abs_dQ": checks.ceiling,
             "tolerance": AGREEMENT_TOLERANCE,
         },
         "throughput": {
@@ -430,6 +509,11 @@ def figures(
             "legcap_batch_over_filterpy": ratio_entry(
                 batch.per_second / fp.per_second, TARGET_VS_FILTERPY
             ),
+        },
+        # No target: how close run_batch, with its features and outputs, comes to the bare loop.
+        "ceiling": {
+            "legcap_batch_over_ceiling": batch.per_second / ceiling.per_second,
+            "ceiling_over_vqf_cpp_9d": ceiling.per_second / vqf.per_second,
         },
         "live": {
             "ticks": live.ticks,
@@ -468,7 +552,8 @@ def print_table(fig: dict[str, Any]) -> None:
     print(
         f"check ({c['ticks']} ticks, vs FilterBank.step): run_batch max |ΔQ| = "
         f"{c['batch_vs_step_max_abs_dQ']:.1e}, filterpy max |ΔQ| = "
-        f"{c['filterpy_vs_step_max_abs_dQ']:.1e} (tolerance {c['tolerance']:.0e})"
+        f"{c['filterpy_vs_step_max_abs_dQ']:.1e}; ceiling vs run_batch (whole session) max |ΔQ| = "
+        f"{c['ceiling_vs_batch_max_abs_dQ']:.1e} (tolerance {c['tolerance']:.0e})"
     )
     print()
     print(f"{'contender':<28}{'samples':>10}{'best (s)':>12}{'sensor-samples/s':>19}")
@@ -485,6 +570,10 @@ def print_table(fig: dict[str, Any]) -> None:
         value = f"{r['value']:.2f}×" if r["value"] < 10 else f"{r['value']:.1f}×"
         target = f"≥ {r['target']:g}×"
         print(f"{labels[key]:<32}{value:>10}{target:>10}  {'yes' if r['met'] else 'NO'}")
+    ceiling = fig["ceiling"]
+    print(f"{'legcap batch / ceiling':<32}{ceiling['legcap_batch_over_ceiling']:>9.2f}×")
+    print(f"{'ceiling / VQF C++ (9D)':<32}{ceiling['ceiling_over_vqf_cpp_9d']:>9.2f}×")
+    print("(all single-threaded)")
     print()
     print(
         f"live filter + kinematics: {live['core_percent']:.2f} % of one core "
@@ -510,21 +599,23 @@ def main(argv: list[str] | None = None) -> int:
     sim = simulate(SimulationSettings(seconds=args.seconds, seed=args.seed, rate_hz=RATE_HZ))
     N = sim.received.shape[0]
 
-    progress("checking run_batch and filterpy against FilterBank.step …")
+    progress("checking run_batch, filterpy and the ceiling …")
     checks = check(sim, batch_Q(sim), ticks_in(args.check_seconds, N))
     if not checks.ok:
         print(
-            f"bench_filter: outputs disagree with FilterBank.step (run_batch {checks.batch:.1e}, "
-            f"filterpy {checks.filterpy:.1e} > {AGREEMENT_TOLERANCE:.0e}); not timing a wrong answer",
+            f"bench_filter: outputs disagree (run_batch vs step {checks.batch:.1e}, filterpy vs "
+            f"step {checks.filterpy:.1e}, ceiling vs run_batch {checks.ceiling:.1e}; tolerance "
+            f"{AGREEMENT_TOLERANCE:.0e}); not timing a wrong answer",
             file=sys.stderr,
         )
         return 1
 
-    progress("timing run_batch, VQF, filterpy …")
+    progress("timing run_batch, VQF, filterpy, the ceiling …")
     contenders = [
         time_batch(sim, args.repeats),
         time_vqf(vqf_inputs(sim, args.seed), args.repeats),
         time_filterpy(sim, ticks_in(args.filterpy_seconds, N), args.repeats),
+        time_ceiling(ceiling_inputs(sim), args.repeats),
     ]
     progress("measuring the live path …")
     live = live_cost(sim, ticks_in(args.live_seconds, N), Config())

@@ -690,21 +690,44 @@ def _smooth_isotropic(
     ps: Array,
 ) -> None:  # fmt: skip
     """Scalar covariances: FᵀF = FFᵀ = c·I (c = 1 + |h|²), so C = (p/p⁻) Fᵀ and
-    p̂_t = p_t + (p_t/p⁻)² c (p̂_{t+1} − p⁻)."""
+    p̂_t = p_t + (p_t/p⁻)² c (p̂_{t+1} − p⁻).
+
+    `_smoothed_step` and `_transition` written out on scalars, with C = a·Fᵀ never stored: F and
+    C as arrays cost 32 stores and loads per tick (`smooth` on a 10-minute session of 5 sensors
+    took 13.5 ms with them, 10 ms without; the same bits either way).
+    """
     N, n = p.shape
-    F, C, m = np.empty((4, 4)), np.empty((4, 4)), np.empty(4)
     for t in range(N - 2, -1, -1):  # ticks outer, sensors inner: the arrays' memory order
         for j in range(n):
             if not _linked(Q, restart, t, j):
                 continue
-            hx, hy, hz = _transition(T, rates, t, j, F)
+            tt = T[t + 1, j]
+            hx, hy, hz = (
+                0.5 * tt * rates[t, j, 0],
+                0.5 * tt * rates[t, j, 1],
+                0.5 * tt * rates[t, j, 2],
+            )
             c = 1.0 + hx * hx + hy * hy + hz * hz
             pm = p[t, j] * c + g[j]
             a = p[t, j] / pm
-            for r_ in range(4):
-                for k_ in range(4):
-                    C[r_, k_] = a * F[k_, r_]
-            _smoothed_step(Q, Qs, t, j, (hx, hy, hz), C, m)
+            w, x, y, z = Q[t, j, 0], Q[t, j, 1], Q[t, j, 2], Q[t, j, 3]
+            m0 = w - x * hx - y * hy - z * hz  # F Q_t (eq. 1)
+            m1 = x + w * hx + y * hz - z * hy
+            m2 = y - x * hz + w * hy + z * hx
+            m3 = z + x * hy - y * hx + w * hz
+            s0, s1, s2, s3 = Qs[t + 1, j, 0], Qs[t + 1, j, 1], Qs[t + 1, j, 2], Qs[t + 1, j, 3]
+            sign = -1.0 if s0 * m0 + s1 * m1 + s2 * m2 + s3 * m3 < 0.0 else 1.0
+            d0, d1 = sign * s0 - m0, sign * s1 - m1
+            d2, d3 = sign * s2 - m2, sign * s3 - m3
+            ax, ay, az = a * hx, a * hy, a * hz  # C = a Fᵀ: rows (a, ±ah…)
+            v0 = w + a * d0 + ax * d1 + ay * d2 + az * d3
+            v1 = x - ax * d0 + a * d1 - az * d2 + ay * d3
+            v2 = y - ay * d0 + az * d1 + a * d2 - ax * d3
+            v3 = z - az * d0 - ay * d1 + ax * d2 + a * d3
+            norm = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2 + v3 * v3)
+            Qs[t, j, 0], Qs[t, j, 1], Qs[t, j, 2], Qs[t, j, 3] = (
+                v0 / norm, v1 / norm, v2 / norm, v3 / norm,
+            )  # fmt: skip
             ps[t, j] = p[t, j] + a * a * c * (ps[t + 1, j] - pm)
 
 

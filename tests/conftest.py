@@ -8,12 +8,14 @@ with the reason where it is absent — and fails instead when LEGCAP_REQUIRE_ALL
 
 from __future__ import annotations
 
+import asyncio
 import hashlib
 import importlib.util
 import os
 import shutil
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -83,6 +85,16 @@ def wait_until(predicate: Callable[[], object], timeout: float = 30.0) -> None:
     raise AssertionError("condition not reached in time")
 
 
+async def stream_while(pipeline: Any, served: Any, operate: Callable[[], None]) -> None:
+    """Run `pipeline` (at most 20 s; `operate` stops it) while `operate` acts on the dashboard
+    `served` from a thread of its own, then close the dashboard."""
+    worker = threading.Thread(target=operate)
+    worker.start()
+    await pipeline.run(20.0)
+    await asyncio.to_thread(worker.join)
+    await asyncio.to_thread(served.close)
+
+
 class FakeClock:
     """A monotonic clock (s) that moves only when a test sets `now`."""
 
@@ -113,6 +125,9 @@ def browser() -> Iterator[Any]:
         "playwright not installed (pip install -e '.[test]')",
     )
     with headless_browser(1400, 900) as ctx:
+        # A guard, not a timing: software WebGL on two busy cores (CI runs two browser modules
+        # at once) can hold a click for longer than Playwright's 30 s default.
+        ctx.set_default_timeout(90_000)
         yield ctx
 
 

@@ -21,8 +21,18 @@ default, i.e. 36000 ticks × 5 = 180000 sensor-samples):
    `run_batch`'s time is the recursion itself and how much the package's features.
 
 Every contender runs on one thread (VQF's `updateBatch` is single-threaded; `run_batch` too).
+VQF runs with its default parameters on the whole session per sensor, as it would be used.
 
-Throughputs are the best wall time of `--repeats` runs. Before any timing the script checks that
+The machine this runs on is shared and noisy, and a load does not slow every contender alike, so
+the contenders are timed in interleaved rounds: after one untimed warm-up run each, every round
+runs each contender once (the order reversed every other round), and a ratio is the median over
+the rounds of that round's ratio, so a load spike hits both sides of a ratio. Each run is timed
+in CPU time of the process (`time.process_time`) and in wall time: on a busy machine a run's wall
+time is mostly the time the scheduler gave to other processes (with a load average of 8 on 2
+cores, a `run_batch` of 9 ms CPU took 20–30 ms of wall time), which says nothing about the
+filter, so the ratios and targets are made of CPU times, the wall-time ratio shown beside them.
+Throughputs are given at the median and the best CPU time over the `--repeats` rounds; the
+smoother against the filter is timed the same way. Before any timing the script checks that
 the timed `run_batch` output agrees with stepping `FilterBank`, that the filterpy loop computes
 the same filter, and that the ceiling computes the same filter as `run_batch` over the whole
 session (which loses and rejects nothing, so the package's features are not exercised), and
@@ -30,7 +40,7 @@ stops (exit 1) if not: a benchmark of a wrong answer is worthless.
 
 Run from the project root, after `pip install -e ".[bench]"`:
 
-    python bench/bench_filter.py                      # 600 s session, best of 5
+    python bench/bench_filter.py                      # 600 s session, 9 rounds
     python bench/bench_filter.py --seconds 120 --repeats 3
     python bench/bench_filter.py --json               # the figures as one JSON object
 """
@@ -80,16 +90,44 @@ PEERS = ("vqf", "filterpy")
 
 
 @dataclass(frozen=True)
-class Throughput:
-    """One contender: how many sensor-samples it filtered and its best time for them."""
+class Contender:
+    """One timed peer: `make_run` builds fresh filter state (untimed) and returns the timed call."""
 
     name: str
     samples: int
-    best_s: float
+    make_run: Callable[[], Callable[[], object]]
+
+
+@dataclass(frozen=True)
+class Throughput:
+    """One contender's CPU and wall times (s) over the rounds, `samples` sensor-samples each."""
+
+    name: str
+    samples: int
+    times_s: tuple[float, ...]  # CPU time of the process
+    wall_s: tuple[float, ...]
+
+    @property
+    def best_s(self) -> float:
+        return min(self.times_s)
+
+    @property
+    def median_s(self) -> float:
+        return float(np.median(self.times_s))
 
     @property
     def per_second(self) -> float:
-        return self.samples / self.best_s
+        """From the median time: the figure the ratios are made of."""
+        return self.samples / self.median_s
+
+    def ratio_over(self, other: Throughput, wall: bool = False) -> tuple[float, float, float]:
+        """(median, lowest, highest) over the rounds of this one's speed over `other`'s, both
+        timed in the same round (CPU times, or wall times with `wall`)."""
+        mine, theirs = (self.wall_s, other.wall_s) if wall else (self.times_s, other.times_s)
+        r = np.array(
+            [(o / other.samples) / (t / self.samples) for t, o in zip(mine, theirs, strict=True)]
+        )
+        return float(np.median(r)), float(r.min()), float(r.max())
 
 
 @dataclass(frozen=True)
@@ -128,7 +166,7 @@ class Checks:
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description="Benchmark legcap's QKF bank against VQF and filterpy.")
     p.add_argument("--seconds", type=float, default=600.0, help="session length in s (600)")
-    p.add_argument("--repeats", type=int, default=5, help="best of this many runs (5)")
+    p.add_argument("--repeats", type=int, default=9, help="interleaved timing rounds (9)")
     p.add_argument("--filterpy-seconds", type=float, default=20.0, help="filterpy slice in s (20)")
     p.add_argument("--live-seconds", type=float, default=120.0, help="live-path slice in s (120)")
     p.add_argument("--check-seconds", type=float, default=20.0, help="agreement slice in s (20)")
@@ -178,25 +216,36 @@ def ticks_in(seconds: float, total: int) -> int:
     return max(2, min(total, round(seconds * RATE_HZ)))
 
 
-def best_time(make_run: Callable[[], Callable[[], object]], repeats: int) -> float:
-    """Best wall time of `repeats` runs; `make_run` builds fresh filter state (untimed) each time.
+def interleaved(contenders: list[Contender], rounds: int) -> list[Throughput]:
+    """CPU and wall times of every contender over `rounds` rounds, each running once a round.
 
-    Garbage collection is off while timing, as in `timeit`: a collection landing in one run would
-    be noise, not a property of the filter.
+    One untimed run of each first (numba's cached code loaded, VQF's and numpy's first-call costs,
+    caches and pages warm). The order is reversed every other round, so that neither side of a
+    ratio always runs right after the same neighbour. Garbage collection is off while timing, as in
+    `timeit`: a collection landing in one run would be noise, not a property of the filter.
     """
-    best = np.inf
+    for c in contenders:
+        c.make_run()()
+    cpu: list[list[float]] = [[] for _ in contenders]
+    wall: list[list[float]] = [[] for _ in contenders]
     was_enabled = gc.isenabled()
     gc.disable()
     try:
-        for _ in range(repeats):
-            run = make_run()
-            t0 = time.perf_counter()
-            run()
-            best = min(best, time.perf_counter() - t0)
+        for k in range(rounds):
+            order = range(len(contenders)) if k % 2 == 0 else reversed(range(len(contenders)))
+            for i in order:
+                run = contenders[i].make_run()
+                c0, t0 = time.process_time(), time.perf_counter()
+                run()
+                wall[i].append(time.perf_counter() - t0)
+                cpu[i].append(time.process_time() - c0)
     finally:
         if was_enabled:
             gc.enable()
-    return float(best)
+    return [
+        Throughput(c.name, c.samples, tuple(t), tuple(w))
+        for c, t, w in zip(contenders, cpu, wall, strict=True)
+    ]
 
 
 # ------------------------------------------------------------------------------------------------
@@ -217,11 +266,11 @@ def stepped_Q(sim: Simulation, ticks: int) -> Array:
     return np.concatenate(steps)
 
 
-def time_batch(sim: Simulation, repeats: int) -> Throughput:
+def batch_contender(sim: Simulation) -> Contender:
     def make_run() -> Callable[[], object]:
         return lambda: batch_Q(sim)
 
-    return Throughput("legcap run_batch", sim.received.size, best_time(make_run, repeats))
+    return Contender("legcap run_batch", sim.received.size, make_run)
 
 
 def _filter_run(Z: Array, W: Array, ok: Array) -> Callable[[], object]:
@@ -232,15 +281,25 @@ def _smoother_run(Z: Array, W: Array, ok: Array) -> Callable[[], object]:
     return lambda: smooth(Z, W, ok, T_S, run_batch(Z, W, ok, T_S, SETTINGS), SETTINGS)
 
 
-def time_smoother(sim: Simulation, repeats: int) -> list[dict[str, float]]:
-    """Filter alone vs filter + backward pass, best wall times, at half the session and all of it."""
+def time_smoother(sim: Simulation, rounds: int) -> list[dict[str, float]]:
+    """Filter alone vs filter + backward pass at half the session and all of it, interleaved:
+    median CPU times and the median over the rounds of the round's smoother/filter ratio."""
     out = []
     N = sim.received.shape[0]
     for ticks in (N // 2, N):
         data = (sim.q_meas[:ticks], sim.gyr_meas[:ticks], sim.received[:ticks])
-        f = best_time(lambda d=data: _filter_run(*d), repeats)
-        s = best_time(lambda d=data: _smoother_run(*d), repeats)
-        out.append({"ticks": ticks, "filter_s": f, "smoother_s": s, "ratio": s / f})
+        size = ticks * sim.received.shape[1]
+        f, s = interleaved(
+            [
+                Contender("filter", size, lambda d=data: _filter_run(*d)),
+                Contender("smoother", size, lambda d=data: _smoother_run(*d)),
+            ],
+            rounds,
+        )
+        ratio = f.ratio_over(s)[0]  # the filter's speed over the smoother's = time ratio
+        out.append(
+            {"ticks": ticks, "filter_s": f.median_s, "smoother_s": s.median_s, "ratio": ratio}
+        )
     return out
 
 
@@ -291,7 +350,7 @@ def vqf_inputs(sim: Simulation, seed: int) -> list[tuple[Array, Array, Array]]:
     return out
 
 
-def time_vqf(inputs: list[tuple[Array, Array, Array]], repeats: int) -> Throughput:
+def vqf_contender(inputs: list[tuple[Array, Array, Array]]) -> Contender:
     from vqf import VQF
 
     def make_run() -> Callable[[], object]:
@@ -304,7 +363,7 @@ def time_vqf(inputs: list[tuple[Array, Array, Array]], repeats: int) -> Throughp
         return run
 
     samples = sum(gyr.shape[0] for gyr, _, _ in inputs)
-    return Throughput("VQF C++ updateBatch (9D)", samples, best_time(make_run, repeats))
+    return Contender("VQF C++ updateBatch (9D)", samples, make_run)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -359,7 +418,7 @@ def filterpy_Q(sim: Simulation, ticks: int) -> Array:
     return out
 
 
-def time_filterpy(sim: Simulation, ticks: int, repeats: int) -> Throughput:
+def filterpy_contender(sim: Simulation, ticks: int) -> Contender:
     # F is built vectorised outside the clock: that favours filterpy, so the ratio is conservative.
     Fs = [transition_matrices(sim.gyr_meas[: ticks - 1, j]) for j in range(len(SEGMENTS))]
     Zs = [np.ascontiguousarray(sim.q_meas[:ticks, j]) for j in range(len(SEGMENTS))]
@@ -373,7 +432,7 @@ def time_filterpy(sim: Simulation, ticks: int, repeats: int) -> Throughput:
 
         return run
 
-    return Throughput("filterpy KalmanFilter", ticks * len(SEGMENTS), best_time(make_run, repeats))
+    return Contender("filterpy KalmanFilter", ticks * len(SEGMENTS), make_run)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -431,13 +490,13 @@ def ceiling_Q(inputs: list[tuple[Array, Array]]) -> Array:
     return np.stack([ceiling_filter(Z, W, T_S, g, r) for Z, W in inputs], axis=1)
 
 
-def time_ceiling(inputs: list[tuple[Array, Array]], repeats: int) -> Throughput:
+def ceiling_contender(inputs: list[tuple[Array, Array]]) -> Contender:
     def make_run() -> Callable[[], object]:
         g, r = float(SETTINGS.G), float(SETTINGS.R)  # type: ignore[arg-type]
         return lambda: [ceiling_filter(Z, W, T_S, g, r) for Z, W in inputs]
 
     samples = sum(Z.shape[0] for Z, _ in inputs)
-    return Throughput("ceiling (bare loop, numba)", samples, best_time(make_run, repeats))
+    return Contender("ceiling (bare loop, numba)", samples, make_run)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -467,8 +526,18 @@ def check(sim: Simulation, full_batch_Q: Array, ticks: int) -> Checks:
     )
 
 
-def ratio_entry(value: float, target: float) -> dict[str, Any]:
-    return {"value": value, "target": target, "met": bool(value >= target)}
+def ratio_entry(a: Throughput, b: Throughput, target: float | None = None) -> dict[str, Any]:
+    """a's speed over b's: the median over the rounds, and the lowest and highest round."""
+    median, low, high = a.ratio_over(b)
+    entry: dict[str, Any] = {
+        "value": median,
+        "lowest": low,
+        "highest": high,
+        "wall": a.ratio_over(b, wall=True)[0],
+    }
+    if target is not None:
+        entry |= {"target": target, "met": bool(median >= target)}
+    return entry
 
 
 def figures(
@@ -499,21 +568,24 @@ def figures(
             "tolerance": AGREEMENT_TOLERANCE,
         },
         "throughput": {
-            c.name: {"samples": c.samples, "best_s": c.best_s, "samples_per_s": c.per_second}
+            c.name: {
+                "samples": c.samples,
+                "best_s": c.best_s,
+                "median_s": c.median_s,
+                "median_wall_s": float(np.median(c.wall_s)),
+                "samples_per_s": c.per_second,  # at the median time
+                "best_samples_per_s": c.samples / c.best_s,
+            }
             for c in contenders
         },
         "ratios": {
-            "legcap_batch_over_vqf_cpp_9d": ratio_entry(
-                batch.per_second / vqf.per_second, TARGET_VS_VQF
-            ),
-            "legcap_batch_over_filterpy": ratio_entry(
-                batch.per_second / fp.per_second, TARGET_VS_FILTERPY
-            ),
+            "legcap_batch_over_vqf_cpp_9d": ratio_entry(batch, vqf, TARGET_VS_VQF),
+            "legcap_batch_over_filterpy": ratio_entry(batch, fp, TARGET_VS_FILTERPY),
         },
         # No target: how close run_batch, with its features and outputs, comes to the bare loop.
         "ceiling": {
-            "legcap_batch_over_ceiling": batch.per_second / ceiling.per_second,
-            "ceiling_over_vqf_cpp_9d": ceiling.per_second / vqf.per_second,
+            "legcap_batch_over_ceiling": ratio_entry(batch, ceiling),
+            "ceiling_over_vqf_cpp_9d": ratio_entry(ceiling, vqf),
         },
         "live": {
             "ticks": live.ticks,
@@ -534,6 +606,10 @@ def figures(
     }
 
 
+def ratio_text(value: float) -> str:
+    return f"{value:.2f}×" if value < 10 else f"{value:.1f}×"
+
+
 def rate_text(per_second: float) -> str:
     return f"{per_second / 1e6:.2f} M" if per_second >= 1e6 else f"{per_second / 1e3:.1f} k"
 
@@ -547,7 +623,9 @@ def print_table(fig: dict[str, Any]) -> None:
     )
     print(
         f"session: {s['seconds']:g} s simulated pedalling (seed {s['seed']}), {s['sensors']} "
-        f"sensors at {RATE_HZ:g} Hz = {s['sensor_samples']} sensor-samples; best of {s['repeats']}"
+        f"sensors at {RATE_HZ:g} Hz = {s['sensor_samples']} sensor-samples; {s['repeats']} "
+        f"interleaved rounds; load average (1 min) {m['load_before']:.2f} before, "
+        f"{m['load_after']:.2f} after"
     )
     print(
         f"check ({c['ticks']} ticks, vs FilterBank.step): run_batch max |ΔQ| = "
@@ -556,23 +634,36 @@ def print_table(fig: dict[str, Any]) -> None:
         f"{c['ceiling_vs_batch_max_abs_dQ']:.1e} (tolerance {c['tolerance']:.0e})"
     )
     print()
-    print(f"{'contender':<28}{'samples':>10}{'best (s)':>12}{'sensor-samples/s':>19}")
+    print(
+        f"{'contender':<28}{'samples':>9}{'CPU s: median':>15}{'best':>8}{'wall':>8}"
+        f"{'sensor-samples/s (CPU: median, best)':>38}"
+    )
     for name, t in fig["throughput"].items():
-        rate = rate_text(t["samples_per_s"])
-        print(f"{name:<28}{t['samples']:>10}{t['best_s']:>12.4f}{rate:>19}")
+        rates = f"{rate_text(t['samples_per_s'])}, {rate_text(t['best_samples_per_s'])}"
+        print(
+            f"{name:<28}{t['samples']:>9}{t['median_s']:>15.4f}{t['best_s']:>8.4f}"
+            f"{t['median_wall_s']:>8.4f}{rates:>38}"
+        )
     print()
-    labels = {
-        "legcap_batch_over_vqf_cpp_9d": "legcap batch / VQF C++ (9D)",
-        "legcap_batch_over_filterpy": "legcap batch / filterpy",
-    }
-    print(f"{'ratio':<32}{'value':>10}{'target':>10}  met")
-    for key, r in fig["ratios"].items():
-        value = f"{r['value']:.2f}×" if r["value"] < 10 else f"{r['value']:.1f}×"
-        target = f"≥ {r['target']:g}×"
-        print(f"{labels[key]:<32}{value:>10}{target:>10}  {'yes' if r['met'] else 'NO'}")
-    ceiling = fig["ceiling"]
-    print(f"{'legcap batch / ceiling':<32}{ceiling['legcap_batch_over_ceiling']:>9.2f}×")
-    print(f"{'ceiling / VQF C++ (9D)':<32}{ceiling['ceiling_over_vqf_cpp_9d']:>9.2f}×")
+    rows = [
+        ("legcap batch / VQF C++ (9D)", fig["ratios"]["legcap_batch_over_vqf_cpp_9d"]),
+        ("legcap batch / filterpy", fig["ratios"]["legcap_batch_over_filterpy"]),
+        ("legcap batch / ceiling", fig["ceiling"]["legcap_batch_over_ceiling"]),
+        ("ceiling / VQF C++ (9D)", fig["ceiling"]["ceiling_over_vqf_cpp_9d"]),
+    ]
+    print(
+        f"{'ratio (CPU, median of rounds)':<32}{'value':>10}{'rounds':>18}{'wall':>9}{'target':>10}"
+        "  met"
+    )
+    for label, r in rows:
+        spread = f"{ratio_text(r['lowest'])}–{ratio_text(r['highest'])}"
+        target, met = "", ""
+        if "target" in r:
+            target, met = f"≥ {r['target']:g}×", "yes" if r["met"] else "NO"
+        print(
+            f"{label:<32}{ratio_text(r['value']):>10}{spread:>18}{ratio_text(r['wall']):>9}"
+            f"{target:>10}  {met}"
+        )
     print("(all single-threaded)")
     print()
     print(
@@ -585,8 +676,8 @@ def print_table(fig: dict[str, Any]) -> None:
     print()
     for r in sm["runs"]:
         print(
-            f"smoother (filter + backward pass), {r['ticks']} ticks: {r['smoother_s']:.4f} s, "
-            f"filter alone {r['filter_s']:.4f} s: {r['ratio']:.2f}× (target ≤ "
+            f"smoother (filter + backward pass), {r['ticks']} ticks: CPU {r['smoother_s']:.4f} s"
+            f", filter alone {r['filter_s']:.4f} s: {r['ratio']:.2f}× (median of the rounds; ≤ "
             f"{sm['target_ratio']:g}×: {'met' if r['ratio'] <= sm['target_ratio'] else 'NOT met'})"
         )
     print(f"smoother time per tick, whole / half session: {sm['per_tick_growth']:.2f} (1 = linear)")
@@ -610,19 +701,24 @@ def main(argv: list[str] | None = None) -> int:
         )
         return 1
 
-    progress("timing run_batch, VQF, filterpy, the ceiling …")
-    contenders = [
-        time_batch(sim, args.repeats),
-        time_vqf(vqf_inputs(sim, args.seed), args.repeats),
-        time_filterpy(sim, ticks_in(args.filterpy_seconds, N), args.repeats),
-        time_ceiling(ceiling_inputs(sim), args.repeats),
-    ]
+    progress("timing run_batch, VQF, filterpy, the ceiling, interleaved …")
+    load_before = os.getloadavg()[0]
+    contenders = interleaved(
+        [
+            batch_contender(sim),
+            vqf_contender(vqf_inputs(sim, args.seed)),
+            filterpy_contender(sim, ticks_in(args.filterpy_seconds, N)),
+            ceiling_contender(ceiling_inputs(sim)),
+        ],
+        args.repeats,
+    )
     progress("measuring the live path …")
     live = live_cost(sim, ticks_in(args.live_seconds, N), Config())
     progress("timing the smoother against the filter …")
     smoother = time_smoother(sim, args.repeats)
 
     fig = figures(args, sim, checks, contenders, live, smoother)
+    fig["machine"] |= {"load_before": load_before, "load_after": os.getloadavg()[0]}
     if args.json:
         print(json.dumps(fig, indent=2))
     else:

@@ -245,8 +245,7 @@ class FilterBank:
         Z = Z.reshape(N, n, 4)
         omega = np.ascontiguousarray(omega, dtype=float).reshape(N, n, 3)
         valid = np.ascontiguousarray(valid, dtype=bool).reshape(N, n)
-        T = np.asarray(T, dtype=float)
-        T = np.ascontiguousarray(np.broadcast_to(T[:, None] if T.ndim == 1 else T, (N, n)))
+        T = _intervals(T, N, n)
         counts = np.zeros((n, 3), np.int64)
         Q = np.empty((N, n, 4))
         nu = np.empty((N, n, 4))
@@ -274,6 +273,16 @@ class FilterBank:
         )  # fmt: skip
 
 
+def _intervals(T: ArrayLike, N: int, n: int) -> Array:
+    """T (s) — a scalar, `(N,)` per tick or anything that broadcasts to `(N, n)` — as a
+    C-contiguous 2-D array of shape (1 or N, 1 or n), read through `_interval`: a scalar stays
+    one number instead of an `(N, n)` copy the kernels would stream through (1.4 MB on 10 min)."""
+    T = np.asarray(T, dtype=float)
+    T = T.reshape(1, 1) if T.ndim == 0 else T[:, None] if T.ndim == 1 else T
+    np.broadcast_to(T, (N, n))  # a view: the ValueError of a T that does not fit, nothing copied
+    return np.ascontiguousarray(T)
+
+
 def run_batch(
     Z: ArrayLike,
     omega: ArrayLike,
@@ -293,12 +302,18 @@ def run_batch(
 
 
 @njit(cache=True, inline="always")
+def _interval(T: Array, t: int, j: int) -> float:
+    """The interval (s) into tick t of sensor j from an `_intervals` array."""
+    return T[t if T.shape[0] > 1 else 0, j if T.shape[1] > 1 else 0]
+
+
+@njit(cache=True, inline="always")
 def _begin_tick(
-    Z: Array, valid: BoolArray, T: Array, t: int, j: int, tol: float, max_gap: float,
+    Z: Array, valid: BoolArray, tt: float, t: int, j: int, tol: float, max_gap: float,
     since: Array, counts: IntArray,
 ) -> tuple[bool, float, bool, float]:  # fmt: skip
-    """Classify sample [t, j]: (accepted, |Z|, fresh = the last accepted sample is recent enough,
-    time since it). Counts missing and rejected samples."""
+    """Classify sample [t, j] (tt: the interval into it, s): (accepted, |Z|, fresh = the last
+    accepted sample is recent enough, time since it). Counts missing and rejected samples."""
     z = Z[t, j]
     norm = math.sqrt(z[0] * z[0] + z[1] * z[1] + z[2] * z[2] + z[3] * z[3])
     ok = valid[t, j] and math.isfinite(norm) and abs(norm - 1.0) <= tol
@@ -306,7 +321,7 @@ def _begin_tick(
         counts[j, 0] += 1
     elif not ok:
         counts[j, 1] += 1
-    elapsed = since[j] + T[t, j]
+    elapsed = since[j] + tt
     return ok, norm, elapsed <= max_gap, elapsed
 
 
@@ -437,7 +452,8 @@ def _advance_isotropic(
                     counts[j, 0] += 1
                 elif not ok:
                     counts[j, 1] += 1
-                elapsed = last + T[t, j]
+                tj = _interval(T, t, j)
+                elapsed = last + tj
                 fresh = elapsed <= max_gap
                 a0, a1, a2 = W[t, j, 0], W[t, j, 1], W[t, j, 2]
                 rate_known = math.isfinite(a0) and math.isfinite(a1) and math.isfinite(a2)
@@ -453,7 +469,6 @@ def _advance_isotropic(
                     counts[j, 2] += 1
                     pj = rj
                 else:
-                    tj = T[t, j]
                     hx, hy, hz = 0.5 * tj * w0, 0.5 * tj * w1, 0.5 * tj * w2
                     m0 = q0 - q1 * hx - q2 * hy - q3 * hz  # Q ⊗ [1, ωT/2] (eqs. 1, 4)
                     m1 = q1 + q0 * hx + q2 * hz - q3 * hy
@@ -505,13 +520,14 @@ def _advance_full(
     F, eye = np.empty((4, 4)), np.eye(4)
     for t in range(N):
         for j in range(n):
-            ok, norm, fresh, elapsed = _begin_tick(Z, valid, T, t, j, tol, max_gap, since, counts)
+            tt = _interval(T, t, j)
+            ok, norm, fresh, elapsed = _begin_tick(Z, valid, tt, t, j, tol, max_gap, since, counts)
             _no_update(out_K, out_S, out_nu, out_updated, t, j)
             if ok and not fresh:
                 _restart(Z, W, t, j, norm, Q, omega, since, counts)
                 P[j] = np.diag(R[j])
             else:
-                hx, hy, hz = _predict_quaternion(Q, omega, j, T[t, j], m)
+                hx, hy, hz = _predict_quaternion(Q, omega, j, tt, m)
                 F[0, 0], F[0, 1], F[0, 2], F[0, 3] = 1.0, -hx, -hy, -hz  # eq. 1
                 F[1, 0], F[1, 1], F[1, 2], F[1, 3] = hx, 1.0, hz, -hy
                 F[2, 0], F[2, 1], F[2, 2], F[2, 3] = hy, -hz, 1.0, hx
@@ -578,14 +594,23 @@ _WARM: set[tuple[bool, str]] = set()
 
 
 @njit(cache=True)
-def _replay_rates(W: Array, restart: BoolArray, updated: BoolArray, out: Array) -> None:
-    """out[t] = the body rate (rad/s) tick t carries into the next prediction, replaying the
-    forward pass's rule (`_keep_rate`): a fused or restarting sample with a finite gyroscope sets
-    it, a restart without one sets zero, anything else keeps the last."""
+def _replay_rates(
+    Z: Array, valid: BoolArray, tol: float, W: Array, updated: BoolArray, restart: BoolArray,
+    out: Array,
+) -> None:  # fmt: skip
+    """Replay the forward pass's bookkeeping in one pass over the inputs: restart[t] = the sample
+    was accepted (as `_begin_tick` decides) but not fused, i.e. the sensor (re)started there;
+    out[t] = the body rate (rad/s) tick t carries into the next prediction (`_keep_rate`): a
+    fused or restarting sample with a finite gyroscope sets it, a restart without one sets zero,
+    anything else keeps the last."""
     N, n = updated.shape
     w = np.zeros((n, 3))
     for t in range(N):  # ticks outer, sensors inner: the arrays' memory order
         for j in range(n):
+            z0, z1, z2, z3 = Z[t, j, 0], Z[t, j, 1], Z[t, j, 2], Z[t, j, 3]
+            norm = math.sqrt(z0 * z0 + z1 * z1 + z2 * z2 + z3 * z3)
+            accepted = valid[t, j] and math.isfinite(norm) and abs(norm - 1.0) <= tol
+            restart[t, j] = accepted and not updated[t, j]
             if restart[t, j] or updated[t, j]:
                 finite = True
                 for i in range(3):
@@ -619,15 +644,15 @@ def smooth(
     innovation, S and the counts stay the forward pass's. Cost: one pass, linear in N.
     """
     cfg = settings or FilterSettings()
-    Z = np.asarray(Z, dtype=float)
+    Z = np.ascontiguousarray(Z, dtype=float)
     N, n = Z.shape[:2]
-    Tn = np.asarray(T, dtype=float)
-    Tn = np.ascontiguousarray(np.broadcast_to(Tn[:, None] if Tn.ndim == 1 else Tn, (N, n)))
-    accepted = accepted_samples(Z, np.asarray(valid, bool).reshape(N, n), cfg.max_norm_error)
-    restart = np.ascontiguousarray(accepted & ~result.updated)  # a sample taken but not fused
-    rates = np.empty((N, n, 3))
-    W = np.ascontiguousarray(omega, dtype=float).reshape(N, n, 3)
-    _replay_rates(W, restart, np.ascontiguousarray(result.updated), rates)
+    Tn = _intervals(T, N, n)
+    restart, rates = np.empty((N, n), np.bool_), np.empty((N, n, 3))
+    _replay_rates(
+        Z, np.ascontiguousarray(valid, dtype=bool).reshape(N, n), cfg.max_norm_error,
+        np.ascontiguousarray(omega, dtype=float).reshape(N, n, 3),
+        np.ascontiguousarray(result.updated), restart, rates,
+    )  # fmt: skip
     Qs, Ps = result.Q.copy(), result.P.copy()
     G = noise_diagonal(cfg.G, n, "G")
     if result.isotropic:
@@ -674,9 +699,10 @@ def _smoothed_step(
 @njit(cache=True, inline="always")
 def _transition(T: Array, rates: Array, t: int, j: int, F: Array) -> tuple[float, float, float]:
     """F of the prediction into tick t+1 (eq. 1) from the rate tick t carries."""
-    hx = 0.5 * T[t + 1, j] * rates[t, j, 0]
-    hy = 0.5 * T[t + 1, j] * rates[t, j, 1]
-    hz = 0.5 * T[t + 1, j] * rates[t, j, 2]
+    tt = _interval(T, t + 1, j)
+    hx = 0.5 * tt * rates[t, j, 0]
+    hy = 0.5 * tt * rates[t, j, 1]
+    hz = 0.5 * tt * rates[t, j, 2]
     F[0, 0], F[0, 1], F[0, 2], F[0, 3] = 1.0, -hx, -hy, -hz
     F[1, 0], F[1, 1], F[1, 2], F[1, 3] = hx, 1.0, hz, -hy
     F[2, 0], F[2, 1], F[2, 2], F[2, 3] = hy, -hz, 1.0, hx
@@ -701,7 +727,7 @@ def _smooth_isotropic(
         for j in range(n):
             if not _linked(Q, restart, t, j):
                 continue
-            tt = T[t + 1, j]
+            tt = _interval(T, t + 1, j)
             hx, hy, hz = (
                 0.5 * tt * rates[t, j, 0],
                 0.5 * tt * rates[t, j, 1],

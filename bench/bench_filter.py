@@ -72,6 +72,7 @@ from legcap.qkf import FilterBank, FilterSettings, run_batch, smooth
 from legcap.sources.simulator import Simulation, SimulationSettings, simulate
 
 Array = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
 
 RATE_HZ = 60.0
 T_S = 1.0 / RATE_HZ
@@ -266,18 +267,32 @@ def stepped_Q(sim: Simulation, ticks: int) -> Array:
     return np.concatenate(steps)
 
 
-def batch_contender(sim: Simulation) -> Contender:
+def batch_inputs(sim: Simulation, ticks: int | None = None) -> tuple[Array, Array, BoolArray]:
+    """C-contiguous copies of the session's first `ticks` (all by default), made outside the
+    clock as the peers' inputs are: the simulator's quaternions are a strided view, which
+    `run_batch` would otherwise copy inside the clock."""
+    end = sim.received.shape[0] if ticks is None else ticks
+    return (
+        np.ascontiguousarray(sim.q_meas[:end]),
+        np.ascontiguousarray(sim.gyr_meas[:end]),
+        np.ascontiguousarray(sim.received[:end]),
+    )
+
+
+def batch_contender(inputs: tuple[Array, Array, BoolArray]) -> Contender:
+    Z, W, ok = inputs
+
     def make_run() -> Callable[[], object]:
-        return lambda: batch_Q(sim)
+        return lambda: run_batch(Z, W, ok, T_S, SETTINGS)
 
-    return Contender("legcap run_batch", sim.received.size, make_run)
+    return Contender("legcap run_batch", ok.size, make_run)
 
 
-def _filter_run(Z: Array, W: Array, ok: Array) -> Callable[[], object]:
+def _filter_run(Z: Array, W: Array, ok: BoolArray) -> Callable[[], object]:
     return lambda: run_batch(Z, W, ok, T_S, SETTINGS)
 
 
-def _smoother_run(Z: Array, W: Array, ok: Array) -> Callable[[], object]:
+def _smoother_run(Z: Array, W: Array, ok: BoolArray) -> Callable[[], object]:
     return lambda: smooth(Z, W, ok, T_S, run_batch(Z, W, ok, T_S, SETTINGS), SETTINGS)
 
 
@@ -287,8 +302,8 @@ def time_smoother(sim: Simulation, rounds: int) -> list[dict[str, float]]:
     out = []
     N = sim.received.shape[0]
     for ticks in (N // 2, N):
-        data = (sim.q_meas[:ticks], sim.gyr_meas[:ticks], sim.received[:ticks])
-        size = ticks * sim.received.shape[1]
+        data = batch_inputs(sim, ticks)
+        size = data[2].size
         f, s = interleaved(
             [
                 Contender("filter", size, lambda d=data: _filter_run(*d)),
@@ -545,10 +560,12 @@ def figures(
     sim: Simulation,
     checks: Checks,
     contenders: list[Throughput],
+    filterpy_round: tuple[Throughput, Throughput],
     live: LiveCost,
     smoother: list[dict[str, float]],
 ) -> dict[str, Any]:
-    batch, vqf, fp, ceiling = contenders
+    batch, vqf, ceiling = contenders
+    fp = filterpy_round[1]
     half, whole = smoother
     return {
         "machine": machine_info(),
@@ -576,11 +593,11 @@ def figures(
                 "samples_per_s": c.per_second,  # at the median time
                 "best_samples_per_s": c.samples / c.best_s,
             }
-            for c in contenders
+            for c in (batch, vqf, fp, ceiling)
         },
         "ratios": {
             "legcap_batch_over_vqf_cpp_9d": ratio_entry(batch, vqf, TARGET_VS_VQF),
-            "legcap_batch_over_filterpy": ratio_entry(batch, fp, TARGET_VS_FILTERPY),
+            "legcap_batch_over_filterpy": ratio_entry(*filterpy_round, TARGET_VS_FILTERPY),
         },
         # No target: how close run_batch, with its features and outputs, comes to the bare loop.
         "ceiling": {
@@ -701,15 +718,23 @@ def main(argv: list[str] | None = None) -> int:
         )
         return 1
 
-    progress("timing run_batch, VQF, filterpy, the ceiling, interleaved …")
+    progress("timing run_batch, VQF and the ceiling, interleaved …")
     load_before = os.getloadavg()[0]
+    inputs = batch_inputs(sim)
     contenders = interleaved(
         [
-            batch_contender(sim),
+            batch_contender(inputs),
             vqf_contender(vqf_inputs(sim, args.seed)),
-            filterpy_contender(sim, ticks_in(args.filterpy_seconds, N)),
             ceiling_contender(ceiling_inputs(sim)),
         ],
+        args.repeats,
+    )
+    # filterpy in rounds of its own: its half second of Python objects between the others left
+    # glibc's heap so that run_batch's next outputs came from fresh pages (~1600 page faults,
+    # ~5 ms a run on this VM), a cost of the neighbour, not of either filter.
+    progress("timing run_batch and filterpy, interleaved …")
+    filterpy_round = interleaved(
+        [batch_contender(inputs), filterpy_contender(sim, ticks_in(args.filterpy_seconds, N))],
         args.repeats,
     )
     progress("measuring the live path …")
@@ -717,7 +742,9 @@ def main(argv: list[str] | None = None) -> int:
     progress("timing the smoother against the filter …")
     smoother = time_smoother(sim, args.repeats)
 
-    fig = figures(args, sim, checks, contenders, live, smoother)
+    fig = figures(
+        args, sim, checks, contenders, (filterpy_round[0], filterpy_round[1]), live, smoother
+    )
     fig["machine"] |= {"load_before": load_before, "load_after": os.getloadavg()[0]}
     if args.json:
         print(json.dumps(fig, indent=2))

@@ -653,11 +653,12 @@ def smooth(
         np.ascontiguousarray(omega, dtype=float).reshape(N, n, 3),
         np.ascontiguousarray(result.updated), restart, rates,
     )  # fmt: skip
-    Qs, Ps = result.Q.copy(), result.P.copy()
     G = noise_diagonal(cfg.G, n, "G")
-    if result.isotropic:
+    if result.isotropic:  # writes every tick: no copy of the forward pass's Q and P first
+        Qs, Ps = np.empty_like(result.Q), np.empty_like(result.P)
         _smooth_isotropic(Tn, rates, restart, G[:, 0].copy(), result.Q, result.P, Qs, Ps)
     else:
+        Qs, Ps = result.Q.copy(), result.P.copy()
         _smooth_full(Tn, rates, restart, G, result.Q, result.P, Qs, Ps)
     return FilterResult(
         Q=Qs, P=Ps, K=result.K, innovation=result.innovation, S=result.S, updated=result.updated,
@@ -720,12 +721,23 @@ def _smooth_isotropic(
 
     `_smoothed_step` and `_transition` written out on scalars, with C = a·Fᵀ never stored: F and
     C as arrays cost 32 stores and loads per tick (`smooth` on a 10-minute session of 5 sensors
-    took 13.5 ms with them, 10 ms without; the same bits either way).
+    took 13.5 ms with them, 10 ms without; the same bits either way). Every tick of Qs and ps is
+    written: the forward pass's where the tick does not link to the next (a segment's last tick,
+    NaN), so that `smooth` need not copy them in first (one pass less over 7 MB on 10 minutes).
     """
     N, n = p.shape
+    if N == 0:
+        return
+    for j in range(n):
+        Qs[N - 1, j, 0], Qs[N - 1, j, 1] = Q[N - 1, j, 0], Q[N - 1, j, 1]
+        Qs[N - 1, j, 2], Qs[N - 1, j, 3] = Q[N - 1, j, 2], Q[N - 1, j, 3]
+        ps[N - 1, j] = p[N - 1, j]
     for t in range(N - 2, -1, -1):  # ticks outer, sensors inner: the arrays' memory order
         for j in range(n):
             if not _linked(Q, restart, t, j):
+                Qs[t, j, 0], Qs[t, j, 1] = Q[t, j, 0], Q[t, j, 1]
+                Qs[t, j, 2], Qs[t, j, 3] = Q[t, j, 2], Q[t, j, 3]
+                ps[t, j] = p[t, j]
                 continue
             tt = _interval(T, t + 1, j)
             hx, hy, hz = (

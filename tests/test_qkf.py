@@ -9,7 +9,7 @@ import pytest
 
 from conftest import shared_file
 from legcap import quaternion as quat
-from legcap.qkf import FilterBank, FilterSettings, noise_diagonal, run_batch, steady_gain
+from legcap.qkf import FilterBank, FilterSettings, noise_diagonal, run_batch, smooth, steady_gain
 
 T60 = 1 / 60
 
@@ -165,6 +165,26 @@ def test_the_scalar_kernel_gives_every_output_of_the_4x4_one():
     for name in ("missing", "rejected", "restarts"):
         np.testing.assert_array_equal(getattr(scalar, name), getattr(full, name))
     assert scalar.rejected[0] == 2 and scalar.restarts[2] == 2
+
+
+@pytest.mark.parametrize("G", [1e-6, (1e-6, 2e-6, 1e-6, 1e-6)], ids=["scalar", "4x4"])
+def test_every_form_of_the_interval_gives_the_result_of_its_full_n_by_sensor_table(G):
+    """T as a scalar, one per tick or one per sensor is read in place by the kernels (not
+    expanded to (N, n) first); each must filter and smooth exactly like its expanded table."""
+    N, n = 700, 3
+    Z, W, valid = random_session(N, n, 11, gap=(300, 40, 1))
+    per_tick = np.where(np.arange(N) % 89 == 0, 0.02, T60)
+    per_sensor = np.array([[T60, 0.017, 0.016]])
+    settings = FilterSettings(G=G, R=4e-4)
+    for T in (T60, per_tick, per_sensor):
+        table = np.broadcast_to(T[:, None] if np.ndim(T) == 1 else T, (N, n)).copy()
+        got, expected = run_batch(Z, W, valid, T, settings), run_batch(Z, W, valid, table, settings)
+        for name in ("Q", "P", "K", "S", "innovation"):
+            np.testing.assert_array_equal(getattr(got, name), getattr(expected, name))
+        smoothed = smooth(Z, W, valid, T, got, settings)
+        np.testing.assert_array_equal(smoothed.Q, smooth(Z, W, valid, table, expected, settings).Q)
+    with pytest.raises(ValueError):
+        run_batch(Z, W, valid, np.full((N, n + 1), T60), settings)
 
 
 def test_diagonal_noise_follows_the_general_equations():

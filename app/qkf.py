@@ -304,7 +304,8 @@ def run_batch(
 @njit(cache=True, inline="always")
 def _interval(T: Array, t: int, j: int) -> float:
     """The interval (s) into tick t of sensor j from an `_intervals` array."""
-    return T[t if T.shape[0] > 1 else 0, j if T.shape[1] > 1 else 0]
+    interval: float = T[t if T.shape[0] > 1 else 0, j if T.shape[1] > 1 else 0]
+    return interval
 
 
 @njit(cache=True, inline="always")

@@ -724,7 +724,7 @@ def _smooth_isotropic(
     C as arrays cost 32 stores and loads per tick (`smooth` on a 10-minute session of 5 sensors
     took 13.5 ms with them, 10 ms without; the same bits either way). Every tick of Qs and ps is
     written: the forward pass's where the tick does not link to the next (a segment's last tick,
-    NaN), so that `smooth` need not copy them in first (one pass less over 7 MB on 10 minutes).
+    or NaN), so that `smooth` need not copy them in first (one pass less over 7 MB on 10 minutes).
     """
     N, n = p.shape
     if N == 0:

@@ -23,7 +23,7 @@ default, i.e. 36000 ticks × 5 = 180000 sensor-samples):
 Every contender runs on one thread (VQF's `updateBatch` is single-threaded; `run_batch` too).
 VQF runs with its default parameters on the whole session per sensor, as it would be used.
 
-The machine this runs on is shared and noisy, and a load does not slow every contender alike, so
+The machine this runs on is shared and noisy, and a load does not hit every run alike, so
 the contenders are timed in interleaved rounds: after one untimed warm-up run each, every round
 runs each contender once (the order reversed every other round), and a ratio is the median over
 the rounds of that round's ratio, so a load spike hits both sides of a ratio. Each run is timed
@@ -279,17 +279,12 @@ def batch_inputs(sim: Simulation, ticks: int | None = None) -> tuple[Array, Arra
     )
 
 
-def batch_contender(inputs: tuple[Array, Array, BoolArray]) -> Contender:
-    Z, W, ok = inputs
-
-    def make_run() -> Callable[[], object]:
-        return lambda: run_batch(Z, W, ok, T_S, SETTINGS)
-
-    return Contender("legcap run_batch", ok.size, make_run)
-
-
 def _filter_run(Z: Array, W: Array, ok: BoolArray) -> Callable[[], object]:
     return lambda: run_batch(Z, W, ok, T_S, SETTINGS)
+
+
+def batch_contender(inputs: tuple[Array, Array, BoolArray]) -> Contender:
+    return Contender("legcap run_batch", inputs[2].size, lambda: _filter_run(*inputs))
 
 
 def _smoother_run(Z: Array, W: Array, ok: BoolArray) -> Callable[[], object]:

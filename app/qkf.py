@@ -245,8 +245,7 @@ class FilterBank:
         Z = Z.reshape(N, n, 4)
         omega = np.ascontiguousarray(omega, dtype=float).reshape(N, n, 3)
         valid = np.ascontiguousarray(valid, dtype=bool).reshape(N, n)
-        T = np.asarray(T, dtype=float)
-        T = np.ascontiguousarray(np.broadcast_to(T[:, None] if T.ndim == 1 else T, (N, n)))
+        T = _intervals(T, N, n)
         counts = np.zeros((n, 3), np.int64)
         Q = np.empty((N, n, 4))
         nu = np.empty((N, n, 4))
@@ -274,6 +273,16 @@ class FilterBank:
         )  # fmt: skip
 
 
+def _intervals(T: ArrayLike, N: int, n: int) -> Array:
+    """T (s) — a scalar, `(N,)` per tick or anything that broadcasts to `(N, n)` — as a
+    C-contiguous 2-D array of shape (1 or N, 1 or n), read through `_interval`: a scalar stays
+    one number instead of an `(N, n)` copy the kernels would stream through (1.4 MB on 10 min)."""
+    T = np.asarray(T, dtype=float)
+    T = T.reshape(1, 1) if T.ndim == 0 else T[:, None] if T.ndim == 1 else T
+    np.broadcast_to(T, (N, n))  # a view: the ValueError of a T that does not fit, nothing copied
+    return np.ascontiguousarray(T)
+
+
 def run_batch(
     Z: ArrayLike,
     omega: ArrayLike,
@@ -293,12 +302,19 @@ def run_batch(
 
 
 @njit(cache=True, inline="always")
+def _interval(T: Array, t: int, j: int) -> float:
+    """The interval (s) into tick t of sensor j from an `_intervals` array."""
+    interval: float = T[t if T.shape[0] > 1 else 0, j if T.shape[1] > 1 else 0]
+    return interval
+
+
+@njit(cache=True, inline="always")
 def _begin_tick(
-    Z: Array, valid: BoolArray, T: Array, t: int, j: int, tol: float, max_gap: float,
+    Z: Array, valid: BoolArray, tt: float, t: int, j: int, tol: float, max_gap: float,
     since: Array, counts: IntArray,
 ) -> tuple[bool, float, bool, float]:  # fmt: skip
-    """Classify sample [t, j]: (accepted, |Z|, fresh = the last accepted sample is recent enough,
-    time since it). Counts missing and rejected samples."""
+    """Classify sample [t, j] (tt: the interval into it, s): (accepted, |Z|, fresh = the last
+    accepted sample is recent enough, time since it). Counts missing and rejected samples."""
     z = Z[t, j]
     norm = math.sqrt(z[0] * z[0] + z[1] * z[1] + z[2] * z[2] + z[3] * z[3])
     ok = valid[t, j] and math.isfinite(norm) and abs(norm - 1.0) <= tol
@@ -306,7 +322,7 @@ def _begin_tick(
         counts[j, 0] += 1
     elif not ok:
         counts[j, 1] += 1
-    elapsed = since[j] + T[t, j]
+    elapsed = since[j] + tt
     return ok, norm, elapsed <= max_gap, elapsed
 
 
@@ -400,39 +416,97 @@ def _state_outputs(
         out_P[t, j] = P[j]
 
 
+#: Ticks per block of `_advance_isotropic`: each sensor runs a block with its state in registers
+#: (sensors outer, ticks inner); a block of all sensors' inputs and outputs (~200 kB) stays in
+#: the L2 cache, so the strided per-sensor access does not re-read memory once per sensor.
+_BLOCK_TICKS = 256
+
+
 @njit(cache=True)
 def _advance_isotropic(
     Z: Array, W: Array, valid: BoolArray, T: Array, g: Array, r: Array, max_gap: float,
     tol: float, Q: Array, p: Array, omega: Array, since: Array, out_Q: Array, out_P: Array,
     out_K: Array, out_nu: Array, out_S: Array, out_updated: BoolArray, counts: IntArray,
 ) -> None:  # fmt: skip
-    """The scalar recursion p⁻ = p(1 + |h|²) + g, k = p⁻/(p⁻ + r), p = (1 − k)p⁻."""
+    """The scalar recursion p⁻ = p(1 + |h|²) + g, k = p⁻/(p⁻ + r), p = (1 − k)p⁻.
+
+    The same per-tick rules as `_advance_full` (`_begin_tick`, `_keep_rate`, `_restart`, …),
+    written out on scalars: a sensor's state (Q, p, ω, time since its last accepted sample) lives
+    in local variables through a block of ticks instead of in the state arrays, which numba cannot
+    keep in registers (it cannot prove they do not alias the outputs): about 1.7× faster than the
+    per-tick helpers on the state arrays (README, "Speed").
+    """
     N, n = valid.shape
-    m, nu = np.empty(4), np.empty(4)
-    for t in range(N):
+    nan = np.nan
+    for b0 in range(0, N, _BLOCK_TICKS):
+        b1 = min(N, b0 + _BLOCK_TICKS)
         for j in range(n):
-            ok, norm, fresh, elapsed = _begin_tick(Z, valid, T, t, j, tol, max_gap, since, counts)
-            _no_update(out_K, out_S, out_nu, out_updated, t, j)
-            if ok and not fresh:
-                _restart(Z, W, t, j, norm, Q, omega, since, counts)
-                p[j] = r[j]
-            else:
-                hx, hy, hz = _predict_quaternion(Q, omega, j, T[t, j], m)
-                pm = p[j] * (1.0 + hx * hx + hy * hy + hz * hz) + g[j]
-                if ok:
-                    _innovation(Z, t, j, m, nu)
-                    k = pm / (pm + r[j])
-                    for i in range(4):
-                        m[i] += k * nu[i]
-                    p[j] = (1.0 - k) * pm
-                    _keep_rate(W, t, j, omega, False)
-                    since[j] = 0.0
-                    _update_outputs(out_K, out_S, out_nu, out_updated, t, j, k, pm + r[j], nu)
+            q0, q1, q2, q3 = Q[j, 0], Q[j, 1], Q[j, 2], Q[j, 3]
+            w0, w1, w2 = omega[j, 0], omega[j, 1], omega[j, 2]
+            pj, last, gj, rj = p[j], since[j], g[j], r[j]
+            for t in range(b0, b1):
+                z0, z1, z2, z3 = Z[t, j, 0], Z[t, j, 1], Z[t, j, 2], Z[t, j, 3]
+                norm = math.sqrt(z0 * z0 + z1 * z1 + z2 * z2 + z3 * z3)
+                present = valid[t, j]
+                ok = present and math.isfinite(norm) and abs(norm - 1.0) <= tol
+                if not present:
+                    counts[j, 0] += 1
+                elif not ok:
+                    counts[j, 1] += 1
+                tj = _interval(T, t, j)
+                elapsed = last + tj
+                fresh = elapsed <= max_gap
+                a0, a1, a2 = W[t, j, 0], W[t, j, 1], W[t, j, 2]
+                rate_known = math.isfinite(a0) and math.isfinite(a1) and math.isfinite(a2)
+                fused = False
+                k = s_ = n0 = n1 = n2 = n3 = nan
+                if ok and not fresh:  # (re)start from the measurement, P = R
+                    q0, q1, q2, q3 = z0 / norm, z1 / norm, z2 / norm, z3 / norm
+                    if rate_known:
+                        w0, w1, w2 = a0, a1, a2
+                    else:
+                        w0, w1, w2 = 0.0, 0.0, 0.0
+                    last = 0.0
+                    counts[j, 2] += 1
+                    pj = rj
                 else:
-                    p[j] = pm
-                    since[j] = elapsed
-                _renormalise(m, Q, j)
-            _state_outputs(out_Q, out_P, t, j, Q, p, not (ok or fresh))
+                    hx, hy, hz = 0.5 * tj * w0, 0.5 * tj * w1, 0.5 * tj * w2
+                    m0 = q0 - q1 * hx - q2 * hy - q3 * hz  # Q ⊗ [1, ωT/2] (eqs. 1, 4)
+                    m1 = q1 + q0 * hx + q2 * hz - q3 * hy
+                    m2 = q2 - q1 * hz + q0 * hy + q3 * hx
+                    m3 = q3 + q1 * hy - q2 * hx + q0 * hz
+                    pm = pj * (1.0 + hx * hx + hy * hy + hz * hz) + gj
+                    if ok:
+                        # Z into the hemisphere of the prediction
+                        sign = -1.0 if z0 * m0 + z1 * m1 + z2 * m2 + z3 * m3 < 0.0 else 1.0
+                        n0, n1 = sign * z0 - m0, sign * z1 - m1
+                        n2, n3 = sign * z2 - m2, sign * z3 - m3
+                        k = pm / (pm + rj)
+                        m0, m1, m2, m3 = m0 + k * n0, m1 + k * n1, m2 + k * n2, m3 + k * n3
+                        pj = (1.0 - k) * pm
+                        s_ = pm + rj
+                        if rate_known:
+                            w0, w1, w2 = a0, a1, a2
+                        last = 0.0
+                        fused = True
+                    else:
+                        pj = pm
+                        last = elapsed
+                    qn = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2 + m3 * m3)
+                    q0, q1, q2, q3 = m0 / qn, m1 / qn, m2 / qn, m3 / qn
+                out_K[t, j], out_S[t, j], out_updated[t, j] = k, s_, fused
+                out_nu[t, j, 0], out_nu[t, j, 1] = n0, n1
+                out_nu[t, j, 2], out_nu[t, j, 3] = n2, n3
+                if ok or fresh:
+                    out_Q[t, j, 0], out_Q[t, j, 1] = q0, q1
+                    out_Q[t, j, 2], out_Q[t, j, 3] = q2, q3
+                    out_P[t, j] = pj
+                else:  # not started, or silent beyond the gap limit
+                    out_Q[t, j, 0] = out_Q[t, j, 1] = out_Q[t, j, 2] = out_Q[t, j, 3] = nan
+                    out_P[t, j] = nan
+            Q[j, 0], Q[j, 1], Q[j, 2], Q[j, 3] = q0, q1, q2, q3
+            omega[j, 0], omega[j, 1], omega[j, 2] = w0, w1, w2
+            p[j], since[j] = pj, last
 
 
 @njit(cache=True)
@@ -447,13 +521,14 @@ def _advance_full(
     F, eye = np.empty((4, 4)), np.eye(4)
     for t in range(N):
         for j in range(n):
-            ok, norm, fresh, elapsed = _begin_tick(Z, valid, T, t, j, tol, max_gap, since, counts)
+            tt = _interval(T, t, j)
+            ok, norm, fresh, elapsed = _begin_tick(Z, valid, tt, t, j, tol, max_gap, since, counts)
             _no_update(out_K, out_S, out_nu, out_updated, t, j)
             if ok and not fresh:
                 _restart(Z, W, t, j, norm, Q, omega, since, counts)
                 P[j] = np.diag(R[j])
             else:
-                hx, hy, hz = _predict_quaternion(Q, omega, j, T[t, j], m)
+                hx, hy, hz = _predict_quaternion(Q, omega, j, tt, m)
                 F[0, 0], F[0, 1], F[0, 2], F[0, 3] = 1.0, -hx, -hy, -hz  # eq. 1
                 F[1, 0], F[1, 1], F[1, 2], F[1, 3] = hx, 1.0, hz, -hy
                 F[2, 0], F[2, 1], F[2, 2], F[2, 3] = hy, -hz, 1.0, hx
@@ -520,14 +595,23 @@ _WARM: set[tuple[bool, str]] = set()
 
 
 @njit(cache=True)
-def _replay_rates(W: Array, restart: BoolArray, updated: BoolArray, out: Array) -> None:
-    """out[t] = the body rate (rad/s) tick t carries into the next prediction, replaying the
-    forward pass's rule (`_keep_rate`): a fused or restarting sample with a finite gyroscope sets
-    it, a restart without one sets zero, anything else keeps the last."""
+def _replay_rates(
+    Z: Array, valid: BoolArray, tol: float, W: Array, updated: BoolArray, restart: BoolArray,
+    out: Array,
+) -> None:  # fmt: skip
+    """Replay the forward pass's bookkeeping in one pass over the inputs: restart[t] = the sample
+    was accepted (as `_begin_tick` decides) but not fused, i.e. the sensor (re)started there;
+    out[t] = the body rate (rad/s) tick t carries into the next prediction (`_keep_rate`): a
+    fused or restarting sample with a finite gyroscope sets it, a restart without one sets zero,
+    anything else keeps the last."""
     N, n = updated.shape
     w = np.zeros((n, 3))
     for t in range(N):  # ticks outer, sensors inner: the arrays' memory order
         for j in range(n):
+            z0, z1, z2, z3 = Z[t, j, 0], Z[t, j, 1], Z[t, j, 2], Z[t, j, 3]
+            norm = math.sqrt(z0 * z0 + z1 * z1 + z2 * z2 + z3 * z3)
+            accepted = valid[t, j] and math.isfinite(norm) and abs(norm - 1.0) <= tol
+            restart[t, j] = accepted and not updated[t, j]
             if restart[t, j] or updated[t, j]:
                 finite = True
                 for i in range(3):
@@ -561,20 +645,21 @@ def smooth(
     innovation, S and the counts stay the forward pass's. Cost: one pass, linear in N.
     """
     cfg = settings or FilterSettings()
-    Z = np.asarray(Z, dtype=float)
+    Z = np.ascontiguousarray(Z, dtype=float)
     N, n = Z.shape[:2]
-    Tn = np.asarray(T, dtype=float)
-    Tn = np.ascontiguousarray(np.broadcast_to(Tn[:, None] if Tn.ndim == 1 else Tn, (N, n)))
-    accepted = accepted_samples(Z, np.asarray(valid, bool).reshape(N, n), cfg.max_norm_error)
-    restart = np.ascontiguousarray(accepted & ~result.updated)  # a sample taken but not fused
-    rates = np.empty((N, n, 3))
-    W = np.ascontiguousarray(omega, dtype=float).reshape(N, n, 3)
-    _replay_rates(W, restart, np.ascontiguousarray(result.updated), rates)
-    Qs, Ps = result.Q.copy(), result.P.copy()
+    Tn = _intervals(T, N, n)
+    restart, rates = np.empty((N, n), np.bool_), np.empty((N, n, 3))
+    _replay_rates(
+        Z, np.ascontiguousarray(valid, dtype=bool).reshape(N, n), cfg.max_norm_error,
+        np.ascontiguousarray(omega, dtype=float).reshape(N, n, 3),
+        np.ascontiguousarray(result.updated), restart, rates,
+    )  # fmt: skip
     G = noise_diagonal(cfg.G, n, "G")
-    if result.isotropic:
+    if result.isotropic:  # writes every tick: no copy of the forward pass's Q and P first
+        Qs, Ps = np.empty_like(result.Q), np.empty_like(result.P)
         _smooth_isotropic(Tn, rates, restart, G[:, 0].copy(), result.Q, result.P, Qs, Ps)
     else:
+        Qs, Ps = result.Q.copy(), result.P.copy()
         _smooth_full(Tn, rates, restart, G, result.Q, result.P, Qs, Ps)
     return FilterResult(
         Q=Qs, P=Ps, K=result.K, innovation=result.innovation, S=result.S, updated=result.updated,
@@ -616,9 +701,10 @@ def _smoothed_step(
 @njit(cache=True, inline="always")
 def _transition(T: Array, rates: Array, t: int, j: int, F: Array) -> tuple[float, float, float]:
     """F of the prediction into tick t+1 (eq. 1) from the rate tick t carries."""
-    hx = 0.5 * T[t + 1, j] * rates[t, j, 0]
-    hy = 0.5 * T[t + 1, j] * rates[t, j, 1]
-    hz = 0.5 * T[t + 1, j] * rates[t, j, 2]
+    tt = _interval(T, t + 1, j)
+    hx = 0.5 * tt * rates[t, j, 0]
+    hy = 0.5 * tt * rates[t, j, 1]
+    hz = 0.5 * tt * rates[t, j, 2]
     F[0, 0], F[0, 1], F[0, 2], F[0, 3] = 1.0, -hx, -hy, -hz
     F[1, 0], F[1, 1], F[1, 2], F[1, 3] = hx, 1.0, hz, -hy
     F[2, 0], F[2, 1], F[2, 2], F[2, 3] = hy, -hz, 1.0, hx
@@ -632,21 +718,55 @@ def _smooth_isotropic(
     ps: Array,
 ) -> None:  # fmt: skip
     """Scalar covariances: FᵀF = FFᵀ = c·I (c = 1 + |h|²), so C = (p/p⁻) Fᵀ and
-    p̂_t = p_t + (p_t/p⁻)² c (p̂_{t+1} − p⁻)."""
+    p̂_t = p_t + (p_t/p⁻)² c (p̂_{t+1} − p⁻).
+
+    `_smoothed_step` and `_transition` written out on scalars, with C = a·Fᵀ never stored: F and
+    C as arrays cost 32 stores and loads per tick (`smooth` on a 10-minute session of 5 sensors
+    took 13.5 ms with them, 10 ms without; the same bits either way). Every tick of Qs and ps is
+    written: the forward pass's where the tick does not link to the next (a segment's last tick,
+    or NaN), so that `smooth` need not copy them in first (one pass less over 7 MB on 10 minutes).
+    """
     N, n = p.shape
-    F, C, m = np.empty((4, 4)), np.empty((4, 4)), np.empty(4)
+    if N == 0:
+        return
+    for j in range(n):
+        Qs[N - 1, j, 0], Qs[N - 1, j, 1] = Q[N - 1, j, 0], Q[N - 1, j, 1]
+        Qs[N - 1, j, 2], Qs[N - 1, j, 3] = Q[N - 1, j, 2], Q[N - 1, j, 3]
+        ps[N - 1, j] = p[N - 1, j]
     for t in range(N - 2, -1, -1):  # ticks outer, sensors inner: the arrays' memory order
         for j in range(n):
             if not _linked(Q, restart, t, j):
+                Qs[t, j, 0], Qs[t, j, 1] = Q[t, j, 0], Q[t, j, 1]
+                Qs[t, j, 2], Qs[t, j, 3] = Q[t, j, 2], Q[t, j, 3]
+                ps[t, j] = p[t, j]
                 continue
-            hx, hy, hz = _transition(T, rates, t, j, F)
+            tt = _interval(T, t + 1, j)
+            hx, hy, hz = (
+                0.5 * tt * rates[t, j, 0],
+                0.5 * tt * rates[t, j, 1],
+                0.5 * tt * rates[t, j, 2],
+            )
             c = 1.0 + hx * hx + hy * hy + hz * hz
             pm = p[t, j] * c + g[j]
             a = p[t, j] / pm
-            for r_ in range(4):
-                for k_ in range(4):
-                    C[r_, k_] = a * F[k_, r_]
-            _smoothed_step(Q, Qs, t, j, (hx, hy, hz), C, m)
+            w, x, y, z = Q[t, j, 0], Q[t, j, 1], Q[t, j, 2], Q[t, j, 3]
+            m0 = w - x * hx - y * hy - z * hz  # F Q_t (eq. 1)
+            m1 = x + w * hx + y * hz - z * hy
+            m2 = y - x * hz + w * hy + z * hx
+            m3 = z + x * hy - y * hx + w * hz
+            s0, s1, s2, s3 = Qs[t + 1, j, 0], Qs[t + 1, j, 1], Qs[t + 1, j, 2], Qs[t + 1, j, 3]
+            sign = -1.0 if s0 * m0 + s1 * m1 + s2 * m2 + s3 * m3 < 0.0 else 1.0
+            d0, d1 = sign * s0 - m0, sign * s1 - m1
+            d2, d3 = sign * s2 - m2, sign * s3 - m3
+            ax, ay, az = a * hx, a * hy, a * hz  # C = a Fᵀ: rows (a, ±ah…)
+            v0 = w + a * d0 + ax * d1 + ay * d2 + az * d3
+            v1 = x - ax * d0 + a * d1 - az * d2 + ay * d3
+            v2 = y - ay * d0 + az * d1 + a * d2 - ax * d3
+            v3 = z - az * d0 - ay * d1 + ax * d2 + a * d3
+            norm = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2 + v3 * v3)
+            Qs[t, j, 0], Qs[t, j, 1], Qs[t, j, 2], Qs[t, j, 3] = (
+                v0 / norm, v1 / norm, v2 / norm, v3 / norm,
+            )  # fmt: skip
             ps[t, j] = p[t, j] + a * a * c * (ps[t + 1, j] - pm)
 
 

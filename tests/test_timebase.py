@@ -4,6 +4,8 @@ host time plus a delay), not by the code under test."""
 
 from __future__ import annotations
 
+import itertools
+
 from legcap.ble.timebase import HYSTERESIS_TICKS, PERSIST_S, SensorTicks, TickGrid
 
 P = 1e6 / 60  # µs
@@ -57,7 +59,7 @@ def test_a_slow_crystal_skips_one_tick_per_slip_and_a_fast_one_drops_one_sample(
         order = sorted(placed)
         got = [placed[k] for k in order]
         assert len(set(got)) == len(got)  # never two samples on one tick
-        steps = [b - a for a, b in zip(got, got[1:], strict=False)]
+        steps = [b - a for a, b in itertools.pairwise(got)]
         if ppm < 0:  # slow: all samples placed, `slips` ticks skipped
             assert len(placed) == len(sensor) and steps.count(2) == expected
         else:  # fast: `slips` samples dropped, no tick skipped

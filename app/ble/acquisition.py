@@ -32,13 +32,19 @@ import asyncio
 import logging
 from collections import deque
 from collections.abc import AsyncIterator, Awaitable, Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, TypeVar
 
 import numpy as np
 
 from legcap.ble import configuration, gatt, measurement, messages
 from legcap.ble.configuration import STREAMING_RATES_HZ
+from legcap.ble.timebase import (
+    SETTLE_AFTER_REBOOT_S,
+    SETTLE_AFTER_SUBSCRIBE_S,
+    SensorTicks,
+    TickGrid,
+)
 from legcap.ble.transport import BlueZNotifyArgs, Client, ClientFactory, Device, Scanner
 from legcap.clock import Clock, MonotonicClock, first_of
 from legcap.config import SEGMENTS, Config
@@ -98,6 +104,9 @@ class SensorHealth:
     # How measurement notifications arrive on the current (last) connection: "acquire" (BlueZ
     # AcquireNotify, a socket) or "start" (StartNotify, D-Bus signals); None before the first.
     notify: str | None = None
+    # Whole-tick corrections of the sensor's clock offset (crystal drift; legcap.ble.timebase):
+    # each one skipped tick (a slow crystal) or one dropped sample (a fast one).
+    clock_slips: int = 0
 
 
 def _offers_acquire_notify(client: Client, uuid: str) -> bool | None:
@@ -181,14 +190,19 @@ class DotLink:
         client_factory: ClientFactory,
         synced_clock: HostClockMapping | None = None,
         acquire_notify: bool = True,
+        grid: TickGrid | None = None,
     ) -> None:
         self.index, self.segment, self.device = index, segment, device
         self.rate_hz, self.emit, self.lock, self.clock = rate_hz, emit, connect_lock, clock
         self.client_factory = client_factory
         self.health = SensorHealth(segment, address=device.address)
         self._unwrap = ClockUnwrapper(1e6 / rate_hz)
-        self._map = HostClockMapping()  # this sensor's own clock → host time
-        self._synced_clock = synced_clock  # shared by the sensors a DOT sync succeeded on
+        # This sensor's own clock → ticks of the source's grid (legcap.ble.timebase); the
+        # sensors a DOT sync succeeded on share one host mapping of the root's clock instead.
+        self._ticks: SensorTicks[Sample] = SensorTicks(grid or TickGrid(1e6 / rate_hz))
+        self._map: HostClockMapping | None = None
+        self._clock_segments = -1  # the unwrapper's segment count the placement is for
+        self._synced_clock = synced_clock
         self._disconnected = asyncio.Event()
         self._client: Client | None = None  # the connected client while streaming
         self._closing = False
@@ -294,6 +308,10 @@ class DotLink:
         # Subscribe first, then start: the order the spec asks for.
         await self._subscribe_measurement(client)
         start = measurement.start_measurement(measurement.PayloadMode.CUSTOM_MODE_3)
+        if self._clock_segments < 0:  # the first start: no sample is older than this instant
+            now = self.clock.now()
+            self._ticks.new_segment(now, SETTLE_AFTER_SUBSCRIBE_S, earliest_s=now)
+            self._clock_segments = 0
         await client.write_gatt_char(gatt.MEASUREMENT_CONTROL, start, response=True)
 
     async def _subscribe_measurement(self, client: Client) -> None:
@@ -387,6 +405,7 @@ class DotLink:
         if reply.rid == messages.SyncId.ACK and reply.code == messages.SyncResult.SUCCESS:
             self.health.clock = "synced"
             self._map = synced_clock
+            self._clock_segments = 0  # the shared mapping times it: no settling here
         else:
             self.health.clock = f"host (sync failed: code {reply.code:#04x})"
             log.warning(
@@ -432,18 +451,29 @@ class DotLink:
             )
             return
         t = self._unwrap(m.timestamp_us)
-        t = self._map(t, now)
         self.health.samples += 1
         self.health.last_sample_s = now
-        self.emit(
-            Sample(self.index, t, np.asarray(m.quat, float), np.asarray(m.gyr_rad_s, float), now)
-        )
+        quat, gyr = np.asarray(m.quat, float), np.asarray(m.gyr_rad_s, float)
+        if self._map is not None:
+            self.emit(Sample(self.index, self._map(t, now), quat, gyr, now))
+            return
+        if self._unwrap.segments != self._clock_segments:  # a reboot: the clock restarted
+            self._ticks.new_segment(now, SETTLE_AFTER_REBOOT_S)
+            self._clock_segments = self._unwrap.segments
+        for placed, sample in self._ticks.push(t, now, Sample(self.index, t, quat, gyr, now)):
+            self.emit(replace(sample, time_us=placed))
+        self.health.clock_slips = self._ticks.slips
+
+    def flush(self) -> list[Sample]:
+        """Samples still held while the clock offset settles (end of the session)."""
+        return [replace(s, time_us=t) for t, s in self._ticks.flush()]
 
 
 #: What a live recording's time base is, as session.yaml's `recording.time_base` says it.
 HOST_TIME_BASE = (
-    "host receive times: each sensor's clock offset is the shortest receive delay of the "
-    "last 10 s (no DOT sync)"
+    "sensor clock, host-aligned offset: each sensor's samples on consecutive ticks by its own "
+    "clock, its whole-tick offset from the shortest receive delay, corrected one tick at a time "
+    "for crystal drift (clock slips, in each sensor's health; no DOT sync)"
 )
 
 
@@ -535,6 +565,7 @@ class DotSource:
         lock, self._stop = asyncio.Lock(), asyncio.Event()
         factory = _or_bleak_client(self.client_factory)
         synced_clock = None
+        grid = TickGrid(1e6 / self.config.rate_hz)  # one tick grid for all the sensors
         if self.sync:
             await self._synchronize(matched, factory)
             synced_clock = HostClockMapping()
@@ -543,7 +574,7 @@ class DotSource:
                 SEGMENTS.index(seg), seg, matched[seg].device, rate_hz=int(self.config.rate_hz),
                 emit=self._queue.put_nowait, connect_lock=lock, clock=self.clock,
                 client_factory=factory, synced_clock=synced_clock,
-                acquire_notify=not self.start_notify,
+                acquire_notify=not self.start_notify, grid=grid,
             )
             for seg in SEGMENTS if seg in matched
         ]  # fmt: skip
@@ -645,6 +676,8 @@ class DotSource:
             item = self._queue.get_nowait()
             if isinstance(item, Sample):  # a reassignment's restart mark is not data
                 rest.append(item)
+        for link in self.links:
+            rest.extend(link.flush())
         return rest
 
 

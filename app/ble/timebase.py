@@ -7,9 +7,11 @@ samples on one tick whenever that smallest delay drops by half a period. Here in
 
 - consecutive samples of one clock segment (sample time / rate) take consecutive ticks: the tick
   is `n + K`, n the sample's index in its segment by the sensor's clock, K a whole-tick offset;
-- K is chosen once per segment from the smallest receive delay seen (`host − sensor` µs), after
-  a settling time in which the samples are held back (the backlog after subscribing arrives
-  late and would make K too late);
+- K is chosen once per segment from the smallest receive delay seen (`host − sensor` µs). After
+  subscribing, the samples are held back until that delay is known: a backlog arrives late and
+  would make K too late. No sample is older than the start command, so the offset lies between
+  `start − first sensor time` and the smallest `host − sensor`: once these are within
+  `hysteresis_ticks` (a current delivery), or after a settling time, K is chosen;
 - afterwards K moves by one tick at a time, only when the host estimate has disagreed with the
   placement by more than `hysteresis_ticks` for `persist_s`: a clock slip, counted. A slow
   crystal skips one tick (K + 1); a fast one drops the sample that would fall on the tick its
@@ -23,6 +25,8 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass
 from typing import Generic, TypeVar
+
+import numpy as np
 
 T = TypeVar("T")
 
@@ -80,9 +84,12 @@ class SensorTicks(Generic[T]):
         self.slips = 0
         self.new_segment(0.0, 0.0)
 
-    def new_segment(self, host_s: float, settle_s: float) -> None:
+    def new_segment(self, host_s: float, settle_s: float, earliest_s: float | None = None) -> None:
         """A new clock segment (first connection, reboot): K is chosen afresh from the delays
-        seen from `host_s` + `settle_s` (s); samples until then are held."""
+        seen by `host_s` + `settle_s` (s), or sooner when `earliest_s` (s), a host time no
+        sample of the segment precedes, brackets the offset within the hysteresis; samples until
+        then are held."""
+        self._earliest_us = None if earliest_s is None else earliest_s * 1e6
         self._s0: int | None = None  # sensor µs of the segment's first sample (index 0)
         self._k: int | None = None  # whole-tick offset in force for the newest samples
         self._min: deque[tuple[float, float]] = deque()  # (host µs, host − sensor µs), rising
@@ -105,7 +112,10 @@ class SensorTicks(Generic[T]):
         least = self._least_delay(host_us, host_us - sensor_us)
         if self._k is None:
             self._held.append((sensor_us, item))
-            if host_us < self._settle_until_us:
+            bracket = (
+                np.inf if self._earliest_us is None else least - (self._earliest_us - self._s0)
+            )
+            if host_us < self._settle_until_us and bracket > self.hysteresis_us:
                 return []
             self._choose(least)
             held, self._held = self._held, []

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import random
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
@@ -23,6 +24,32 @@ from legcap.ble import configuration, gatt, measurement, messages
 from legcap.ble.transport import NotifyCallback
 from legcap.clock import Clock, MonotonicClock
 from legcap.config import SEGMENTS
+
+
+@dataclass(frozen=True)
+class Radio:
+    """Connection-event delivery, as real BLE does it: the notifications wait for the next
+    connection event (every `interval_s`, plus up to `jitter_s` late) and go out together, at
+    most `burst_max` per event; after subscribing, nothing is delivered for `backlog_s` (the
+    samples queue up); the sensor's crystal runs `drift_ppm` fast (its 1 s lasts
+    1/(1 + drift·1e−6) s of host time; negative: slow)."""
+
+    interval_s: float = 0.030
+    backlog_s: float = 0.0
+    drift_ppm: float = 0.0
+    jitter_s: float = 0.0
+    burst_max: int = 20
+
+    @classmethod
+    def typical(cls, rng: random.Random, *, backlog: bool = True, drift: bool = True) -> Radio:
+        """A random but plausible radio: interval 7.5–50 ms (1.25 ms steps), backlog up to
+        2 s, drift within ±100 ppm, jitter up to 2 ms."""
+        return cls(
+            interval_s=1.25e-3 * rng.randint(6, 40),
+            backlog_s=rng.uniform(0.0, 2.0) if backlog else 0.0,
+            drift_ppm=rng.uniform(-100.0, 100.0) if drift else 0.0,
+            jitter_s=rng.uniform(0.0, 0.002),
+        )
 
 
 @dataclass
@@ -36,6 +63,7 @@ class Faults:
     battery_drain_per_min: float = 0.0  # percentage points
     reboot_at_s: float | None = None  # the sample clock restarts at 0
     unreachable: bool = False  # never answers a connect
+    radio: Radio | None = None  # connection-event delivery (else each sample when taken)
 
 
 #: After StartSync the sensors agree on the root's clock, disconnected, in about this long (s).
@@ -113,6 +141,9 @@ class InProcessDot:
         self.sent = 0  # notifications generated while measuring (before loss)
         self.delivered = 0
         self.lost = 0
+        # Per delivered measurement: (delivery time, true sample time, both emulator time s, and
+        # the sensor clock µs it carries), for tests and benches to check the placement.
+        self.deliveries: list[tuple[float, float, int]] = []
         # Emulator time 0 for this device; one epoch for a set, so that the sensors sample at the
         # same instants (as DOTs do, synced or not).
         self.epoch = self.clock.now()
@@ -124,13 +155,17 @@ class InProcessDot:
     def down(self, t: float) -> bool:
         return any(a <= t < a + d for a, d in self.faults.disconnects)
 
+    def sample_clock_us(self, k: int, t: float) -> int:
+        """The sensor clock (µs) of the k-th sample, taken at emulator time t."""
+        reboot = self.faults.reboot_at_s
+        if reboot is not None and t >= reboot:
+            return round((t - reboot) * 1e6)
+        return self.clock_start_us + round(k * 1e6 / self.rate_hz)
+
     def notification(self, k: int, t: float) -> bytes:
         """The k-th sample's Custom mode 3 notification at emulator time t."""
         i = k % self.quat.shape[0]
-        reboot = self.faults.reboot_at_s
-        clock_us = self.clock_start_us + round(k * 1e6 / self.rate_hz)
-        if reboot is not None and t >= reboot:
-            clock_us = round((t - reboot) * 1e6)
+        clock_us = self.sample_clock_us(k, t)
         data = measurement.encode_custom_mode_3(clock_us, self.quat[i], self.gyr_deg_s[i])
         n = self.faults.malformed_every
         if n and k % n == n - 1:
@@ -255,7 +290,16 @@ class EmulatedClient:
         for cb in list(self._callbacks.get(uuid, [])):
             cb(None, bytearray(data))
 
+    def _measured(self, data: bytes, taken: float, clock_us: int) -> None:
+        """Deliver one measurement now and log when it was taken (emulator time, s)."""
+        self._deliver(gatt.MEDIUM_PAYLOAD, data)
+        self.dot.delivered += 1
+        self.dot.deliveries.append((self._now(), taken, clock_us))
+
     async def _stream(self) -> None:
+        if self.dot.faults.radio is not None:
+            await self._stream_by_events(self.dot.faults.radio)
+            return
         d = self.dot
         period = 1.0 / d.rate_hz
         start = self._now()
@@ -273,12 +317,41 @@ class EmulatedClient:
                 delay = d.rng.uniform(0, d.faults.max_delay_s)
                 self._late.add(asyncio.create_task(self._deliver_later(delay, data)))
             else:
-                self._deliver(gatt.MEDIUM_PAYLOAD, data)
-                d.delivered += 1
+                self._measured(data, t, d.sample_clock_us(k, t))
             if d.faults.battery_drain_per_min:
                 d.battery = max(0.0, d.battery - d.faults.battery_drain_per_min * period / 60)
             k += 1
             await self.clock.sleep(start + (k - k0) * period - self._now())
+
+    async def _stream_by_events(self, radio: Radio) -> None:
+        """Sample by the drifting crystal, deliver at connection events (see `Radio`)."""
+        d = self.dot
+        period = 1.0 / d.rate_hz / (1 + radio.drift_ppm * 1e-6)  # host s between samples
+        start = self._now()
+        k = round(start / period) + 1  # the sensor's clock kept running while disconnected
+        base = start + radio.backlog_s + d.rng.uniform(0.0, radio.interval_s)
+        event = base
+        queue: deque[tuple[bytes, float, int]] = deque()
+        while True:
+            taken = k * period
+            if taken <= event:
+                await self.clock.sleep(taken - self._now())
+                if d.down(taken):
+                    self._drop(notify=True)
+                    return
+                d.sent += 1
+                if d.rng.random() < d.faults.loss:
+                    d.lost += 1
+                else:
+                    clock_us = d.sample_clock_us(k, taken)
+                    queue.append((d.notification(k, taken), taken, clock_us))
+                k += 1
+                continue
+            await self.clock.sleep(event - self._now())
+            for _ in range(min(radio.burst_max, len(queue))):
+                self._measured(*queue.popleft())
+            base += radio.interval_s
+            event = base + d.rng.uniform(0.0, radio.jitter_s)
 
 
 @dataclass(frozen=True)

@@ -60,8 +60,9 @@ CONNECT_TIMEOUT_S = 10.0
 #: After StartSync the sensors need ≈ 12 s, disconnected, to agree on the root's clock (§3.5).
 SYNC_WAIT_S = 14.0
 #: A subscription through AcquireNotify that brings no measurement notification for this long
-#: after the start command is replaced by StartNotify (s; a DOT at 1 Hz still sends within it).
-FIRST_SAMPLE_TIMEOUT_S = 2.0
+#: after the start command is replaced by StartNotify (s; a DOT at 1 Hz still sends within it,
+#: and BLE's backlog after subscribing, up to 2 s, arrives within it).
+FIRST_SAMPLE_TIMEOUT_S = 3.0
 #: AcquireNotify is a local D-Bus call (ms); BlueZ can leave it unanswered when enabling the
 #: notifications fails, so it is given up after this long (s) and StartNotify used instead.
 ACQUIRE_NOTIFY_TIMEOUT_S = 5.0

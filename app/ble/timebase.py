@@ -10,8 +10,10 @@ samples on one tick whenever that smallest delay drops by half a period. Here in
 - K is chosen once per segment from the smallest receive delay seen (`host − sensor` µs). After
   subscribing, the samples are held back until that delay is known: a backlog arrives late and
   would make K too late. No sample is older than the start command, so the offset lies between
-  `start − first sensor time` and the smallest `host − sensor`: once these are within
-  `hysteresis_ticks` (a current delivery), or after a settling time, K is chosen;
+  `start − first sensor time` and the smallest `host − sensor`: K is chosen once these are
+  within `hysteresis_ticks` plus a period (a current delivery), or once the smallest delay has
+  not fallen by a quarter period for `STABLE_S` (a backlog has drained), or at the latest after
+  a settling time;
 - afterwards K moves by one tick at a time, only when the host estimate has disagreed with the
   placement by more than `hysteresis_ticks` for `persist_s`: a clock slip, counted. A slow
   crystal skips one tick (K + 1); a fast one drops the sample that would fall on the tick its
@@ -42,6 +44,9 @@ PERSIST_S = 5.0
 #: held samples are placed then and, being old, reach the aligner as late (recorded, not
 #: filtered); from then on every sample goes straight through.
 SETTLE_AFTER_SUBSCRIBE_S = 2.9
+#: The smallest receive delay is taken as known once it has not fallen by a quarter period for
+#: this long (s): a draining backlog lowers it by about a period per sample.
+STABLE_S = 0.5
 #: After a reboot (a new clock segment without a new subscription) the delivery is current:
 #: holding for less than the aligner's lateness (0.1 s) loses nothing.
 SETTLE_AFTER_REBOOT_S = 0.08
@@ -76,11 +81,13 @@ class SensorTicks(Generic[T]):
         window_s: float = DELAY_WINDOW_S,
         hysteresis_ticks: float = HYSTERESIS_TICKS,
         persist_s: float = PERSIST_S,
+        stable_s: float = STABLE_S,
     ) -> None:
         self.grid = grid
         self.window_us = window_s * 1e6
         self.hysteresis_us = hysteresis_ticks * grid.period_us
         self.persist_us = persist_s * 1e6
+        self.stable_us = stable_s * 1e6
         self.slips = 0
         self.new_segment(0.0, 0.0)
 
@@ -95,6 +102,8 @@ class SensorTicks(Generic[T]):
         self._min: deque[tuple[float, float]] = deque()  # (host µs, host − sensor µs), rising
         self._settle_until_us = (host_s + settle_s) * 1e6
         self._held: list[tuple[int, T]] = []
+        self._stable_since_us = -np.inf  # when the least delay last fell by ¼ period
+        self._least_then = np.inf
         # (first sample index, K from it): a late sample of an earlier index keeps its old K.
         self._history: deque[tuple[int, int]] = deque(maxlen=8)
         self._dropped: set[int] = set()
@@ -112,10 +121,7 @@ class SensorTicks(Generic[T]):
         least = self._least_delay(host_us, host_us - sensor_us)
         if self._k is None:
             self._held.append((sensor_us, item))
-            bracket = (
-                np.inf if self._earliest_us is None else least - (self._earliest_us - self._s0)
-            )
-            if host_us < self._settle_until_us and bracket > self.hysteresis_us:
+            if not self._known(host_us, least):
                 return []
             self._choose(least)
             held, self._held = self._held, []
@@ -130,6 +136,18 @@ class SensorTicks(Generic[T]):
             self._choose(self._min[0][1])
         held, self._held = self._held, []
         return [(t, it) for s, it in held if (t := self._place(s)) is not None]
+
+    def _known(self, host_us: float, least_us: float) -> bool:
+        """Whether the smallest delay so far (µs) can be trusted to choose K."""
+        assert self._s0 is not None
+        if least_us < self._least_then - self.grid.period_us / 4:
+            self._least_then, self._stable_since_us = least_us, host_us
+        if host_us >= self._settle_until_us or host_us - self._stable_since_us >= self.stable_us:
+            return True
+        if self._earliest_us is None:
+            return False
+        bracket = least_us - (self._earliest_us - self._s0)
+        return bracket <= self.hysteresis_us + self.grid.period_us
 
     def _least_delay(self, host_us: float, d: float) -> float:
         """Push one `host − sensor` (µs) and return the window's smallest (a monotonic queue)."""

@@ -143,7 +143,8 @@ class InProcessDot:
         self.lost = 0
         # Per delivered measurement: (delivery time, true sample time, both emulator time s, and
         # the sensor clock µs it carries), for tests and benches to check the placement.
-        self.deliveries: list[tuple[float, float, int]] = []
+        self.deliveries: list[tuple[float, float, int, int]] = []  # … and the sample's index
+        self.stream_starts: list[float] = []  # emulator time of each start command (s)
         # Emulator time 0 for this device; one epoch for a set, so that the sensors sample at the
         # same instants (as DOTs do, synced or not).
         self.epoch = self.clock.now()
@@ -290,13 +291,14 @@ class EmulatedClient:
         for cb in list(self._callbacks.get(uuid, [])):
             cb(None, bytearray(data))
 
-    def _measured(self, data: bytes, taken: float, clock_us: int) -> None:
-        """Deliver one measurement now and log when it was taken (emulator time, s)."""
+    def _measured(self, data: bytes, taken: float, clock_us: int, k: int) -> None:
+        """Deliver the k-th measurement now and log when it was taken (emulator time, s)."""
         self._deliver(gatt.MEDIUM_PAYLOAD, data)
         self.dot.delivered += 1
-        self.dot.deliveries.append((self._now(), taken, clock_us))
+        self.dot.deliveries.append((self._now(), taken, clock_us, k))
 
     async def _stream(self) -> None:
+        self.dot.stream_starts.append(self._now())
         if self.dot.faults.radio is not None:
             await self._stream_by_events(self.dot.faults.radio)
             return
@@ -317,7 +319,7 @@ class EmulatedClient:
                 delay = d.rng.uniform(0, d.faults.max_delay_s)
                 self._late.add(asyncio.create_task(self._deliver_later(delay, data)))
             else:
-                self._measured(data, t, d.sample_clock_us(k, t))
+                self._measured(data, t, d.sample_clock_us(k, t), k)
             if d.faults.battery_drain_per_min:
                 d.battery = max(0.0, d.battery - d.faults.battery_drain_per_min * period / 60)
             k += 1
@@ -331,7 +333,7 @@ class EmulatedClient:
         k = round(start / period) + 1  # the sensor's clock kept running while disconnected
         base = start + radio.backlog_s + d.rng.uniform(0.0, radio.interval_s)
         event = base
-        queue: deque[tuple[bytes, float, int]] = deque()
+        queue: deque[tuple[bytes, float, int, int]] = deque()
         while True:
             taken = k * period
             if taken <= event:
@@ -344,7 +346,7 @@ class EmulatedClient:
                     d.lost += 1
                 else:
                     clock_us = d.sample_clock_us(k, taken)
-                    queue.append((d.notification(k, taken), taken, clock_us))
+                    queue.append((d.notification(k, taken), taken, clock_us, k))
                 k += 1
                 continue
             await self.clock.sleep(event - self._now())

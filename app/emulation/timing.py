@@ -1,0 +1,199 @@
+"""The live time base checked against the emulator's truth, on five in-process emulated DOTs.
+
+`run_condition` streams a radio condition (connection-event bursts, a backlog after subscribing,
+crystal drift, jitter, all at once, a reboot) through the unmodified live path (`DotSource` →
+`Pipeline`) on a virtual clock, and `SensorTiming` counts, per sensor, what the issue's "must
+hold" asks: every sample sent after the first 3 s reaches the filter (not late, no duplicate), no
+missing tick but counted clock slips, each sample within one tick of the tick its true host time
+falls on. Used by tests/test_timebase_live.py and bench/bench_timebase.py.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import random
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from legcap.ble.acquisition import DotSource
+from legcap.clock import VirtualClock
+from legcap.config import SEGMENTS, load_config
+from legcap.emulation.dots import (
+    EmulatedClient,
+    EmulatedScanner,
+    Faults,
+    InProcessDot,
+    Radio,
+    emulated_set,
+)
+from legcap.pipeline import Pipeline
+from legcap.stream import Frame, Sample
+
+#: Samples taken this long (s) after a sensor's start command must all reach the filter.
+SETTLED_AFTER_S = 3.0
+
+
+def _radio(condition: str, rng: random.Random) -> Radio:
+    """Each sensor's radio under a named condition (interval drawn per sensor, 7.5–50 ms)."""
+    plain = Radio.typical(rng, backlog=False, drift=False)
+    plain = replace(plain, jitter_s=0.0)
+    if condition in ("bursts", "reboot"):
+        return plain
+    if condition == "backlog":
+        return replace(plain, backlog_s=2.0)
+    if condition in ("drift +100", "drift -100"):
+        return replace(plain, drift_ppm=float(condition.split()[1]))
+    if condition == "jitter":
+        return replace(plain, jitter_s=0.005)
+    if condition == "all":
+        return replace(Radio.typical(rng), backlog_s=rng.uniform(1.0, 2.0), jitter_s=0.005)
+    raise ValueError(f"unknown radio condition {condition!r}")
+
+
+CONDITIONS = ("bursts", "backlog", "drift +100", "drift -100", "jitter", "all", "reboot")
+
+
+@dataclass(frozen=True)
+class SensorTiming:
+    """One sensor's placement under a condition (counts of samples unless named otherwise).
+
+    sent_after: delivered samples taken ≥ SETTLED_AFTER_S after the start command;
+    reached: of those, the ones on a valid tick of a frame; late_after, duplicate_after: of
+    those, the aligner's late and duplicate ones; dropped_after: never placed (a fast crystal's
+    slip); late: all late samples (the backlog's included); missing_ticks: ticks without a
+    sample between the first and last settled one; slips: the sensor's counted clock slips;
+    slip_bound: |drift| × duration + 1; worst_error: largest |placed tick − true tick|;
+    off_by_more: settled samples more than one tick from their true tick.
+    """
+
+    segment: str
+    radio: Radio
+    sent_after: int
+    reached: int
+    late_after: int
+    duplicate_after: int
+    dropped_after: int
+    late: int
+    missing_ticks: int
+    slips: int
+    slip_bound: int
+    worst_error: int
+    off_by_more: int
+
+    @property
+    def holds(self) -> bool:
+        """Every must-hold of issue 15 part 1 for this sensor."""
+        return (
+            self.reached + self.dropped_after == self.sent_after
+            and self.dropped_after <= self.slips <= self.slip_bound
+            and self.missing_ticks <= self.slips
+            and self.duplicate_after == 0
+            and self.off_by_more == 0
+        )
+
+
+def _key(quat: np.ndarray) -> bytes:
+    """A sample's identity: its quaternion as the notification carries it (float32)."""
+    return np.asarray(quat, np.float32).tobytes()
+
+
+def run_condition(
+    condition: str, seconds: float, seed: int = 0
+) -> tuple[list[SensorTiming], Pipeline, DotSource]:
+    """Stream `condition` for `seconds` (virtual time) and check every sensor's placement."""
+    rng = random.Random(seed)
+    clock = VirtualClock()
+    faults = {
+        seg: Faults(
+            radio=_radio(condition, rng),
+            reboot_at_s=seconds / 2 if condition == "reboot" and j == 2 else None,
+        )
+        for j, seg in enumerate(SEGMENTS)
+    }
+    dots = emulated_set(seconds=seconds + 10, seed=seed, faults=faults, clock=clock)
+    cfg = load_config()
+    cfg = replace(
+        cfg, sensors={seg: replace(cfg.sensors[seg], address=d.address) for seg, d in dots.items()}
+    )
+    source = DotSource(
+        cfg, scanner=EmulatedScanner, client_factory=EmulatedClient, clock=clock,
+        scan_timeout_s=0.1,
+    )  # fmt: skip
+    pipeline = Pipeline(source, cfg, clock=clock)
+    frames: dict[int, Frame] = {}
+    pipeline.add_sink(lambda f: frames.__setitem__(f.tick, f), maxsize=10**7)
+    pushed: list[dict[bytes, tuple[float, str]]] = [{} for _ in SEGMENTS]
+
+    aligner = pipeline.aligner
+    push = aligner.push
+
+    def observed(sample: Sample) -> list[Frame]:
+        c = aligner.counters[sample.sensor]
+        late, duplicates = c.late, c.duplicates
+        out = push(sample)
+        status = "late" if c.late > late else "duplicate" if c.duplicates > duplicates else "ok"
+        pushed[sample.sensor][_key(sample.quat)] = (float(sample.time_us), status)
+        return out
+
+    aligner.push = observed  # type: ignore[method-assign]  # observe, then the real push
+    asyncio.run(pipeline.run(duration_s=seconds))
+    t0 = pipeline.aligner.t0_us
+    assert t0 is not None
+    period_us = 1e6 / cfg.rate_hz
+    health = {h.segment: h for h in source.health}
+    out = [
+        _sensor_timing(seg, dots[seg], faults[seg], pushed[j], frames, t0, period_us, seconds, j,
+                       health[seg].clock_slips, pipeline.aligner.counters[j].late)
+        for j, seg in enumerate(SEGMENTS)
+    ]  # fmt: skip
+    return out, pipeline, source
+
+
+def _sensor_timing(
+    seg: str,
+    dot: InProcessDot,
+    faults: Faults,
+    pushed: dict[bytes, tuple[float, str]],
+    frames: dict[int, Frame],
+    t0_us: float,
+    period_us: float,
+    seconds: float,
+    j: int,
+    slips: int,
+    late: int,
+) -> SensorTiming:
+    assert faults.radio is not None
+    settled_from = dot.stream_starts[0] + SETTLED_AFTER_S
+    n_quat = dot.quat.shape[0]
+    reached = late_after = duplicate_after = dropped_after = off_by_more = worst = 0
+    ticks = []
+    for _delivered, taken, _clock_us, k in dot.deliveries:
+        if taken < settled_from:
+            continue
+        got = pushed.get(_key(dot.quat[k % n_quat]))
+        if got is None:
+            dropped_after += 1
+            continue
+        placed_us, status = got
+        tick = round((placed_us - t0_us) / period_us)
+        true_tick = round(((taken + dot.epoch) * 1e6 - t0_us) / period_us)
+        error = abs(tick - true_tick)
+        worst, off_by_more = max(worst, error), off_by_more + (error > 1)
+        if status == "late":
+            late_after += 1
+        elif status == "duplicate":
+            duplicate_after += 1
+        elif tick in frames and frames[tick].valid[j]:
+            reached += 1
+            ticks.append(tick)
+    missing = (max(ticks) - min(ticks) + 1 - len(set(ticks))) if ticks else 0
+    rate_hz = 1e6 / period_us
+    return SensorTiming(
+        segment=seg, radio=faults.radio, sent_after=sum(1 for e in dot.deliveries
+                                                       if e[1] >= settled_from),
+        reached=reached, late_after=late_after, duplicate_after=duplicate_after,
+        dropped_after=dropped_after, late=late, missing_ticks=missing, slips=slips,
+        slip_bound=int(abs(faults.radio.drift_ppm) * 1e-6 * seconds * rate_hz) + 1,
+        worst_error=worst, off_by_more=off_by_more,
+    )  # fmt: skip

@@ -82,6 +82,7 @@ def health_table(health: Iterable[SensorHealth]) -> str:
         lines.append(
             f"{h.segment:<12} {terminal(h.address or 'not found'):<18} connects {h.connects}, "
             f"rejected notifications {h.rejected}, battery {terminal(battery)} %, "
-            f"clock {terminal(h.clock)}, notify {terminal(h.notify or '-')}"
+            f"clock {terminal(h.clock)}, clock slips {h.clock_slips}, "
+            f"notify {terminal(h.notify or '-')}"
         )
     return "\n".join(lines)

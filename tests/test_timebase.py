@@ -99,3 +99,22 @@ def test_held_samples_come_out_at_the_end_of_the_settling_or_on_flush():
     out = [ticks.push(round(k * P), k / 60 + 0.01, k) for k in range(30)]
     assert all(o == [] for o in out)
     assert [item for _, item in ticks.flush()] == list(range(30))
+
+
+def test_a_sensors_clock_slips_are_shown_in_the_status_and_on_the_dashboard():
+    from types import SimpleNamespace
+
+    from legcap.ble.acquisition import SensorHealth
+    from legcap.config import SEGMENTS
+    from legcap.dashboard.panels import health_text
+    from legcap.status import health_table
+    from legcap.stream import SensorCounters
+
+    assert "clock slips 3" in health_table([SensorHealth("pelvis", clock_slips=3)])
+    live = SimpleNamespace(
+        health=[SensorHealth(s, clock_slips=2 * (s == "pelvis")) for s in SEGMENTS]
+    )
+    ctx = SimpleNamespace(live=live, loss_alert_percent=5.0, low_battery_percent=20)
+    frame = SimpleNamespace(health=[SensorCounters() for _ in SEGMENTS])
+    text = health_text(SimpleNamespace(frame=frame, ctx=ctx, rates=[60.0] * 5))
+    assert text.count("clock slips") == 1 and "host, 2 clock slips" in text

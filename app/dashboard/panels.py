@@ -476,6 +476,8 @@ def health_text(d: PanelState) -> str:
             age = now - h.last_sample_s if h.last_sample_s is not None else float("nan")
             battery = "?" if h.battery_percent is None else str(h.battery_percent)
             clock, notify = escaping.markdown(h.clock), escaping.markdown(h.notify or "–")
+            if h.clock_slips:  # whole-tick corrections for crystal drift (legcap.ble.timebase)
+                clock += f", {h.clock_slips} clock slips"
             row += (
                 f" {'yes' if h.connected else '**no**'} | {_fmt(age, 1)} | {battery} | {clock} |"
                 f" {notify} |"

@@ -29,6 +29,7 @@ from legcap.emulation.dots import (
 )
 from legcap.pipeline import Pipeline
 from legcap.stream import Frame, Sample
+from legcap.types import BoolArray
 
 #: Samples taken this long (s) after a sensor's start command must all reach the filter.
 SETTLED_AFTER_S = 3.0
@@ -121,8 +122,8 @@ def run_condition(
         scan_timeout_s=0.1,
     )  # fmt: skip
     pipeline = Pipeline(source, cfg, clock=clock)
-    frames: dict[int, Frame] = {}
-    pipeline.add_sink(lambda f: frames.__setitem__(f.tick, f), maxsize=10**7)
+    valid: dict[int, BoolArray] = {}  # tick → which sensors the filter got a sample from
+    pipeline.add_sink(lambda f: valid.__setitem__(f.tick, f.valid), maxsize=10**7)
     pushed: list[dict[bytes, tuple[float, str]]] = [{} for _ in SEGMENTS]
 
     aligner = pipeline.aligner
@@ -143,7 +144,7 @@ def run_condition(
     period_us = 1e6 / cfg.rate_hz
     health = {h.segment: h for h in source.health}
     out = [
-        _sensor_timing(seg, dots[seg], faults[seg], pushed[j], frames, t0, period_us, seconds, j,
+        _sensor_timing(seg, dots[seg], faults[seg], pushed[j], valid, t0, period_us, seconds, j,
                        health[seg].clock_slips, pipeline.aligner.counters[j].late)
         for j, seg in enumerate(SEGMENTS)
     ]  # fmt: skip
@@ -155,7 +156,7 @@ def _sensor_timing(
     dot: InProcessDot,
     faults: Faults,
     pushed: dict[bytes, tuple[float, str]],
-    frames: dict[int, Frame],
+    valid: dict[int, BoolArray],
     t0_us: float,
     period_us: float,
     seconds: float,
@@ -184,7 +185,7 @@ def _sensor_timing(
             late_after += 1
         elif status == "duplicate":
             duplicate_after += 1
-        elif tick in frames and frames[tick].valid[j]:
+        elif tick in valid and valid[tick][j]:
             reached += 1
             ticks.append(tick)
     missing = (max(ticks) - min(ticks) + 1 - len(set(ticks))) if ticks else 0

@@ -11,7 +11,7 @@ samples on one tick whenever that smallest delay drops by half a period. Here in
   subscribing, the samples are held back until that delay is known: a backlog arrives late and
   would make K too late. No sample is older than the start command, so the offset lies between
   `start − first sensor time` and the smallest `host − sensor`: K is chosen once these are
-  within `hysteresis_ticks` plus a period (a current delivery), or once the smallest delay has
+  within `hysteresis_ticks` (a current delivery), or once the smallest delay has
   not fallen by a quarter period for `STABLE_S` (a backlog has drained), or at the latest after
   a settling time;
 - afterwards K moves by one tick at a time, only when the host estimate has disagreed with the
@@ -147,7 +147,7 @@ class SensorTicks(Generic[T]):
         if self._earliest_us is None:
             return False
         bracket = least_us - (self._earliest_us - self._s0)
-        return bracket <= self.hysteresis_us + self.grid.period_us
+        return bracket <= self.hysteresis_us
 
     def _least_delay(self, host_us: float, d: float) -> float:
         """Push one `host − sensor` (µs) and return the window's smallest (a monotonic queue)."""

@@ -32,6 +32,7 @@ import asyncio
 import contextlib
 import logging
 import os
+import random
 import signal
 import subprocess
 import sys
@@ -44,6 +45,7 @@ from legcap.ble.configuration import OUTPUT_RATES_HZ
 from legcap.emulation.bluez_dot import ACQUIRE_NOTIFY_MODES, DEFAULT_NAME, BluezDot, device_address
 from legcap.emulation.bluez_emulator import BlueZEmulator
 from legcap.emulation.dbus_objects import BLUEZ_SERVICE
+from legcap.emulation.dots import Radio
 from legcap.emulation.private_bus import stop_process
 
 
@@ -68,6 +70,13 @@ async def serve(args: argparse.Namespace) -> int:
         )
         for index in range(1, args.devices + 1)
     ]
+    truth = open(args.truth, "w") if args.truth else None  # closed below
+    for dot in dots:
+        if args.radio != "none":
+            rng = random.Random(args.seed * 7919 + dot.index)
+            dot.radio = Radio.typical(rng, backlog=args.radio == "typical",
+                                      drift=args.radio == "typical")  # fmt: skip
+        dot.truth = truth
     # Unix fds negotiated: AcquireNotify replies carry a socket.
     bus = MessageBus(bus_address=args.bus, negotiate_unix_fd=True)
     await bus.connect()
@@ -89,6 +98,8 @@ async def serve(args: argparse.Namespace) -> int:
         print("ready", flush=True)
         await emulator.stopped.wait()
         await emulator.close()
+        if truth is not None:
+            truth.close()
         with contextlib.suppress(Exception):
             await bus.release_name(BLUEZ_SERVICE)
         return 0
@@ -125,6 +136,14 @@ def _parser() -> argparse.ArgumentParser:
         choices=ACQUIRE_NOTIFY_MODES,
         help="how AcquireNotify is answered (default accept, as BlueZ does)",
     )
+    parser.add_argument(
+        "--radio",
+        default="none",
+        choices=("none", "bursts", "typical"),
+        help="connection-event delivery: bursts (interval 7.5–50 ms per device) or typical "
+        "(also a backlog ≤ 2 s after subscribing, drift ±100 ppm, jitter ≤ 2 ms); default none",
+    )
+    parser.add_argument("--truth", help="with --radio: log each delivered sample's true time here")
     parser.add_argument("--connect-delay", type=float, default=0.1, help="seconds per connection")
     parser.add_argument("--advertising-interval", type=float, default=0.1, help="seconds")
     parser.add_argument("-v", "--verbose", action="store_true", help="log to stderr")

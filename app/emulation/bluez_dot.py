@@ -12,13 +12,13 @@ import random
 import socket
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Protocol, TextIO
 
 from legcap import quaternion
 from legcap.ble import configuration, measurement
 from legcap.ble.measurement import HeadingStatus, PayloadMode
 from legcap.emulation.dbus_objects import ADAPTER_PATH
-from legcap.emulation.dots import DotSync
+from legcap.emulation.dots import DotSync, Radio
 
 DEFAULT_NAME = "Xsens DOT"  # advertised name of firmware ≤ 2.4.0
 ADDRESS_PREFIX = "D4:22:CD:00:00"
@@ -199,6 +199,10 @@ class BluezDot:
         self.silenced = 0  # measurement notifications swallowed by a "silent" acquisition
         self.stream_task: asyncio.Task[None] | None = None
         self.sync = DotSync()  # the message service's sync (reference §3.5)
+        self.radio: Radio | None = None  # connection-event delivery (else each when taken)
+        # With connection events: one line per delivered measurement (address, host monotonic
+        # time it was taken, s, its quaternion's float32 bytes in hex), to check placement.
+        self.truth: TextIO | None = None
 
     def clock_us(self, t: float) -> int:
         """The sensor clock at emulator time `t` (µs, not yet wrapped at 2³²)."""

@@ -15,6 +15,8 @@ from __future__ import annotations
 import asyncio
 import logging
 import struct
+import time
+from collections import deque
 from collections.abc import Awaitable, Callable
 from typing import Any
 
@@ -53,6 +55,7 @@ from legcap.emulation.dbus_objects import (
     att_error,
     option,
 )
+from legcap.emulation.dots import Radio
 
 log = logging.getLogger("legcap.bluez_emulator")
 
@@ -300,6 +303,9 @@ class GattServer:
         Samples are due at t0 + k/rate; after a stall the backlog goes out at once, as a
         sensor's queued notifications would.
         """
+        if dot.radio is not None:
+            await self._stream_by_events(dot, dot.radio)
+            return
         period = 1.0 / dot.rate_hz
         t0 = self.now()
         k = 0
@@ -317,6 +323,41 @@ class GattServer:
                 dot.dropped += 1
             elif self.notifications.notify(dot, 0x2003, payload):
                 dot.sent += 1
+
+    async def _stream_by_events(self, dot: BluezDot, radio: Radio) -> None:
+        """Samples on the drifting crystal's grid, released in bursts at connection events,
+        nothing for `backlog_s` after the start command (legcap.emulation.dots.Radio)."""
+        period = 1.0 / dot.rate_hz / (1 + radio.drift_ppm * 1e-6)
+        t0 = self.now()
+        to_host = time.monotonic() - t0  # emulator time → this machine's monotonic clock
+        clock0 = dot.clock_us(t0)
+        base = t0 + radio.backlog_s + dot.rng.uniform(0.0, radio.interval_s)
+        event, k = base, 0
+        queue: deque[tuple[float, bytes]] = deque()
+        while dot.measuring:
+            taken = t0 + k * period
+            if taken > event:
+                await asyncio.sleep(max(0.0, event - self.now()))
+                for _ in range(min(radio.burst_max, len(queue))):
+                    when, payload = queue.popleft()
+                    if self.notifications.notify(dot, 0x2003, payload):
+                        dot.sent += 1
+                        if dot.truth is not None:
+                            line = f"{dot.address} {when + to_host!r} {payload[4:20].hex()}\n"
+                            dot.truth.write(line)
+                base += radio.interval_s
+                event = base + dot.rng.uniform(0.0, radio.jitter_s)
+                continue
+            await asyncio.sleep(max(0.0, taken - self.now()))
+            quat, gyr = dot.motion(taken)
+            quat = tuple(quaternion.multiply(dot.heading, quat))
+            dot.last_quat = quat
+            k += 1
+            if dot.loss and dot.rng.random() < dot.loss:
+                dot.dropped += 1
+            else:
+                clock_us = clock0 + round((k - 1) * 1e6 / dot.rate_hz)
+                queue.append((taken, encode_custom_mode_3(clock_us, quat, gyr)))
 
     def end_link(self, dot: BluezDot) -> None:
         """The link is gone: the DOT stops measuring and its notify sessions end."""

@@ -18,12 +18,11 @@ import numpy as np
 
 from legcap.ble.acquisition import DotSource
 from legcap.clock import VirtualClock
-from legcap.config import SEGMENTS, load_config
+from legcap.config import SEGMENTS, Config, load_config
 from legcap.emulation.dots import (
     EmulatedClient,
     EmulatedScanner,
     Faults,
-    InProcessDot,
     Radio,
     emulated_set,
 )
@@ -99,6 +98,58 @@ def _key(quat: np.ndarray) -> bytes:
     return np.asarray(quat, np.float32).tobytes()
 
 
+class _Observer:
+    """What the aligner made of each sample (placed µs, "ok"/"late"/"duplicate", by the sample's
+    identity) and which sensors each tick gave the filter (the pipeline's frames)."""
+
+    def __init__(self, pipeline: Pipeline) -> None:
+        self.pipeline = pipeline
+        self.valid: dict[int, BoolArray] = {}
+        pipeline.add_sink(lambda f: self.valid.__setitem__(f.tick, f.valid), maxsize=10**7)
+        self.pushed: list[dict[bytes, tuple[float, str]]] = [{} for _ in SEGMENTS]
+        aligner = pipeline.aligner
+        push = aligner.push
+
+        def observed(sample: Sample) -> list[Frame]:
+            c = aligner.counters[sample.sensor]
+            late, duplicates = c.late, c.duplicates
+            out = push(sample)
+            status = "late" if c.late > late else "duplicate" if c.duplicates > duplicates else "ok"
+            self.pushed[sample.sensor][_key(sample.quat)] = (float(sample.time_us), status)
+            return out
+
+        aligner.push = observed  # type: ignore[method-assign]  # observe, then the real push
+
+    def judge(
+        self,
+        source: DotSource,
+        truths: dict[str, list[tuple[float, bytes]]],
+        settled_from_s: dict[str, float],
+        radios: dict[str, Radio],
+        seconds: float,
+    ) -> list[SensorTiming]:
+        """Per sensor: `truths` (true host-clock sample time, s; identity) of every delivered
+        sample, judged from `settled_from_s` (host clock, s) on."""
+        aligner = self.pipeline.aligner
+        assert aligner.t0_us is not None
+        health = {h.segment: h for h in source.health}
+        return [
+            _sensor_timing(
+                seg, truths[seg], settled_from_s[seg], radios[seg], self.pushed[j], self.valid,
+                aligner.t0_us, aligner.period_us, seconds, j, health[seg].clock_slips,
+                aligner.counters[j].late,
+            )
+            for j, seg in enumerate(SEGMENTS)
+        ]  # fmt: skip
+
+
+def _with_addresses(addresses: dict[str, str]) -> Config:
+    cfg = load_config()
+    return replace(
+        cfg, sensors={seg: replace(cfg.sensors[seg], address=addresses[seg]) for seg in SEGMENTS}
+    )
+
+
 def run_condition(
     condition: str, seconds: float, seed: int = 0
 ) -> tuple[list[SensorTiming], Pipeline, DotSource]:
@@ -113,48 +164,72 @@ def run_condition(
         for j, seg in enumerate(SEGMENTS)
     }
     dots = emulated_set(seconds=seconds + 10, seed=seed, faults=faults, clock=clock)
-    cfg = load_config()
-    cfg = replace(
-        cfg, sensors={seg: replace(cfg.sensors[seg], address=d.address) for seg, d in dots.items()}
-    )
+    cfg = _with_addresses({seg: d.address for seg, d in dots.items()})
     source = DotSource(
         cfg, scanner=EmulatedScanner, client_factory=EmulatedClient, clock=clock,
         scan_timeout_s=0.1,
     )  # fmt: skip
     pipeline = Pipeline(source, cfg, clock=clock)
-    valid: dict[int, BoolArray] = {}  # tick → which sensors the filter got a sample from
-    pipeline.add_sink(lambda f: valid.__setitem__(f.tick, f.valid), maxsize=10**7)
-    pushed: list[dict[bytes, tuple[float, str]]] = [{} for _ in SEGMENTS]
-
-    aligner = pipeline.aligner
-    push = aligner.push
-
-    def observed(sample: Sample) -> list[Frame]:
-        c = aligner.counters[sample.sensor]
-        late, duplicates = c.late, c.duplicates
-        out = push(sample)
-        status = "late" if c.late > late else "duplicate" if c.duplicates > duplicates else "ok"
-        pushed[sample.sensor][_key(sample.quat)] = (float(sample.time_us), status)
-        return out
-
-    aligner.push = observed  # type: ignore[method-assign]  # observe, then the real push
+    observer = _Observer(pipeline)
     asyncio.run(pipeline.run(duration_s=seconds))
-    t0 = pipeline.aligner.t0_us
-    assert t0 is not None
-    period_us = 1e6 / cfg.rate_hz
-    health = {h.segment: h for h in source.health}
-    out = [
-        _sensor_timing(seg, dots[seg], faults[seg], pushed[j], valid, t0, period_us, seconds, j,
-                       health[seg].clock_slips, pipeline.aligner.counters[j].late)
+    truths = {
+        seg: [
+            (d.epoch + taken, _key(d.quat[k % d.quat.shape[0]])) for _, taken, _, k in d.deliveries
+        ]
+        for seg, d in dots.items()
+    }
+    settled = {seg: d.epoch + d.stream_starts[0] + SETTLED_AFTER_S for seg, d in dots.items()}
+    radios = {seg: f.radio for seg, f in faults.items() if f.radio is not None}
+    return observer.judge(source, truths, settled, radios, seconds), pipeline, source
+
+
+def run_bluez(
+    seconds: float, radio: str = "typical", seed: int = 0
+) -> tuple[list[SensorTiming], Pipeline, DotSource]:
+    """The same check through the emulated BlueZ (another process, real bleak, a private
+    D-Bus) on the real clock: `radio` is its `--radio` (bursts or typical); the emulator logs
+    each delivered sample's true time (`--truth`)."""
+    import tempfile
+    from pathlib import Path
+
+    from legcap.emulation.bluez import EmulatorProcess
+    from legcap.emulation.private_bus import private_bus, use_as_system_bus
+
+    with tempfile.TemporaryDirectory() as tmp:
+        truth_path = Path(tmp) / "truth.txt"
+        args = ["--radio", radio, "--truth", str(truth_path), "--seed", str(seed)]
+        with (
+            private_bus() as bus,
+            EmulatorProcess(bus, len(SEGMENTS), args=args) as emulator,
+            use_as_system_bus(bus),
+        ):
+            by_segment = dict(zip(SEGMENTS, emulator.addresses, strict=True))
+            cfg = _with_addresses(by_segment)
+            source = DotSource(cfg, scan_timeout_s=1.0)
+            pipeline = Pipeline(source, cfg)
+            observer = _Observer(pipeline)
+            asyncio.run(pipeline.run(duration_s=seconds))
+        lines = truth_path.read_text().split()
+    segment_of = {a: seg for seg, a in by_segment.items()}
+    truths: dict[str, list[tuple[float, bytes]]] = {seg: [] for seg in SEGMENTS}
+    for address, taken, quat in zip(lines[::3], lines[1::3], lines[2::3], strict=True):
+        truths[segment_of[address]].append((float(taken), bytes.fromhex(quat)))
+    # the first sample comes within a period of the start command
+    settled = {seg: t[0][0] + SETTLED_AFTER_S for seg, t in truths.items()}
+    radios = {
+        seg: Radio.typical(
+            random.Random(seed * 7919 + j + 1), backlog=radio == "typical", drift=radio == "typical"
+        )
         for j, seg in enumerate(SEGMENTS)
-    ]  # fmt: skip
-    return out, pipeline, source
+    }
+    return observer.judge(source, truths, settled, radios, seconds), pipeline, source
 
 
 def _sensor_timing(
     seg: str,
-    dot: InProcessDot,
-    faults: Faults,
+    truths: list[tuple[float, bytes]],
+    settled_from_s: float,
+    radio: Radio,
     pushed: dict[bytes, tuple[float, str]],
     valid: dict[int, BoolArray],
     t0_us: float,
@@ -164,22 +239,19 @@ def _sensor_timing(
     slips: int,
     late: int,
 ) -> SensorTiming:
-    assert faults.radio is not None
-    settled_from = dot.stream_starts[0] + SETTLED_AFTER_S
-    n_quat = dot.quat.shape[0]
-    reached = late_after = duplicate_after = dropped_after = off_by_more = worst = 0
+    reached = late_after = duplicate_after = dropped_after = off_by_more = worst = sent = 0
     ticks = []
-    for _delivered, taken, _clock_us, k in dot.deliveries:
-        if taken < settled_from:
+    for taken_s, key in truths:
+        if taken_s < settled_from_s:
             continue
-        got = pushed.get(_key(dot.quat[k % n_quat]))
+        sent += 1
+        got = pushed.get(key)
         if got is None:
             dropped_after += 1
             continue
         placed_us, status = got
         tick = round((placed_us - t0_us) / period_us)
-        true_tick = round(((taken + dot.epoch) * 1e6 - t0_us) / period_us)
-        error = abs(tick - true_tick)
+        error = abs(tick - round((taken_s * 1e6 - t0_us) / period_us))
         worst, off_by_more = max(worst, error), off_by_more + (error > 1)
         if status == "late":
             late_after += 1
@@ -191,10 +263,9 @@ def _sensor_timing(
     missing = (max(ticks) - min(ticks) + 1 - len(set(ticks))) if ticks else 0
     rate_hz = 1e6 / period_us
     return SensorTiming(
-        segment=seg, radio=faults.radio, sent_after=sum(1 for e in dot.deliveries
-                                                       if e[1] >= settled_from),
-        reached=reached, late_after=late_after, duplicate_after=duplicate_after,
-        dropped_after=dropped_after, late=late, missing_ticks=missing, slips=slips,
-        slip_bound=int(abs(faults.radio.drift_ppm) * 1e-6 * seconds * rate_hz) + 1,
+        segment=seg, radio=radio, sent_after=sent, reached=reached, late_after=late_after,
+        duplicate_after=duplicate_after, dropped_after=dropped_after, late=late,
+        missing_ticks=missing, slips=slips,
+        slip_bound=int(abs(radio.drift_ppm) * 1e-6 * seconds * rate_hz) + 1,
         worst_error=worst, off_by_more=off_by_more,
     )  # fmt: skip

@@ -35,3 +35,19 @@ def test_a_backlog_is_recorded_as_late_and_the_recording_says_its_time_base():
     assert sum(t.late > 0 for t in timings) >= 3
     assert all(t.late_after == 0 for t in timings)
     assert source.time_base.startswith("sensor clock, host-aligned offset")
+
+
+@pytest.mark.bluez
+@pytest.mark.slow
+def test_through_real_bleak_and_the_emulated_bluez_with_connection_events():
+    from conftest import require_executable
+    from legcap.emulation.timing import run_bluez
+
+    require_executable("dbus-daemon", "dbus")
+    # Real time on a shared machine: samples may come late or still be on their way at the end
+    # (bench/bench_timebase.py --bluez counts them), so the placement alone is asserted here.
+    timings, pipeline, source = run_bluez(12.0, "typical", seed=2)
+    assert all(c.duplicates == 0 for c in pipeline.aligner.counters)
+    for t in timings:
+        assert t.reached > 0 and t.duplicate_after == 0, t
+        assert t.slips <= t.slip_bound and t.off_by_more == 0, t

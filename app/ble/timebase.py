@@ -13,7 +13,7 @@ samples on one tick whenever that smallest delay drops by half a period. Here in
   `start − first sensor time` and the smallest `host − sensor`: K is chosen once these are
   within `hysteresis_ticks` (a current delivery), or once the smallest delay has
   not fallen by a quarter period for `STABLE_S` (a backlog has drained), or at the latest after
-  a settling time;
+  `SETTLE_AFTER_SUBSCRIBE_S`;
 - afterwards K moves by one tick at a time, only when the host estimate has disagreed with the
   placement by more than `hysteresis_ticks` for `persist_s`: a clock slip, counted. A slow
   crystal skips one tick (K + 1); a fast one drops the sample that would fall on the tick its
@@ -39,11 +39,13 @@ DELAY_WINDOW_S = 10.0
 HYSTERESIS_TICKS = 0.75
 #: … for this long (s) before K moves by one tick.
 PERSIST_S = 5.0
-#: After subscribing, the samples are held (not placed) for this long (s): BLE may deliver a
-#: backlog of up to 2 s first, and only the samples after it show the true receive delay. The
+#: After subscribing, the samples are held (not placed) at most this long (s; it bounds the
+#: memory): BLE may deliver a backlog of up to 2 s first, and only the samples after it show the
+#: true receive delay. A deadline that ends the hold while a backlog still drains would fix K
+#: seconds late, so normally the hold ends by the bracket or the stable delay (STABLE_S). The
 #: held samples are placed then and, being old, reach the aligner as late (recorded, not
 #: filtered); from then on every sample goes straight through.
-SETTLE_AFTER_SUBSCRIBE_S = 2.9
+SETTLE_AFTER_SUBSCRIBE_S = 10.0
 #: The smallest receive delay is taken as known once it has not fallen by a quarter period for
 #: this long (s): a draining backlog lowers it by about a period per sample.
 STABLE_S = 0.5

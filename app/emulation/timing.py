@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import random
+import time
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -32,6 +33,8 @@ from legcap.types import BoolArray
 
 #: Samples taken this long (s) after a sensor's start command must all reach the filter.
 SETTLED_AFTER_S = 3.0
+#: Samples taken this close (s) to the run's end may still be on their way: not judged.
+IN_FLIGHT_S = 0.5
 
 
 def _radio(condition: str, rng: random.Random) -> Radio:
@@ -127,15 +130,18 @@ class _Observer:
         settled_from_s: dict[str, float],
         radios: dict[str, Radio],
         seconds: float,
+        end_s: float,
     ) -> list[SensorTiming]:
         """Per sensor: `truths` (true host-clock sample time, s; identity) of every delivered
-        sample, judged from `settled_from_s` (host clock, s) on."""
+        sample, judged from `settled_from_s` (host clock, s) on, up to IN_FLIGHT_S before the
+        run's end `end_s` (host clock, s: later ones may still be on their way)."""
         aligner = self.pipeline.aligner
         assert aligner.t0_us is not None
         health = {h.segment: h for h in source.health}
         return [
             _sensor_timing(
-                seg, truths[seg], settled_from_s[seg], radios[seg], self.pushed[j], self.valid,
+                seg, [t for t in truths[seg] if t[0] < end_s - IN_FLIGHT_S], settled_from_s[seg],
+                radios[seg], self.pushed[j], self.valid,
                 aligner.t0_us, aligner.period_us, seconds, j, health[seg].clock_slips,
                 aligner.counters[j].late,
             )
@@ -180,7 +186,8 @@ def run_condition(
     }
     settled = {seg: d.epoch + d.stream_starts[0] + SETTLED_AFTER_S for seg, d in dots.items()}
     radios = {seg: f.radio for seg, f in faults.items() if f.radio is not None}
-    return observer.judge(source, truths, settled, radios, seconds), pipeline, source
+    end = clock.now()
+    return observer.judge(source, truths, settled, radios, seconds, end), pipeline, source
 
 
 def run_bluez(
@@ -209,6 +216,7 @@ def run_bluez(
             pipeline = Pipeline(source, cfg)
             observer = _Observer(pipeline)
             asyncio.run(pipeline.run(duration_s=seconds))
+            end = time.monotonic()
         lines = truth_path.read_text().split()
     segment_of = {a: seg for seg, a in by_segment.items()}
     truths: dict[str, list[tuple[float, bytes]]] = {seg: [] for seg in SEGMENTS}
@@ -222,7 +230,7 @@ def run_bluez(
         )
         for j, seg in enumerate(SEGMENTS)
     }
-    return observer.judge(source, truths, settled, radios, seconds), pipeline, source
+    return observer.judge(source, truths, settled, radios, seconds, end), pipeline, source
 
 
 def _sensor_timing(

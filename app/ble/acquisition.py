@@ -152,11 +152,12 @@ async def scan(timeout_s: float = 5.0, scanner: Scanner | None = None) -> list[D
 
 
 class HostClockMapping:
-    """A sensor's sample clock → the host clock (µs), for sensors that are not DOT-synced.
+    """A sample clock → the host clock (µs): one shared by the sensors a DOT sync succeeded on
+    (the others are placed by their own clocks, legcap.ble.timebase).
 
     The offset is the smallest (host − sensor) time over the last `window_s`: the sample that
     travelled fastest shows the clock difference plus the shortest transport delay, and a window
-    follows a slow drift of the sensor's crystal.
+    follows a slow drift of the root's crystal.
     """
 
     def __init__(self, window_s: float = 10.0) -> None:

@@ -3,7 +3,8 @@
 A device model streams byte-exact Custom mode 3 notifications (legcap.ble.measurement) from a motion
 source at the configured rate, with injectable faults: packet loss, disconnect/reconnect windows,
 wrong-length packets, delayed or reordered delivery, a draining battery, a reboot (the sample
-clock back to 0), a sensor that never answers. `EmulatedScanner` and `EmulatedClient` offer the
+clock back to 0), a sensor that never answers, and connection-event delivery (`Radio`: bursts,
+a backlog after subscribing, crystal drift, jitter). `EmulatedScanner` and `EmulatedClient` offer the
 part of bleak's `BleakScanner`/`BleakClient` API that legcap.ble.acquisition uses, so
 `legcap live --emulate` runs the unmodified acquisition code on five emulated sensors. (The
 emulated BlueZ of legcap.emulation.bluez runs the same code through real bleak.)
@@ -141,9 +142,10 @@ class InProcessDot:
         self.sent = 0  # notifications generated while measuring (before loss)
         self.delivered = 0
         self.lost = 0
-        # Per delivered measurement: (delivery time, true sample time, both emulator time s, and
-        # the sensor clock µs it carries), for tests and benches to check the placement.
-        self.deliveries: list[tuple[float, float, int, int]] = []  # … and the sample's index
+        # When a list (tests and benches set one: it grows with the session): per delivered
+        # measurement (delivery time, true sample time, both emulator time s, the sensor clock
+        # µs it carries, the sample's index), to check the placement against.
+        self.deliveries: list[tuple[float, float, int, int]] | None = None
         self.stream_starts: list[float] = []  # emulator time of each start command (s)
         # Emulator time 0 for this device; one epoch for a set, so that the sensors sample at the
         # same instants (as DOTs do, synced or not).
@@ -295,7 +297,8 @@ class EmulatedClient:
         """Deliver the k-th measurement now and log when it was taken (emulator time, s)."""
         self._deliver(gatt.MEDIUM_PAYLOAD, data)
         self.dot.delivered += 1
-        self.dot.deliveries.append((self._now(), taken, clock_us, k))
+        if self.dot.deliveries is not None:
+            self.dot.deliveries.append((self._now(), taken, clock_us, k))
 
     async def _stream(self) -> None:
         self.dot.stream_starts.append(self._now())

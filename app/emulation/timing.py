@@ -170,6 +170,9 @@ def run_condition(
         for j, seg in enumerate(SEGMENTS)
     }
     dots = emulated_set(seconds=seconds + 10, seed=seed, faults=faults, clock=clock)
+    deliveries: dict[str, list[tuple[float, float, int, int]]] = {seg: [] for seg in dots}
+    for seg, d in dots.items():
+        d.deliveries = deliveries[seg]
     cfg = _with_addresses({seg: d.address for seg, d in dots.items()})
     source = DotSource(
         cfg, scanner=EmulatedScanner, client_factory=EmulatedClient, clock=clock,
@@ -180,7 +183,8 @@ def run_condition(
     asyncio.run(pipeline.run(duration_s=seconds))
     truths = {
         seg: [
-            (d.epoch + taken, _key(d.quat[k % d.quat.shape[0]])) for _, taken, _, k in d.deliveries
+            (d.epoch + taken, _key(d.quat[k % d.quat.shape[0]]))
+            for _, taken, _, k in deliveries[seg]
         ]
         for seg, d in dots.items()
     }

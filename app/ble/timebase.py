@@ -48,7 +48,7 @@ PERSIST_S = 5.0
 SETTLE_AFTER_SUBSCRIBE_S = 10.0
 #: The smallest receive delay is taken as known once it has not fallen by a quarter period for
 #: this long (s): a draining backlog lowers it by about a period per sample.
-STABLE_S = 0.5
+STABLE_S = 0.3
 #: After a reboot (a new clock segment without a new subscription) the delivery is current:
 #: holding for less than the aligner's lateness (0.1 s) loses nothing.
 SETTLE_AFTER_REBOOT_S = 0.08

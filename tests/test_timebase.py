@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import itertools
 
-from legcap.ble.timebase import HYSTERESIS_TICKS, PERSIST_S, SensorTicks, TickGrid
+from legcap.ble.timebase import HYSTERESIS_TICKS, PERSIST_S, STABLE_S, SensorTicks, TickGrid
 
 P = 1e6 / 60  # µs
 
@@ -96,9 +96,15 @@ def test_held_samples_come_out_at_the_end_of_the_settling_or_on_flush():
     grid = TickGrid(P)
     ticks: SensorTicks[int] = SensorTicks(grid)
     ticks.new_segment(0.0, 1.0)
-    out = [ticks.push(round(k * P), k / 60 + 0.01, k) for k in range(30)]
+    # 0.25 s of samples, shorter than STABLE_S: nothing is known yet
+    out = [ticks.push(round(k * P), k / 60 + 0.01, k) for k in range(15)]
     assert all(o == [] for o in out)
-    assert [item for _, item in ticks.flush()] == list(range(30))
+    assert [item for _, item in ticks.flush()] == list(range(15))
+    # a delay that stayed put for STABLE_S releases everything held
+    ticks.new_segment(10.0, 1.0)
+    n = int(STABLE_S * 60) + 2
+    out = [ticks.push(round(k * P), 10.0 + k / 60 + 0.01, k) for k in range(n)]
+    assert all(o == [] for o in out[:-2]) and [i for _, i in out[-2]] == list(range(n - 1))
 
 
 def test_a_sensors_clock_slips_are_shown_in_the_status_and_on_the_dashboard():

@@ -18,7 +18,13 @@ from legcap.config import JOINTS, SEGMENTS, SIDES, Config, Noise
 from legcap.formats.dotcsv import SensorRecording
 from legcap.formats.session import REFERENCE_JOINTS, Reference, Session
 from legcap.kinematics import knee_flexion
-from legcap.processing import CAUSAL, Progress, process_session, read_recordings
+from legcap.processing import (
+    CAUSAL,
+    ProcessedSession,
+    Progress,
+    process_session,
+    read_recordings,
+)
 from legcap.statistics import percentile_error, rmse, rmse_per_axis
 from legcap.stream import near_origin
 from legcap.types import IntArray
@@ -128,8 +134,12 @@ def evaluate(
     progress: Progress | None = None,
     recordings: dict[str, SensorRecording] | None = None,
     warn: Progress | None = None,
+    run: ProcessedSession | None = None,
 ) -> Evaluation:
-    """Score a session that has a reference; `config` overrides the session's (e.g. G, R)."""
+    """Score a session that has a reference; `config` overrides the session's (e.g. G, R).
+
+    `run`: the session already through the data path with `config` (`process_session` of
+    `recordings`), so that a caller that has one (the report) does not run the filter again."""
     from legcap.errors import UserError
 
     config = config or session.config
@@ -139,7 +149,8 @@ def evaluate(
             f"{session.path}: has no reference (session.yaml: reference), nothing to score"
         )
     recordings = recordings or read_recordings(session, progress, warn)
-    run = process_session(recordings, config, progress)
+    if run is None:
+        run = process_session(recordings, config, progress)
     ticks = reference_ticks(reference, run.aligned, common_clock_origin(recordings))
     has_ref = ticks >= 0
     k = ticks[has_ref]

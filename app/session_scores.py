@@ -84,9 +84,14 @@ class SessionScores:
 
 
 def score_session(
-    recordings: dict[str, SensorRecording], reference: Reference, config: Config
+    recordings: dict[str, SensorRecording],
+    reference: Reference,
+    config: Config,
+    run: ProcessedSession | None = None,
 ) -> SessionScores:
-    run = process_session(recordings, config)
+    """`run`: `recordings` already through the data path with `config`, if the caller has it."""
+    if run is None:
+        run = process_session(recordings, config)
     N = run.aligned.n_ticks
     ticks = reference_ticks(reference, run.aligned, common_clock_origin(recordings))
     ok = ticks >= 0

@@ -143,3 +143,37 @@ def test_alignment_puts_every_sample_on_its_tick_and_marks_the_gaps(tmp_path):
     # T is the measured interval between consecutive samples, nominal next to a gap
     assert set(np.round(a.T[1:, 0] * 1e6).astype(int)) <= {16666, 16667}
     assert a.T[12, j] == pytest.approx(1 / 60)
+
+
+def test_the_reference_reads_every_row_and_column_as_written(simulated_session):
+    written = np.loadtxt(simulated_session / "reference.csv", delimiter=",", skiprows=1)
+    names = (simulated_session / "reference.csv").read_text().split("\n", 1)[0].split(",")
+    ref = read_session(simulated_session).read_reference()
+    assert ref is not None
+    assert ref.time_us.size == written.shape[0]
+    for joint, xyz in ref.positions.items():
+        for i, axis in enumerate("xyz"):
+            assert np.array_equal(xyz[:, i], written[:, names.index(f"{joint}_{axis}")])
+    for side, flex in ref.knee_flexion_deg.items():
+        assert np.array_equal(flex, written[:, names.index(f"knee_flexion_{side}_deg")])
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (lambda row: row.replace(",", ",x", 1), "a field is not a number"),
+        (lambda row: row.rsplit(",", 1)[0], "expected 15 fields, found 14"),
+        (lambda row: row + ",", "a field is not a number"),
+    ],
+    ids=["text", "a field short", "padded"],
+)
+def test_a_bad_reference_line_far_into_the_file_is_named(simulated_session_copy, edit, message):
+    """Regression (issue 15): the reference is parsed in blocks now; a bad line is still refused
+    with its line number, wherever it is."""
+    path = simulated_session_copy / "reference.csv"
+    lines = path.read_text().split("\n")
+    k = len(lines) // 2
+    lines[k] = edit(lines[k])
+    path.write_text("\n".join(lines))
+    with pytest.raises(UserError, match=rf"reference\.csv: line {k + 1}: {message}$"):
+        read_session(simulated_session_copy).read_reference()

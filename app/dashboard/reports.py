@@ -54,8 +54,8 @@ def report_html(session_dir: Path, data_root: Path) -> str:
     run = process_session(recordings, cfg)
     evaluation = cdf = None
     if (reference := session.read_reference()) is not None:
-        evaluation = evaluate(session, cfg, recordings=recordings)
-        cdf = score_session(recordings, reference, cfg).error_cdf_cm()
+        evaluation = evaluate(session, cfg, recordings=recordings, run=run)
+        cdf = score_session(recordings, reference, cfg, run=run).error_cdf_cm()
     cycling = pedalling_metrics(joint_angles(run.q_filtered), cfg.rate_hz)
     section = _progress(session, data_root)
     return build_report(

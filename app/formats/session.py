@@ -16,6 +16,7 @@ from __future__ import annotations
 import io
 import math
 import os
+import re
 import shutil
 import stat
 from dataclasses import dataclass, field, replace
@@ -38,6 +39,7 @@ from legcap.config import (
 )
 from legcap.errors import UserError
 from legcap.escaping import excerpt
+from legcap.formats.csvrows import parse_rows
 from legcap.formats.dotcsv import (
     SensorRecording,
     format_session_rows,
@@ -309,21 +311,51 @@ def append_calibration(path: Path, entry: dict[str, Any]) -> int:
 
 
 def read_reference(path: Path) -> Reference:
-    """Read reference.csv by column name (see the module docstring)."""
+    """Read reference.csv by column name (see the module docstring).
+
+    The data rows go to numpy in blocks (legcap.formats.csvrows.parse_rows), not through a Python
+    float per cell (a 1-hour reference is 3 M cells); a file with any bad line is read again line
+    by line for the first bad line's message (the file is refused, not repaired)."""
     try:
-        lines = path.read_text(encoding="utf-8-sig").splitlines()
+        text = path.read_text(encoding="utf-8-sig")
     except (OSError, UnicodeDecodeError) as exc:
         raise UserError(f"{path}: cannot read ({exc})") from None
-    lines = [ln for ln in lines if ln.strip()]
-    if not lines:
+    first_text = re.search(r"\S", text)  # blank lines before the column row are layout
+    if first_text is None:
         raise UserError(f"{path}: empty reference file")
-    names = [c.strip() for c in lines[0].split(",")]
+    start = first_text.start()
+    end = text.find("\n", start) % (len(text) + 1)  # the column row ends at a newline or EOF
+    names = [c.strip() for c in text[start:end].split(",")]
     needed = ["SampleTimeFine"] + [f"{j}_{a}" for j in REFERENCE_JOINTS for a in "xyz"]
     missing = [c for c in needed if c not in names]
     if missing:
         raise UserError(f"{path}: line 1: missing column {missing[0]!r}")
+    body = text[end + 1 :]
+    del text
+    table, _lines, bad = parse_rows(body, 2, tuple(names))
+    # parse_rows forgives rows padded with empty fields (DOT exports have them), a reference does
+    # not: a padded row has more commas than a row of len(names) fields.
+    if bad or body.count(",") != table.shape[0] * (len(names) - 1):
+        table = _reference_rows(path, body, names)
+    if not table.shape[0]:
+        raise UserError(f"{path}: no data rows")
+    col = {n: table[:, i] for i, n in enumerate(names)}
+    stf = col["SampleTimeFine"].astype(np.int64)
+    time_us = stf[0] + np.concatenate([[0], np.cumsum(np.diff(stf) % WRAP_US)])
+    positions = {j: np.stack([col[f"{j}_{a}"] for a in "xyz"], axis=1) for j in REFERENCE_JOINTS}
+    flex = {
+        side: col[f"knee_flexion_{side}_deg"].copy()  # not a view that keeps the whole table
+        for side in SIDES
+        if f"knee_flexion_{side}_deg" in col
+    }
+    return Reference(time_us=time_us, positions=positions, knee_flexion_deg=flex)
+
+
+def _reference_rows(path: Path, body: str, names: list[str]) -> Array:
+    """The data rows line by line: the first bad line is a `UserError` naming it."""
     rows = []
-    for no, ln in enumerate(lines[1:], start=2):
+    lines = [ln for ln in body.splitlines() if ln.strip()]
+    for no, ln in enumerate(lines, start=2):
         parts = ln.split(",")
         try:
             values = [float(p) for p in parts]
@@ -334,17 +366,7 @@ def read_reference(path: Path) -> Reference:
         if len(values) != len(names):
             raise UserError(f"{path}: line {no}: expected {len(names)} fields, found {len(values)}")
         rows.append(values)
-    if not rows:
-        raise UserError(f"{path}: no data rows")
-    table = np.array(rows)
-    col = {n: table[:, i] for i, n in enumerate(names)}
-    stf = col["SampleTimeFine"].astype(np.int64)
-    time_us = stf[0] + np.concatenate([[0], np.cumsum(np.diff(stf) % WRAP_US)])
-    positions = {j: np.stack([col[f"{j}_{a}"] for a in "xyz"], axis=1) for j in REFERENCE_JOINTS}
-    flex = {
-        side: col[f"knee_flexion_{side}_deg"] for side in SIDES if f"knee_flexion_{side}_deg" in col
-    }
-    return Reference(time_us=time_us, positions=positions, knee_flexion_deg=flex)
+    return np.array(rows).reshape(len(rows), len(names))
 
 
 def _reference_csv(ref: Reference) -> str:

@@ -97,14 +97,22 @@ def hip_angles(q_pelvis: ArrayLike, q_thigh: ArrayLike, side: str) -> tuple[Arra
     return flexion, (a if side == "left" else -a)
 
 
+#: Ticks per block of a whole session's kinematics: each block's temporaries take a few MB.
+BLOCK_TICKS = 1 << 14
+
+
 def joint_angles(q_segment: ArrayLike) -> dict[str, Array]:
     """Knee flexion and hip flexion/abduction per leg (rad), from `(..., 5, 4)` segment
     orientations. Keys: knee_flexion_<side>, hip_flexion_<side>, hip_abduction_<side>.
 
     The same angles as `knee_flexion` and `hip_angles`, from one rotation matrix per segment
-    (cheap enough for every live frame).
+    (cheap enough for every live frame). A whole session `(N, 5, 4)` goes a block of ticks at a
+    time, so its (N, 5, 3, 3) matrices are never all held (78 MB for a 1-hour session).
     """
     q = np.asarray(q_segment, dtype=float)
+    if q.ndim == 3 and q.shape[0] > BLOCK_TICKS:
+        blocks = [joint_angles(q[a : a + BLOCK_TICKS]) for a in range(0, q.shape[0], BLOCK_TICKS)]
+        return {key: np.concatenate([b[key] for b in blocks]) for key in blocks[0]}
     R = quat.as_matrix(q)  # (..., 5, 3, 3)
     x = R[..., :, 0]  # each segment's x-axis in the navigation frame
     out: dict[str, Array] = {}

@@ -20,10 +20,10 @@ import numpy as np
 
 from legcap import quaternion as quat
 from legcap.alignment import AlignedStreams, align
-from legcap.config import SEGMENTS, Config
+from legcap.config import JOINTS, SEGMENTS, Config
 from legcap.formats.dotcsv import SensorRecording
 from legcap.formats.session import Session
-from legcap.kinematics import joint_positions, segment_orientations
+from legcap.kinematics import BLOCK_TICKS, joint_positions, segment_orientations
 from legcap.qkf import FilterResult, FilterSettings, accepted_samples, run_batch, smooth, warm_up
 from legcap.types import Array, BoolArray
 
@@ -102,11 +102,9 @@ def process_session(
         f"{what} {aligned.n_ticks} ticks × {len(SEGMENTS)} sensors "
         f"in {time.perf_counter() - t:.2f} s"
     )
-    accepted = accepted_samples(aligned.Z, aligned.valid, settings.max_norm_error)
-    mounting, heading = config.mountings(), config.headings()
-    z_raw = np.where(accepted[..., None], quat.normalize(aligned.Z), np.nan)
-    q_raw = segment_orientations(z_raw, mounting, heading)
-    q_filtered = segment_orientations(filtered.Q, mounting, heading)
+    accepted, q_raw, q_filtered, positions_raw, positions_filtered = _kinematics(
+        aligned, filtered.Q, config, settings.max_norm_error
+    )
     return ProcessedSession(
         config=config,
         aligned=aligned,
@@ -114,10 +112,33 @@ def process_session(
         accepted=accepted,
         q_raw=q_raw,
         q_filtered=q_filtered,
-        positions_raw=joint_positions(q_raw, config.body),
-        positions_filtered=joint_positions(q_filtered, config.body),
+        positions_raw=positions_raw,
+        positions_filtered=positions_filtered,
         smoothed=smoothed,
     )
+
+
+def _kinematics(
+    aligned: AlignedStreams, Q: Array, config: Config, max_norm_error: float
+) -> tuple[BoolArray, Array, Array, Array, Array]:
+    """(accepted `(N, n)`, q_raw and q_filtered `(N, n, 4)`, positions_raw and positions_filtered
+    `(N, 6, 3)`), a block of ticks at a time into arrays made once: every step is per tick, so
+    the values are those of the whole session at once, without its dozen (N, n, 4) temporaries
+    (a 1-hour session's are 35 MB each)."""
+    N, n = aligned.valid.shape
+    mounting, heading = config.mountings(), config.headings()
+    accepted = np.empty((N, n), bool)
+    q_raw, q_filtered = np.empty((N, n, 4)), np.empty((N, n, 4))
+    positions_raw, positions_filtered = np.empty((N, len(JOINTS), 3)), np.empty((N, len(JOINTS), 3))
+    for first in range(0, N, BLOCK_TICKS):
+        b = slice(first, first + BLOCK_TICKS)
+        ok = accepted[b] = accepted_samples(aligned.Z[b], aligned.valid[b], max_norm_error)
+        z_raw = np.where(ok[..., None], quat.normalize(aligned.Z[b]), np.nan)
+        q_raw[b] = segment_orientations(z_raw, mounting, heading)
+        q_filtered[b] = segment_orientations(Q[b], mounting, heading)
+        positions_raw[b] = joint_positions(q_raw[b], config.body)
+        positions_filtered[b] = joint_positions(q_filtered[b], config.body)
+    return accepted, q_raw, q_filtered, positions_raw, positions_filtered
 
 
 def read_recordings(

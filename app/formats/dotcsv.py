@@ -562,11 +562,14 @@ def _sample_clock(
     return _unwrap_clock(raw_us, line_numbers, period_us)
 
 
-def _orientation(columns: dict[str, Array]) -> Array | None:
+def _orientation(columns: dict[str, Array], table: Array, names: tuple[str, ...]) -> Array | None:
     """`(N, 4)` w, x, y, z from the Quat or else the Euler columns; None without either, or when
     they are NaN on every row (our session files write `nan` for what a sensor does not send)."""
     quat = None
-    if "Quat_W" in columns:
+    at = names.index("Quat_W") if "Quat_W" in names else -1
+    if names[at : at + 4] == QUAT_COLUMNS:  # side by side, as every DOT layout has them
+        quat = table[:, at : at + 4]  # a view: `columns` keeps the table anyway
+    elif "Quat_W" in columns:
         quat = np.stack([columns[c] for c in QUAT_COLUMNS], axis=1)
     elif "Euler_X" in columns:
         # DOT Euler angles (§2.3): X roll, Y pitch, Z yaw, degrees, ZYX (aerospace) sequence, i.e.
@@ -613,7 +616,7 @@ def read_dot_csv(path: Path | str) -> SensorRecording:
         columns=columns,
         time_us=time_us,
         packet_counter=pc,
-        quat=_orientation(columns),
+        quat=_orientation(columns, table, header.names),
         gyr_rad_s=_gyroscope(columns),
         bad_lines=bad,
         clock_segments=segments,

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from legcap.alignment import AlignedStreams, common_clock_origin
+from legcap.alignment import AlignedStreams
 from legcap.config import JOINTS, SEGMENTS, SIDES, Config, Noise
 from legcap.formats.dotcsv import SensorRecording
 from legcap.formats.session import REFERENCE_JOINTS, Reference, Session
@@ -138,8 +138,9 @@ def evaluate(
 ) -> Evaluation:
     """Score a session that has a reference; `config` overrides the session's (e.g. G, R).
 
-    `run`: the session already through the data path with `config` (`process_session` of
-    `recordings`), so that a caller that has one (the report) does not run the filter again."""
+    `run`: the session already through the data path with `config`, so that a caller that has
+    one (the report) does not run the filter again; else `recordings` (read when None) go
+    through it."""
     from legcap.errors import UserError
 
     config = config or session.config
@@ -148,10 +149,11 @@ def evaluate(
         raise UserError(
             f"{session.path}: has no reference (session.yaml: reference), nothing to score"
         )
-    recordings = recordings or read_recordings(session, progress, warn)
     if run is None:
-        run = process_session(recordings, config, progress)
-    ticks = reference_ticks(reference, run.aligned, common_clock_origin(recordings))
+        run = process_session(
+            recordings or read_recordings(session, progress, warn), config, progress
+        )
+    ticks = reference_ticks(reference, run.aligned, run.clock_origin_us)
     has_ref = ticks >= 0
     k = ticks[has_ref]
     frames: dict[str, int] = {}

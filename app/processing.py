@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from legcap import quaternion as quat
-from legcap.alignment import AlignedStreams, align
+from legcap.alignment import AlignedStreams, align, common_clock_origin
 from legcap.config import JOINTS, SEGMENTS, Config
 from legcap.formats.dotcsv import SensorRecording
 from legcap.formats.session import Session
@@ -42,7 +42,9 @@ class ProcessedSession:
     filtered: the filter's result, its Q and P the smoothed ones when `smoothed`.
     accepted `(N, 5)`: a usable sample at the tick; q_raw / q_filtered `(N, 5, 4)` segment
     orientations from the raw and the estimated (filtered or smoothed) quaternions;
-    positions_raw / positions_filtered `(N, 6, 3)` joint positions in frame C (m).
+    positions_raw / positions_filtered `(N, 6, 3)` joint positions in frame C (m);
+    clock_origin_us: the raw clock value the files were unwrapped against
+    (`legcap.alignment.common_clock_origin`), to place a reference's rows on the ticks.
     """
 
     config: Config
@@ -53,6 +55,7 @@ class ProcessedSession:
     q_filtered: Array
     positions_raw: Array
     positions_filtered: Array
+    clock_origin_us: int
     smoothed: bool = False
 
     @property
@@ -83,8 +86,18 @@ def process_session(
 ) -> ProcessedSession:
     """Align, filter (batch; smoothed when `config.filter.smoother`) and run the kinematics on the
     raw and the estimated orientations."""
+    aligned, origin = align(recordings, config), common_clock_origin(recordings)
+    # Nothing past the alignment needs the files: a caller's temporary
+    # (`process_session(read_recordings(…), …)`) is freed here, before the filter's peak.
+    del recordings
+    return process_aligned(aligned, origin, config, progress)
+
+
+def process_aligned(
+    aligned: AlignedStreams, origin_us: int, config: Config, progress: Progress | None = None
+) -> ProcessedSession:
+    """`process_session` from the aligned streams (`origin_us`: their `common_clock_origin`)."""
     say = progress or (lambda _msg: None)
-    aligned = align(recordings, config)
     say(f"aligned {aligned.n_ticks} ticks at {config.rate_hz:g} Hz")
     settings = filter_settings(config)
     smoothed = config.filter.smoother
@@ -114,6 +127,7 @@ def process_session(
         q_filtered=q_filtered,
         positions_raw=positions_raw,
         positions_filtered=positions_filtered,
+        clock_origin_us=origin_us,
         smoothed=smoothed,
     )
 

@@ -18,7 +18,6 @@ from functools import cached_property
 
 import numpy as np
 
-from legcap.alignment import common_clock_origin
 from legcap.config import JOINTS, SEGMENTS, Config
 from legcap.evaluation import JOINT_SENSORS, reference_ticks
 from legcap.formats.dotcsv import SensorRecording
@@ -84,16 +83,19 @@ class SessionScores:
 
 
 def score_session(
-    recordings: dict[str, SensorRecording],
+    recordings: dict[str, SensorRecording] | None,
     reference: Reference,
     config: Config,
     run: ProcessedSession | None = None,
 ) -> SessionScores:
-    """`run`: `recordings` already through the data path with `config`, if the caller has it."""
+    """`run`: the session already through the data path with `config`, if the caller has it
+    (then `recordings` may be None), else `recordings` go through it."""
     if run is None:
+        if recordings is None:
+            raise ValueError("score_session: needs the recordings or their run")
         run = process_session(recordings, config)
     N = run.aligned.n_ticks
-    ticks = reference_ticks(reference, run.aligned, common_clock_origin(recordings))
+    ticks = reference_ticks(reference, run.aligned, run.clock_origin_us)
     ok = ticks >= 0
     k = ticks[ok]
     truth = np.full((N, len(JOINTS), 3), np.nan)

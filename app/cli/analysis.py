@@ -204,13 +204,12 @@ def cmd_report(args: argparse.Namespace) -> int:
     check_target(out, force=args.force, keep=keep)  # before the work, not only after it
     cfg = _estimator(session.config, args)
     say = progress(args.quiet)
-    recordings = read_recordings(session, say, warn)
-    run = process_session(recordings, cfg, say)
+    run = process_session(read_recordings(session, say, warn), cfg, say)  # the files go after it
     reference = session.read_reference()
     evaluation = cdf = None
     if reference is not None:
-        evaluation = evaluate(session, cfg, recordings=recordings, run=run)
-        cdf = score_session(recordings, reference, cfg, run=run).error_cdf_cm()
+        evaluation = evaluate(session, cfg, run=run)
+        cdf = score_session(None, reference, cfg, run=run).error_cdf_cm()
         say("scored against the reference")
     cycling = pedalling_metrics(joint_angles(run.q_filtered), cfg.rate_hz)
     section = _progress_section(session, args)

@@ -63,6 +63,7 @@ g = 3(σ_ω T)²/16 (`white_noise_truth`).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -235,21 +236,27 @@ def tune(
     max_gap_s: float = 0.5,
     *,
     mountings: ArrayLike | None = None,
+    progress: Callable[[str], None] | None = None,
 ) -> TuneResult:
     """Isotropic g and r for one session (all sensors share them); see the module docstring.
 
     g0, r0: the start of the likelihood search (and of `start_log_likelihood`); max_gap_s: the
     filter's restart limit; mountings: `(n, 4)` sensor → segment quaternions in `aligned.segments`
-    order (default identity: the segment axis is the sensor's x axis).
+    order (default identity: the segment axis is the sensor's x axis); progress: receives a line
+    at each stage (a few in all).
     """
+    say = progress or (lambda _msg: None)
     start, _ = innovation_log_likelihood(aligned, *_clip_noise(g0, r0), max_gap_s)
     tracks = _GyroTracks(aligned, max_gap_s)
     noise = tracks.noise_correlation()
     if noise.is_white:
+        say("white measurement noise: maximum-likelihood search over g and r")
         return _maximum_likelihood(aligned, g0, r0, max_gap_s, start, noise)
     horizon = max(1, min(noise.horizon_ticks(), aligned.n_ticks // 8))
+    say(f"correlated measurement noise: searching g/r by the {horizon}-tick axis prediction")
     criterion = _AxisPrediction(tracks, horizon, _segment_axes(aligned, mountings))
     ratio, evaluations = criterion.minimise()
+    say(f"g/r found after {evaluations} filter runs; scaling g and r")
     g, r, ll, updates = _scale_at_ratio(aligned, ratio, max_gap_s)
     return TuneResult(
         g, r, ll, start, evaluations + 3, updates, "prediction",

@@ -68,8 +68,12 @@ def realistic(tmp_path_factory):
 
 def test_correlated_measurement_noise_is_found_with_its_time_constant(realistic):
     session, recordings = realistic
-    result = tune(align(recordings, session.config))
+    lines: list[str] = []
+    result = tune(align(recordings, session.config), progress=lines.append)
     assert result.criterion == "prediction"
+    # long sessions take a while: each stage says so, in a few lines (issue 15)
+    assert lines[0].startswith("correlated measurement noise") and len(lines) == 2
+    assert f"after {result.evaluations - 3} filter runs" in lines[1]
     # the simulator's Gauss–Markov part: (1°)² of (1.5°)² + (1°)² (31 % of the variance), τ = 0.3 s
     assert 0.2 < result.correlated_fraction < 0.45
     assert result.correlation_time_s == pytest.approx(0.3, rel=0.25)

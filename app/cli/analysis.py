@@ -167,7 +167,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
     say(f"tuning G and R on {aligned.n_ticks} ticks")
     result = tune(
         aligned, isotropic(cfg.filter.G), isotropic(cfg.filter.R), cfg.filter.max_gap_s,
-        mountings=cfg.mountings(),
+        mountings=cfg.mountings(), progress=say,
     )  # fmt: skip
     if args.json:
         print(json.dumps(result.to_json()))
@@ -213,6 +213,7 @@ def cmd_report(args: argparse.Namespace) -> int:
         say("scored against the reference")
     cycling = pedalling_metrics(joint_angles(run.q_filtered), cfg.rate_hz)
     section = _progress_section(session, args)
+    say("building the report")
     page = build_report(
         session, run, evaluation, cycling, cdf, extra_sections=[section] if section else []
     )

@@ -19,11 +19,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from legcap import quaternion as quat
-from legcap.alignment import AlignedStreams, align
-from legcap.config import SEGMENTS, Config
+from legcap.alignment import AlignedStreams, align, common_clock_origin
+from legcap.config import JOINTS, SEGMENTS, Config
 from legcap.formats.dotcsv import SensorRecording
 from legcap.formats.session import Session
-from legcap.kinematics import joint_positions, segment_orientations
+from legcap.kinematics import BLOCK_TICKS, joint_positions, segment_orientations
 from legcap.qkf import FilterResult, FilterSettings, accepted_samples, run_batch, smooth, warm_up
 from legcap.types import Array, BoolArray
 
@@ -42,7 +42,9 @@ class ProcessedSession:
     filtered: the filter's result, its Q and P the smoothed ones when `smoothed`.
     accepted `(N, 5)`: a usable sample at the tick; q_raw / q_filtered `(N, 5, 4)` segment
     orientations from the raw and the estimated (filtered or smoothed) quaternions;
-    positions_raw / positions_filtered `(N, 6, 3)` joint positions in frame C (m).
+    positions_raw / positions_filtered `(N, 6, 3)` joint positions in frame C (m);
+    clock_origin_us: the raw clock value the files were unwrapped against
+    (`legcap.alignment.common_clock_origin`), to place a reference's rows on the ticks.
     """
 
     config: Config
@@ -53,6 +55,7 @@ class ProcessedSession:
     q_filtered: Array
     positions_raw: Array
     positions_filtered: Array
+    clock_origin_us: int
     smoothed: bool = False
 
     @property
@@ -83,8 +86,18 @@ def process_session(
 ) -> ProcessedSession:
     """Align, filter (batch; smoothed when `config.filter.smoother`) and run the kinematics on the
     raw and the estimated orientations."""
+    aligned, origin = align(recordings, config), common_clock_origin(recordings)
+    # Nothing past the alignment needs the files: a caller's temporary
+    # (`process_session(read_recordings(…), …)`) is freed here, before the filter's peak.
+    del recordings
+    return process_aligned(aligned, origin, config, progress)
+
+
+def process_aligned(
+    aligned: AlignedStreams, origin_us: int, config: Config, progress: Progress | None = None
+) -> ProcessedSession:
+    """`process_session` from the aligned streams (`origin_us`: their `common_clock_origin`)."""
     say = progress or (lambda _msg: None)
-    aligned = align(recordings, config)
     say(f"aligned {aligned.n_ticks} ticks at {config.rate_hz:g} Hz")
     settings = filter_settings(config)
     smoothed = config.filter.smoother
@@ -102,11 +115,9 @@ def process_session(
         f"{what} {aligned.n_ticks} ticks × {len(SEGMENTS)} sensors "
         f"in {time.perf_counter() - t:.2f} s"
     )
-    accepted = accepted_samples(aligned.Z, aligned.valid, settings.max_norm_error)
-    mounting, heading = config.mountings(), config.headings()
-    z_raw = np.where(accepted[..., None], quat.normalize(aligned.Z), np.nan)
-    q_raw = segment_orientations(z_raw, mounting, heading)
-    q_filtered = segment_orientations(filtered.Q, mounting, heading)
+    accepted, q_raw, q_filtered, positions_raw, positions_filtered = _kinematics(
+        aligned, filtered.Q, config, settings.max_norm_error
+    )
     return ProcessedSession(
         config=config,
         aligned=aligned,
@@ -114,10 +125,34 @@ def process_session(
         accepted=accepted,
         q_raw=q_raw,
         q_filtered=q_filtered,
-        positions_raw=joint_positions(q_raw, config.body),
-        positions_filtered=joint_positions(q_filtered, config.body),
+        positions_raw=positions_raw,
+        positions_filtered=positions_filtered,
+        clock_origin_us=origin_us,
         smoothed=smoothed,
     )
+
+
+def _kinematics(
+    aligned: AlignedStreams, Q: Array, config: Config, max_norm_error: float
+) -> tuple[BoolArray, Array, Array, Array, Array]:
+    """(accepted `(N, n)`, q_raw and q_filtered `(N, n, 4)`, positions_raw and positions_filtered
+    `(N, 6, 3)`), a block of ticks at a time into arrays made once: every step is per tick, so
+    the values are those of the whole session at once, without its dozen (N, n, 4) temporaries
+    (a 1-hour session's are 35 MB each)."""
+    N, n = aligned.valid.shape
+    mounting, heading = config.mountings(), config.headings()
+    accepted = np.empty((N, n), bool)
+    q_raw, q_filtered = np.empty((N, n, 4)), np.empty((N, n, 4))
+    positions_raw, positions_filtered = np.empty((N, len(JOINTS), 3)), np.empty((N, len(JOINTS), 3))
+    for first in range(0, N, BLOCK_TICKS):
+        b = slice(first, first + BLOCK_TICKS)
+        ok = accepted[b] = accepted_samples(aligned.Z[b], aligned.valid[b], max_norm_error)
+        z_raw = np.where(ok[..., None], quat.normalize(aligned.Z[b]), np.nan)
+        q_raw[b] = segment_orientations(z_raw, mounting, heading)
+        q_filtered[b] = segment_orientations(Q[b], mounting, heading)
+        positions_raw[b] = joint_positions(q_raw[b], config.body)
+        positions_filtered[b] = joint_positions(q_filtered[b], config.body)
+    return accepted, q_raw, q_filtered, positions_raw, positions_filtered
 
 
 def read_recordings(

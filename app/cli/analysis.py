@@ -167,7 +167,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
     say(f"tuning G and R on {aligned.n_ticks} ticks")
     result = tune(
         aligned, isotropic(cfg.filter.G), isotropic(cfg.filter.R), cfg.filter.max_gap_s,
-        mountings=cfg.mountings(),
+        mountings=cfg.mountings(), progress=say,
     )  # fmt: skip
     if args.json:
         print(json.dumps(result.to_json()))
@@ -204,16 +204,16 @@ def cmd_report(args: argparse.Namespace) -> int:
     check_target(out, force=args.force, keep=keep)  # before the work, not only after it
     cfg = _estimator(session.config, args)
     say = progress(args.quiet)
-    recordings = read_recordings(session, say, warn)
-    run = process_session(recordings, cfg, say)
+    run = process_session(read_recordings(session, say, warn), cfg, say)  # the files go after it
     reference = session.read_reference()
     evaluation = cdf = None
     if reference is not None:
-        evaluation = evaluate(session, cfg, recordings=recordings)
-        cdf = score_session(recordings, reference, cfg).error_cdf_cm()
+        evaluation = evaluate(session, cfg, run=run)
+        cdf = score_session(None, reference, cfg, run=run).error_cdf_cm()
         say("scored against the reference")
     cycling = pedalling_metrics(joint_angles(run.q_filtered), cfg.rate_hz)
     section = _progress_section(session, args)
+    say("building the report")
     page = build_report(
         session, run, evaluation, cycling, cdf, extra_sections=[section] if section else []
     )

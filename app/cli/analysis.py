@@ -17,6 +17,7 @@ from legcap.cli.common import (
     noise_overrides,
     progress,
     session_files,
+    session_folder,
     show,
     warn,
 )
@@ -41,7 +42,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from legcap.evaluation import evaluate
     from legcap.formats.session import read_session
 
-    session = read_session(Path(args.session), base_config(args))
+    session = read_session(session_folder(args.session), base_config(args))
     cfg = _estimator(noise_overrides(session.config, args), args)
     result = evaluate(session, cfg, progress=progress(args.quiet or args.json), warn=warn)
     if args.json:
@@ -61,7 +62,7 @@ def cmd_pedalling(args: argparse.Namespace) -> int:
     from legcap.pedalling import pedalling_metrics
     from legcap.processing import process_session, read_recordings
 
-    session = read_session(Path(args.session), base_config(args))
+    session = read_session(session_folder(args.session), base_config(args))
     cfg = _estimator(noise_overrides(session.config, args), args)
     say = progress(args.quiet or args.json)
     run = process_session(read_recordings(session, say, warn), cfg, say)
@@ -160,7 +161,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
     from legcap.processing import read_recordings
     from legcap.tuning import tune
 
-    session = read_session(Path(args.session), base_config(args))
+    session = read_session(session_folder(args.session), base_config(args))
     cfg = session.config
     say = progress(args.quiet or args.json)
     aligned = align(read_recordings(session, say, warn), cfg)
@@ -198,7 +199,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     from legcap.session_scores import score_session
     from legcap.writing import write_text
 
-    session = read_session(Path(args.session), base_config(args))
+    session = read_session(session_folder(args.session), base_config(args))
     keep = session_files(session)
     out = _out(args.out, session.path / "exports" / "report.html")
     check_target(out, force=args.force, keep=keep)  # before the work, not only after it
@@ -319,7 +320,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     from legcap.formats.session import read_session
     from legcap.processing import process_session, read_recordings
 
-    session = read_session(Path(args.session), base_config(args))
+    session = read_session(session_folder(args.session), base_config(args))
     keep = session_files(session)
     default = "joints.csv" if args.to == "csv" else "orientations.sto"
     out = _out(args.out, session.path / "exports" / default)

@@ -140,7 +140,8 @@ def describe_noise(cfg: Config) -> str:
 def session_folder(text: str) -> Path:
     """SESSION of a command: a folder, or the name of a bundled recording (`legcap.bundled`,
     also as `recordings/<name>`, the README's spelling) when no such folder is here — after
-    `pip install` the bundled ones live inside the package."""
+    `pip install` the bundled ones live inside the package. Not for a command that writes into
+    the session (calibrate): a bundled recording is never changed."""
     from legcap.bundled import RECORDINGS, recording
 
     path = Path(text)

@@ -310,7 +310,7 @@ def _calibrate(sub: _Subparsers, parents: _Parents) -> None:
         "calibrate", parents=[parents.common],
         help="sensor mountings from a standing pose (and a functional motion)",
     )  # fmt: skip
-    cb.add_argument("session", metavar="SESSION", help=SESSION_HELP + " (its calibrations grow)")
+    cb.add_argument("session", metavar="SESSION", help="session folder (its calibrations grow)")
     cb.add_argument("--standing", required=True, metavar="START,END", help="still standing, s")
     cb.add_argument(
         "--functional", "--pedalling", dest="functional", metavar="START,END",

@@ -83,7 +83,7 @@ def test_a_guided_session_on_a_replay_calibrates_records_and_finishes(browser, t
         page.keyboard.press("Tab")
         time.sleep(0.5)  # the field reaches the server
         page.get_by_role("button", name="Start recording").click()
-        page.get_by_text("✗ Not started: session name: expected a bare name").wait_for()
+        page.get_by_text("✗ Not started: session name: expected a bare name").first.wait_for()
         assert not (tmp_path / "data" / "sessions" / "guided").exists()
         _field(page, "Session name").fill("guided_one")
         page.keyboard.press("Tab")

@@ -179,23 +179,16 @@ def test_a_refused_start_is_said_on_the_record_step_escaped():
     assert "Not started" not in step_texts(_inputs(cal), Path("/d"))["record"][0]
 
 
-@pytest.mark.parametrize(
-    ("ended", "paused", "says"),
-    [
-        (True, False, "the replay has ended; to play it again"),
-        (False, True, "the replay is paused"),
-    ],
-)
-def test_a_calibration_step_is_refused_on_a_replay_that_feeds_it_nothing(ended, paused, says):
+def test_a_calibration_step_is_refused_on_a_replay_that_has_ended():
     """Issue 15 trial: on a replay that had ended, the countdown ran and failed with "only 0
-    frames arrived", and nothing said why."""
+    frames arrived", and nothing said why. A paused replay may be played during the countdown."""
     cal = GuidedCalibration(FakeClock(50.0))
-    replay = SimpleNamespace(ended=ended, paused=paused)
+    replay = SimpleNamespace(ended=True, paused=False)
     d = SimpleNamespace(ctx=SimpleNamespace(replay=replay), calibration=cal)
-    with pytest.raises(UserError, match=says):
+    with pytest.raises(UserError, match="the replay has ended; to play it again"):
         _start_step(d, "standing")
     assert cal.phase == "idle"
-    replay.ended = replay.paused = False
+    replay.ended, replay.paused = False, True
     assert _start_step(d, "standing").startswith("Stand still")
 
 

@@ -106,10 +106,8 @@ def _start_step(d: PanelState, step: str) -> str:
     """Begin a calibration step, unless a replay would feed it nothing (issue 15 trial: the
     countdown ran and failed with "0 frames" on a replay that had ended)."""
     replay = d.ctx.replay
-    if replay is not None and replay.ended:
+    if replay is not None and replay.ended:  # a paused one may be played during the countdown
         raise UserError(f"calibration: the replay has ended; {REPLAY_AGAIN}")
-    if replay is not None and replay.paused:
-        raise UserError("calibration: the replay is paused; press Play / pause first")
     return d.calibration.start(step)
 
 

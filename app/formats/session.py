@@ -117,7 +117,8 @@ def read_session(path: Path, base: Config | None = None) -> Session:
     the folder, symlinks resolved), `recording`, every `calibrations` entry and `events`."""
     path = Path(path)
     if not path.is_dir():
-        raise UserError(f"{path}: not a session folder (no such directory)")
+        what = "a file, not a folder" if path.exists() else "no such directory"
+        raise UserError(f"{path}: not a session folder ({what})")
     yaml_path = path / "session.yaml"
     if not yaml_path.is_file():
         raise UserError(f"{path}: not a session folder (no session.yaml)")

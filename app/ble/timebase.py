@@ -49,9 +49,12 @@ SETTLE_AFTER_SUBSCRIBE_S = 10.0
 #: The smallest receive delay is taken as known once it has not fallen by a quarter period for
 #: this long (s): a draining backlog lowers it by about a period per sample.
 STABLE_S = 0.3
-#: After a reboot (a new clock segment without a new subscription) the delivery is current:
-#: holding for less than the aligner's lateness (0.1 s) loses nothing.
-SETTLE_AFTER_REBOOT_S = 0.08
+#: After a reboot (a new clock segment without a new subscription) the delivery is current, so
+#: K is chosen at the first delivery after this hold (s), the next connection event: the first
+#: event's burst is then complete (its newest sample shows the delay), and its oldest samples,
+#: up to two connection intervals old, stay within the aligner's lateness (0.1 s). A longer hold
+#: (0.08 s) made them late at a 46 ms interval.
+SETTLE_AFTER_REBOOT_S = 0.005
 
 
 @dataclass

@@ -162,13 +162,11 @@ def run_condition(
     """Stream `condition` for `seconds` (virtual time) and check every sensor's placement."""
     rng = random.Random(seed)
     clock = VirtualClock()
-    faults = {
-        seg: Faults(
-            radio=_radio(condition, rng),
-            reboot_at_s=seconds / 2 if condition == "reboot" and j == 2 else None,
-        )
-        for j, seg in enumerate(SEGMENTS)
-    }
+    faults = {seg: Faults(radio=_radio(condition, rng)) for seg in SEGMENTS}
+    if condition == "reboot":  # the slowest radio: its first burst after the reboot is the oldest
+        rebooted = faults[SEGMENTS[2]]
+        rebooted.reboot_at_s = seconds / 2
+        rebooted.radio = replace(rebooted.radio or Radio(), interval_s=0.05)
     dots = emulated_set(seconds=seconds + 10, seed=seed, faults=faults, clock=clock)
     deliveries: dict[str, list[tuple[float, float, int, int]]] = {seg: [] for seg in dots}
     for seg, d in dots.items():

@@ -97,7 +97,9 @@ class SensorTiming:
 
 
 def _key(quat: np.ndarray) -> bytes:
-    """A sample's identity: its quaternion as the notification carries it (float32)."""
+    """A sample's identity: its quaternion as the notification carries it (float32). A periodic
+    motion repeats a quaternion (the emulated BlueZ's every 20 s or so), so the n-th sample of a
+    sensor with a key is matched to the n-th delivery with it (both in delivery order)."""
     return np.asarray(quat, np.float32).tobytes()
 
 
@@ -109,7 +111,7 @@ class _Observer:
         self.pipeline = pipeline
         self.valid: dict[int, BoolArray] = {}
         pipeline.add_sink(lambda f: self.valid.__setitem__(f.tick, f.valid), maxsize=10**7)
-        self.pushed: list[dict[bytes, tuple[float, str]]] = [{} for _ in SEGMENTS]
+        self.pushed: list[dict[bytes, list[tuple[float, str]]]] = [{} for _ in SEGMENTS]
         aligner = pipeline.aligner
         push = aligner.push
 
@@ -118,7 +120,8 @@ class _Observer:
             late, duplicates = c.late, c.duplicates
             out = push(sample)
             status = "late" if c.late > late else "duplicate" if c.duplicates > duplicates else "ok"
-            self.pushed[sample.sensor][_key(sample.quat)] = (float(sample.time_us), status)
+            pushed = self.pushed[sample.sensor].setdefault(_key(sample.quat), [])
+            pushed.append((float(sample.time_us), status))
             return out
 
         aligner.push = observed  # type: ignore[method-assign]  # observe, then the real push
@@ -240,7 +243,7 @@ def _sensor_timing(
     truths: list[tuple[float, bytes]],
     settled_from_s: float,
     radio: Radio,
-    pushed: dict[bytes, tuple[float, str]],
+    pushed: dict[bytes, list[tuple[float, str]]],
     valid: dict[int, BoolArray],
     t0_us: float,
     period_us: float,
@@ -251,15 +254,17 @@ def _sensor_timing(
 ) -> SensorTiming:
     reached = late_after = duplicate_after = dropped_after = off_by_more = worst = sent = 0
     ticks = []
+    seen: dict[bytes, int] = {}  # deliveries of each key so far (see `_key`)
     for taken_s, key in truths:
+        n = seen[key] = seen.get(key, -1) + 1
         if taken_s < settled_from_s:
             continue
         sent += 1
-        got = pushed.get(key)
-        if got is None:
+        got = pushed.get(key, [])
+        if n >= len(got):
             dropped_after += 1
             continue
-        placed_us, status = got
+        placed_us, status = got[n]
         tick = round((placed_us - t0_us) / period_us)
         error = abs(tick - round((taken_s * 1e6 - t0_us) / period_us))
         worst, off_by_more = max(worst, error), off_by_more + (error > 1)

@@ -124,3 +124,23 @@ def test_a_sensors_clock_slips_are_shown_in_the_status_and_on_the_dashboard():
     frame = SimpleNamespace(health=[SensorCounters() for _ in SEGMENTS])
     text = health_text(SimpleNamespace(frame=frame, ctx=ctx, rates=[60.0] * 5))
     assert text.count("clock slips") == 1 and "host, 2 clock slips" in text
+
+
+def test_a_synced_sensors_samples_keep_their_own_step_when_the_shared_mapping_jumps_earlier():
+    """DOT-synced sensors share one host mapping (HostClockMapping); its smallest delay fell by
+    more than half a period between two samples, and the later one landed on its predecessor's
+    tick: a duplicate, lost (seen in the `--sync` test through real bleak)."""
+    from legcap.ble.acquisition import HostClockMapping
+    from legcap.ble.timebase import Spacing
+
+    period = 1e6 / 60
+    mapping, spacing = HostClockMapping(), Spacing()
+    delays_s = [0.030, 0.030, 0.030, 0.010, 0.010, 0.010]  # 20 ms faster: 1.2 periods
+    sensor = [round(k * period) for k in range(len(delays_s))]
+    placed = [
+        spacing(s, mapping(s, 100.0 + s / 1e6 + d)) for s, d in zip(sensor, delays_s, strict=True)
+    ]
+    ticks = [round(p / period) for p in placed]
+    assert len(set(ticks)) == len(ticks)  # without Spacing, samples 2 and 3 share a tick
+    assert all(b - a == 1 for a, b in itertools.pairwise(ticks))
+    assert spacing(0, 5) == 5  # a reboot (the clock stepped back) starts afresh

@@ -43,6 +43,7 @@ from legcap.ble.timebase import (
     SETTLE_AFTER_REBOOT_S,
     SETTLE_AFTER_SUBSCRIBE_S,
     SensorTicks,
+    Spacing,
     TickGrid,
 )
 from legcap.ble.transport import BlueZNotifyArgs, Client, ClientFactory, Device, Scanner
@@ -203,6 +204,7 @@ class DotLink:
         # sensors a DOT sync succeeded on share one host mapping of the root's clock instead.
         self._ticks: SensorTicks[Sample] = SensorTicks(grid or TickGrid(1e6 / rate_hz))
         self._map: HostClockMapping | None = None
+        self._spacing = Spacing()  # on the shared mapping: no two samples on one tick
         self._clock_segments = -1  # the unwrapper's segment count the placement is for
         self._synced_clock = synced_clock
         self._disconnected = asyncio.Event()
@@ -457,7 +459,8 @@ class DotLink:
         self.health.last_sample_s = now
         quat, gyr = np.asarray(m.quat, float), np.asarray(m.gyr_rad_s, float)
         if self._map is not None:
-            self.emit(Sample(self.index, self._map(t, now), quat, gyr, now))
+            placed = self._spacing(t, self._map(t, now))
+            self.emit(Sample(self.index, placed, quat, gyr, now))
             return
         if self._unwrap.segments != self._clock_segments:  # a reboot: the clock restarted
             self._ticks.new_segment(now, SETTLE_AFTER_REBOOT_S)

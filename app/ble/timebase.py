@@ -57,6 +57,26 @@ STABLE_S = 0.3
 SETTLE_AFTER_REBOOT_S = 0.005
 
 
+class Spacing:
+    """Keeps a DOT-synced sensor's consecutive samples apart on the shared host mapping
+    (`legcap.ble.acquisition.HostClockMapping`): when the mapping's smallest delay drops by more
+    than half the step between two samples, the later one would land on its predecessor's tick
+    (a duplicate, the sample lost); it is placed the sensor's own step after it instead. Times
+    in µs; a step back (a reboot) starts afresh."""
+
+    def __init__(self) -> None:
+        self._last: tuple[int, int] | None = None  # (sensor µs, placed µs)
+
+    def __call__(self, sensor_us: int, placed_us: int) -> int:
+        if self._last is not None:
+            last_sensor, last_placed = self._last
+            step = sensor_us - last_sensor
+            if step > 0 and placed_us - last_placed < step / 2:
+                placed_us = last_placed + step
+        self._last = (sensor_us, placed_us)
+        return placed_us
+
+
 @dataclass
 class TickGrid:
     """The live session's ticks on the host clock, shared by all sensors of a source.

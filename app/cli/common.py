@@ -13,6 +13,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from legcap.bundled import RECORDINGS, recording
 from legcap.config import Config, load_config, parse_noise_option
 from legcap.errors import UserError
 from legcap.escaping import excerpt, terminal
@@ -142,8 +143,6 @@ def session_folder(text: str) -> Path:
     also as `recordings/<name>`, the README's spelling) when no such folder is here — after
     `pip install` the bundled ones live inside the package. Not for a command that writes into
     the session (calibrate): a bundled recording is never changed."""
-    from legcap.bundled import RECORDINGS, recording
-
     path = Path(text)
     name = path.name if path.parent in (Path("."), Path("recordings")) else ""
     if name in RECORDINGS and not path.exists():

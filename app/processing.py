@@ -107,9 +107,14 @@ def process_aligned(
     # Offline the next gyroscope sample is known: the smoother's pass steps with each interval's
     # rate, the causal filter (the paper's, the live path's) with the rate of the tick before.
     omega = interval_rates(aligned.omega) if smoothed else aligned.omega
-    filtered = run_batch(aligned.Z, omega, aligned.valid, aligned.T, settings)
+    # Only the estimate is kept (tune runs its own filter for the innovations), and the smoother
+    # writes over the forward pass: two (N, n, 4) arrays less at the peak.
+    filtered = run_batch(aligned.Z, omega, aligned.valid, aligned.T, settings, diagnostics=False)
     if smoothed:
-        filtered = smooth(aligned.Z, omega, aligned.valid, aligned.T, filtered, settings)
+        filtered = smooth(
+            aligned.Z, omega, aligned.valid, aligned.T, filtered, settings, overwrite=True
+        )
+    del omega
     what = "filtered and smoothed" if smoothed else "filtered"
     say(
         f"{what} {aligned.n_ticks} ticks × {len(SEGMENTS)} sensors "

@@ -107,6 +107,8 @@ class FilterResult:
     K: gain of the tick's update, same shape as P, NaN where there was no update.
     innovation: `(N, n, 4)` sign-aligned `Z − Q⁻`, NaN where there was no update.
     S: innovation covariance `P⁻ + R`, same shape as P, NaN where there was no update.
+    K, innovation and S (the diagnostics) are None from `run_batch(…, diagnostics=False)`: the
+       batch data path keeps only the estimate (they are 52 MB of a 1-hour session).
     updated: `(N, n)` True where the tick's sample was fused.
     missing, rejected, restarts: `(n,)` counts over these ticks (missing: no sample; rejected:
        a sample that was not finite or not of unit norm; restarts: starts after a long gap, the
@@ -115,9 +117,9 @@ class FilterResult:
 
     Q: Array
     P: Array
-    K: Array
-    innovation: Array
-    S: Array
+    K: Array | None
+    innovation: Array | None
+    S: Array | None
     updated: BoolArray
     missing: IntArray
     rejected: IntArray
@@ -128,18 +130,22 @@ class FilterResult:
         """True when P, K and S are scalars per sensor and tick."""
         return self.P.ndim == 2
 
+    def diagnostics(self) -> tuple[Array, Array, Array]:
+        """(K, innovation, S); a ValueError when the result was made without them."""
+        if self.K is None or self.innovation is None or self.S is None:
+            raise ValueError("this result was made without diagnostics (diagnostics=False)")
+        return self.K, self.innovation, self.S
+
     @property
     def normalized_innovation_squared(self) -> Array:
         """`(N, n)` νᵀ S⁻¹ ν per update (≈ 4 on average for a consistent filter), NaN elsewhere."""
-        nu = self.innovation
+        _K, nu, S = self.diagnostics()
         if self.isotropic:
-            nis: Array = np.sum(nu * nu, axis=-1) / self.S
+            nis: Array = np.sum(nu * nu, axis=-1) / S
             return nis
         ok = self.updated
         out = np.full(ok.shape, np.nan)
-        out[ok] = np.einsum(
-            "ki,ki->k", nu[ok], np.linalg.solve(self.S[ok], nu[ok][..., None])[..., 0]
-        )
+        out[ok] = np.einsum("ki,ki->k", nu[ok], np.linalg.solve(S[ok], nu[ok][..., None])[..., 0])
         return out
 
 
@@ -235,10 +241,16 @@ class FilterBank:
         )
 
     def advance(
-        self, Z: ArrayLike, omega: ArrayLike, valid: ArrayLike, T: ArrayLike
+        self,
+        Z: ArrayLike,
+        omega: ArrayLike,
+        valid: ArrayLike,
+        T: ArrayLike,
+        diagnostics: bool = True,
     ) -> FilterResult:
         """Advance N ticks: Z `(N, n, 4)`, omega `(N, n, 3)` rad/s, valid `(N, n)`, T (s) a scalar,
-        `(N,)` or `(N, n)` — the interval into each tick. Counts in the result are these ticks'."""
+        `(N,)` or `(N, n)` — the interval into each tick. Counts in the result are these ticks'.
+        `diagnostics`: keep K, the innovation and S (else they are None)."""
         n, st, cfg = self.n, self._state, self.settings
         Z = np.ascontiguousarray(Z, dtype=float)
         N = Z.shape[0]
@@ -248,10 +260,16 @@ class FilterBank:
         T = _intervals(T, N, n)
         counts = np.zeros((n, 3), np.int64)
         Q = np.empty((N, n, 4))
-        nu = np.empty((N, n, 4))
         updated = np.empty((N, n), np.bool_)
         shape = (N, n, 4, 4) if self._full else (N, n)
-        P, K, S = np.empty(shape), np.empty(shape), np.empty(shape)
+        P = np.empty(shape)
+        # Without diagnostics the kernels write them into one row, overwritten every tick.
+        rows = N if diagnostics else min(N, 1)
+        nu, K, S = (
+            np.empty((rows, n, 4)),
+            np.empty((rows, *shape[1:])),
+            np.empty((rows, *shape[1:])),
+        )
         limit = cfg.max_gap_s + _GAP_SLACK_S
         if self._full:
             _advance_full(
@@ -268,7 +286,8 @@ class FilterBank:
         st.rejected += counts[:, 1]
         st.restarts += counts[:, 2]
         return FilterResult(
-            Q=Q, P=P, K=K, innovation=nu, S=S, updated=updated,
+            Q=Q, P=P, K=K if diagnostics else None, innovation=nu if diagnostics else None,
+            S=S if diagnostics else None, updated=updated,
             missing=counts[:, 0].copy(), rejected=counts[:, 1].copy(), restarts=counts[:, 2].copy(),
         )  # fmt: skip
 
@@ -289,11 +308,13 @@ def run_batch(
     valid: ArrayLike,
     T: ArrayLike,
     settings: FilterSettings | None = None,
+    diagnostics: bool = True,
 ) -> FilterResult:
     """Filter a whole session from a fresh start: Z `(N, n, 4)`, omega `(N, n, 3)` rad/s, valid
-    `(N, n)`, T (s) a scalar, `(N,)` or `(N, n)`. The same result as N calls of `FilterBank.step`."""
+    `(N, n)`, T (s) a scalar, `(N,)` or `(N, n)`. The same result as N calls of `FilterBank.step`.
+    `diagnostics=False`: without K, the innovation and S (None), which the estimate does not need."""
     Z = np.asarray(Z, dtype=float)
-    return FilterBank(Z.shape[1], settings).advance(Z, omega, valid, T)
+    return FilterBank(Z.shape[1], settings).advance(Z, omega, valid, T, diagnostics)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -382,24 +403,25 @@ def _renormalise(m: Array, Q: Array, j: int) -> None:
 
 @njit(cache=True, inline="always")
 def _no_update(
-    out_K: Array, out_S: Array, out_nu: Array, out_updated: BoolArray, t: int, j: int
+    out_K: Array, out_S: Array, out_nu: Array, out_updated: BoolArray, t: int, td: int, j: int
 ) -> None:
-    out_K[t, j] = np.nan
-    out_S[t, j] = np.nan
+    """td: the row of tick t in the diagnostics (K, S, ν), 0 when they are not kept."""
+    out_K[td, j] = np.nan
+    out_S[td, j] = np.nan
     for i in range(4):  # element loops: slice assignments cost views in the hot loop
-        out_nu[t, j, i] = np.nan
+        out_nu[td, j, i] = np.nan
     out_updated[t, j] = False
 
 
 @njit(cache=True, inline="always")
 def _update_outputs(
-    out_K: Array, out_S: Array, out_nu: Array, out_updated: BoolArray, t: int, j: int,
+    out_K: Array, out_S: Array, out_nu: Array, out_updated: BoolArray, t: int, td: int, j: int,
     K: float | Array, S: float | Array, nu: Array,
 ) -> None:  # fmt: skip
-    out_K[t, j] = K
-    out_S[t, j] = S
+    out_K[td, j] = K
+    out_S[td, j] = S
     for i in range(4):
-        out_nu[t, j, i] = nu[i]
+        out_nu[td, j, i] = nu[i]
     out_updated[t, j] = True
 
 
@@ -437,6 +459,7 @@ def _advance_isotropic(
     per-tick helpers on the state arrays (README, "Speed").
     """
     N, n = valid.shape
+    keep = 1 if out_K.shape[0] == N else 0  # diagnostics kept: one row per tick, else one row
     nan = np.nan
     for b0 in range(0, N, _BLOCK_TICKS):
         b1 = min(N, b0 + _BLOCK_TICKS)
@@ -494,9 +517,10 @@ def _advance_isotropic(
                         last = elapsed
                     qn = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2 + m3 * m3)
                     q0, q1, q2, q3 = m0 / qn, m1 / qn, m2 / qn, m3 / qn
-                out_K[t, j], out_S[t, j], out_updated[t, j] = k, s_, fused
-                out_nu[t, j, 0], out_nu[t, j, 1] = n0, n1
-                out_nu[t, j, 2], out_nu[t, j, 3] = n2, n3
+                td = t * keep
+                out_K[td, j], out_S[td, j], out_updated[t, j] = k, s_, fused
+                out_nu[td, j, 0], out_nu[td, j, 1] = n0, n1
+                out_nu[td, j, 2], out_nu[td, j, 3] = n2, n3
                 if ok or fresh:
                     out_Q[t, j, 0], out_Q[t, j, 1] = q0, q1
                     out_Q[t, j, 2], out_Q[t, j, 3] = q2, q3
@@ -517,13 +541,15 @@ def _advance_full(
 ) -> None:  # fmt: skip
     """The general recursion with 4×4 covariances (eqs. 5, 6, 8) for diagonal G and R."""
     N, n = valid.shape
+    keep = 1 if out_K.shape[0] == N else 0  # diagnostics kept: one row per tick, else one row
     m, nu = np.empty(4), np.empty(4)
     F, eye = np.empty((4, 4)), np.eye(4)
     for t in range(N):
+        td = t * keep
         for j in range(n):
             tt = _interval(T, t, j)
             ok, norm, fresh, elapsed = _begin_tick(Z, valid, tt, t, j, tol, max_gap, since, counts)
-            _no_update(out_K, out_S, out_nu, out_updated, t, j)
+            _no_update(out_K, out_S, out_nu, out_updated, t, td, j)
             if ok and not fresh:
                 _restart(Z, W, t, j, norm, Q, omega, since, counts)
                 P[j] = np.diag(R[j])
@@ -543,7 +569,7 @@ def _advance_full(
                     P[j] = 0.5 * (Pn + Pn.T)
                     _keep_rate(W, t, j, omega, False)
                     since[j] = 0.0
-                    _update_outputs(out_K, out_S, out_nu, out_updated, t, j, K, S, nu)
+                    _update_outputs(out_K, out_S, out_nu, out_updated, t, td, j, K, S, nu)
                 else:
                     P[j] = Pm
                     since[j] = elapsed
@@ -633,6 +659,7 @@ def smooth(
     T: ArrayLike,
     result: FilterResult,
     settings: FilterSettings | None = None,
+    overwrite: bool = False,
 ) -> FilterResult:
     """The RTS smoother over a `run_batch` result of the same inputs and settings.
 
@@ -643,6 +670,9 @@ def smooth(
     with `Q̂_{t+1}` moved to the hemisphere of `F Q_t` and `Q̂_t` renormalised (as the forward pass).
     Returns `result` with Q and P replaced by the smoothed ones (the same shapes and NaNs); K,
     innovation, S and the counts stay the forward pass's. Cost: one pass, linear in N.
+    `overwrite`: the smoothed Q and P are written into `result`'s arrays, which then no longer
+    hold the forward pass's (no second copy: 41 MB of a 1-hour session). The backward pass reads
+    Q_t and P_t before it writes tick t, and tick t+1 only where it is already smoothed.
     """
     cfg = settings or FilterSettings()
     Z = np.ascontiguousarray(Z, dtype=float)
@@ -655,11 +685,15 @@ def smooth(
         np.ascontiguousarray(result.updated), restart, rates,
     )  # fmt: skip
     G = noise_diagonal(cfg.G, n, "G")
-    if result.isotropic:  # writes every tick: no copy of the forward pass's Q and P first
+    if overwrite:
+        Qs, Ps = result.Q, result.P
+    elif result.isotropic:  # writes every tick: no copy of the forward pass's Q and P first
         Qs, Ps = np.empty_like(result.Q), np.empty_like(result.P)
-        _smooth_isotropic(Tn, rates, restart, G[:, 0].copy(), result.Q, result.P, Qs, Ps)
     else:
         Qs, Ps = result.Q.copy(), result.P.copy()
+    if result.isotropic:
+        _smooth_isotropic(Tn, rates, restart, G[:, 0].copy(), result.Q, result.P, Qs, Ps)
+    else:
         _smooth_full(Tn, rates, restart, G, result.Q, result.P, Qs, Ps)
     return FilterResult(
         Q=Qs, P=Ps, K=result.K, innovation=result.innovation, S=result.S, updated=result.updated,

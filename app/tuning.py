@@ -223,9 +223,10 @@ def innovation_log_likelihood(
         aligned.T,
         FilterSettings(G=g, R=r, max_gap_s=max_gap_s),
     )
-    ok = res.updated & np.isfinite(res.S)
-    s = res.S[ok]
-    nu2 = np.sum(res.innovation[ok] ** 2, axis=-1)
+    _K, nu, S = res.diagnostics()
+    ok = res.updated & np.isfinite(S)
+    s = S[ok]
+    nu2 = np.sum(nu[ok] ** 2, axis=-1)
     return float(-0.5 * np.sum(4.0 * np.log(2.0 * np.pi * s) + nu2 / s)), int(s.size)
 
 
@@ -335,8 +336,9 @@ def _scale_at_ratio(
         aligned.Z, aligned.omega, aligned.valid, aligned.T,
         FilterSettings(G=ratio, R=1.0, max_gap_s=max_gap_s),
     )  # fmt: skip
-    ok = res.updated & np.isfinite(res.S)
-    r = float(np.sum(np.sum(res.innovation[ok] ** 2, axis=-1) / res.S[ok]) / (4.0 * ok.sum()))
+    _K, nu, S = res.diagnostics()
+    ok = res.updated & np.isfinite(S)
+    r = float(np.sum(np.sum(nu[ok] ** 2, axis=-1) / S[ok]) / (4.0 * ok.sum()))
     g, r = _clip_keeping_ratio(ratio, r)
     ll, updates = innovation_log_likelihood(aligned, g, r, max_gap_s)
     return g, r, ll, updates

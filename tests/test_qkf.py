@@ -140,6 +140,19 @@ def test_batch_and_steps_match_the_reference_loop_on_long_random_input(seed):
     assert batch.restarts.tolist() == [1, 2, 1]  # the 40-tick gap (0.67 s) restarts sensor 1
 
 
+@pytest.mark.parametrize("G", [1e-6, (1e-6, 2e-6, 1e-6, 1e-6)], ids=["scalar", "4x4"])
+def test_without_diagnostics_the_estimate_and_the_counts_are_the_same(G):
+    Z, W, valid = random_session(2000, 3, 4, gap=(700, 40, 1))
+    settings = FilterSettings(G=G)
+    full = run_batch(Z, W, valid, T60, settings)
+    lean = run_batch(Z, W, valid, T60, settings, diagnostics=False)
+    for name in ("Q", "P", "updated", "missing", "rejected", "restarts"):
+        np.testing.assert_array_equal(getattr(lean, name), getattr(full, name), err_msg=name)
+    assert lean.K is None and lean.innovation is None and lean.S is None
+    with pytest.raises(ValueError, match="without diagnostics"):
+        lean.diagnostics()
+
+
 def test_the_scalar_kernel_gives_every_output_of_the_4x4_one():
     """The isotropic kernel (sensors in blocks of ticks, state in locals) against the general
     4×4 kernel with the same isotropic noise, on everything the filter handles: losses, a long

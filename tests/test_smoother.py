@@ -55,6 +55,21 @@ def test_smoother_follows_the_rts_equations_through_losses_gaps_and_restarts(G, 
     assert smoothed.P.shape == forward.P.shape
 
 
+@pytest.mark.parametrize("G", [1e-6, np.array([1e-6, 2e-6, 1e-6, 3e-6])], ids=["isotropic", "4x4"])
+def test_smoothing_over_the_forward_arrays_gives_the_same_bits_and_no_diagnostics_are_needed(G):
+    # The data path keeps one copy: the filter without K, ν, S, the smoother over its Q and P.
+    Z, W, valid = random_session(3000, 3, 5, gap=(1200, 40, 1))
+    settings = FilterSettings(G=G)
+    kept = smooth(Z, W, valid, T60, run_batch(Z, W, valid, T60, settings), settings)
+    lean = run_batch(Z, W, valid, T60, settings, diagnostics=False)
+    Q, P = lean.Q, lean.P
+    over = smooth(Z, W, valid, T60, lean, settings, overwrite=True)
+    assert over.Q is Q and over.P is P
+    np.testing.assert_array_equal(over.Q, kept.Q)
+    np.testing.assert_array_equal(over.P, kept.P)
+    assert over.K is None and over.innovation is None and over.S is None
+
+
 def test_smoothed_quaternions_are_sign_continuous_and_unit():
     Z, W, valid = random_session(2000, 2, 11)
     settings = FilterSettings()

@@ -17,7 +17,7 @@ from legcap.alignment import AlignedStreams
 from legcap.config import JOINTS, SEGMENTS, SIDES, Config, Noise
 from legcap.formats.dotcsv import SensorRecording
 from legcap.formats.session import REFERENCE_JOINTS, Reference, Session
-from legcap.kinematics import knee_flexion
+from legcap.kinematics import BLOCK_TICKS, knee_flexion
 from legcap.processing import (
     CAUSAL,
     ProcessedSession,
@@ -27,7 +27,7 @@ from legcap.processing import (
 )
 from legcap.statistics import percentile_error, rmse, rmse_per_axis
 from legcap.stream import near_origin
-from legcap.types import IntArray
+from legcap.types import Array, IntArray
 
 #: The seed paper's Table 1: joint position RMSE (cm) per axis X, Y, Z, before → after filtering.
 PAPER_TABLE1: dict[str, dict[str, tuple[float, float, float]]] = {
@@ -119,6 +119,15 @@ class Evaluation:
         return "\n".join(lines)
 
 
+def _knee_flexion_at(q: Array, ticks: IntArray, thigh: int, shank: int) -> Array:
+    """Knee flexion (rad) at `ticks` from `(N, 5, 4)` segment orientations, a block at a time."""
+    out = np.empty(ticks.size)
+    for first in range(0, ticks.size, BLOCK_TICKS):
+        kb = ticks[first : first + BLOCK_TICKS]
+        out[first : first + kb.size] = knee_flexion(q[kb, thigh], q[kb, shank])
+    return out
+
+
 def reference_ticks(reference: Reference, aligned: AlignedStreams, origin: int) -> IntArray:
     """Tick index of each reference row (−1 where it matches no tick)."""
     t = near_origin(reference.time_us, origin).astype(float)
@@ -135,16 +144,17 @@ def evaluate(
     recordings: dict[str, SensorRecording] | None = None,
     warn: Progress | None = None,
     run: ProcessedSession | None = None,
+    reference: Reference | None = None,
 ) -> Evaluation:
     """Score a session that has a reference; `config` overrides the session's (e.g. G, R).
 
     `run`: the session already through the data path with `config`, so that a caller that has
     one (the report) does not run the filter again; else `recordings` (read when None) go
-    through it."""
+    through it. `reference`: the session's, when the caller has read it."""
     from legcap.errors import UserError
 
     config = config or session.config
-    reference = session.read_reference()
+    reference = reference or session.read_reference()
     if reference is None:
         raise UserError(
             f"{session.path}: has no reference (session.yaml: reference), nothing to score"
@@ -160,21 +170,19 @@ def evaluate(
     rmse_cm: dict[str, dict[str, list[float]]] = {}
     p90: dict[str, dict[str, float]] = {}
     for joint in REFERENCE_JOINTS:
-        needed = [SEGMENTS.index(s) for s in JOINT_SENSORS[joint]]
-        scored = np.all(run.accepted[k][:, needed], axis=1)
-        kk = k[scored]
-        truth = reference.positions[joint][has_ref][scored]
-        j = JOINTS.index(joint)
-        before, after = run.positions_raw[kk, j], run.positions_filtered[kk, j]
-        frames[joint] = int(kk.size)
-        rmse_cm[joint] = {
-            "before": [float(v) for v in 100 * rmse_per_axis(before, truth)],
-            "after": [float(v) for v in 100 * rmse_per_axis(after, truth)],
-        }
-        p90[joint] = {
-            "before": 100 * percentile_error(before, truth),
-            "after": 100 * percentile_error(after, truth),
-        }
+        rmse_cm[joint], p90[joint] = {}, {}
+    # One estimate's positions at a time, only at the reference's ticks: 31 MB on 1 h, not 124.
+    for stage in ("before", "after"):
+        positions = run.positions_at(k, raw=stage == "before")
+        for joint in REFERENCE_JOINTS:
+            needed = [SEGMENTS.index(s) for s in JOINT_SENSORS[joint]]
+            scored = np.all(run.accepted[k][:, needed], axis=1)
+            truth = reference.positions[joint][has_ref][scored]
+            estimate = positions[scored, JOINTS.index(joint)]
+            frames[joint] = int(scored.sum())
+            rmse_cm[joint][stage] = [float(v) for v in 100 * rmse_per_axis(estimate, truth)]
+            p90[joint][stage] = 100 * percentile_error(estimate, truth)
+        del positions
     flex = None
     if all(side in reference.knee_flexion_deg for side in SIDES):
         flex = {}
@@ -184,7 +192,7 @@ def evaluate(
             kk = k[scored]
             truth = reference.knee_flexion_deg[side][has_ref][scored]
             est = {
-                name: np.degrees(knee_flexion(q[kk, t_i], q[kk, s_i]))
+                name: np.degrees(_knee_flexion_at(q, kk, t_i, s_i))
                 for name, q in (("before", run.q_raw), ("after", run.q_filtered))
             }
             flex[side] = {name: rmse(v, truth) for name, v in est.items()}

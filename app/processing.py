@@ -15,6 +15,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -25,7 +26,7 @@ from legcap.formats.dotcsv import SensorRecording
 from legcap.formats.session import Session
 from legcap.kinematics import BLOCK_TICKS, joint_positions, segment_orientations
 from legcap.qkf import FilterResult, FilterSettings, accepted_samples, run_batch, smooth, warm_up
-from legcap.types import Array, BoolArray
+from legcap.types import Array, BoolArray, IntArray
 
 #: Receives one line of progress or warning text.
 Progress = Callable[[str], None]
@@ -39,12 +40,15 @@ CAUSAL = "filtered (causal, as the paper)"
 class ProcessedSession:
     """A session through the data path. N ticks; arrays in SEGMENTS / JOINTS order.
 
-    filtered: the filter's result, its Q and P the smoothed ones when `smoothed`.
+    filtered: the filter's result (its estimate only: K, innovation and S are None), its Q and P
+    the smoothed ones when `smoothed`.
     accepted `(N, 5)`: a usable sample at the tick; q_raw / q_filtered `(N, 5, 4)` segment
     orientations from the raw and the estimated (filtered or smoothed) quaternions;
-    positions_raw / positions_filtered `(N, 6, 3)` joint positions in frame C (m);
     clock_origin_us: the raw clock value the files were unwrapped against
     (`legcap.alignment.common_clock_origin`), to place a reference's rows on the ticks.
+    Joint positions in frame C (m) come from the orientations when asked for: `positions_at`
+    for some ticks, `positions_raw` / `positions_filtered` `(N, 6, 3)` for all (kept once made);
+    a command that needs only some of them does not hold 62 MB per hour of session.
     """
 
     config: Config
@@ -53,8 +57,6 @@ class ProcessedSession:
     accepted: BoolArray
     q_raw: Array
     q_filtered: Array
-    positions_raw: Array
-    positions_filtered: Array
     clock_origin_us: int
     smoothed: bool = False
 
@@ -62,6 +64,27 @@ class ProcessedSession:
     def estimate(self) -> str:
         """Which estimate `filtered` holds, in the words every output uses."""
         return SMOOTHED if self.smoothed else CAUSAL
+
+    def positions_at(self, ticks: IntArray | slice, raw: bool = False) -> Array:
+        """`(len(ticks), 6, 3)` joint positions in frame C (m) at `ticks` (indices or a slice),
+        from the raw orientations when `raw`, else from the estimate; made a block at a time."""
+        q = self.q_raw if raw else self.q_filtered
+        index = np.arange(q.shape[0])[ticks]
+        out = np.empty((index.size, len(JOINTS), 3))
+        for first in range(0, index.size, BLOCK_TICKS):
+            b = slice(first, first + BLOCK_TICKS)
+            out[b] = joint_positions(q[index[b]], self.config.body)
+        return out
+
+    @cached_property
+    def positions_raw(self) -> Array:
+        """`(N, 6, 3)` joint positions in frame C (m) from the raw orientations."""
+        return self.positions_at(slice(None), raw=True)
+
+    @cached_property
+    def positions_filtered(self) -> Array:
+        """`(N, 6, 3)` joint positions in frame C (m) from the estimate."""
+        return self.positions_at(slice(None))
 
 
 def filter_settings(config: Config) -> FilterSettings:
@@ -120,7 +143,7 @@ def process_aligned(
         f"{what} {aligned.n_ticks} ticks × {len(SEGMENTS)} sensors "
         f"in {time.perf_counter() - t:.2f} s"
     )
-    accepted, q_raw, q_filtered, positions_raw, positions_filtered = _kinematics(
+    accepted, q_raw, q_filtered = _orientations(
         aligned, filtered.Q, config, settings.max_norm_error
     )
     return ProcessedSession(
@@ -130,34 +153,28 @@ def process_aligned(
         accepted=accepted,
         q_raw=q_raw,
         q_filtered=q_filtered,
-        positions_raw=positions_raw,
-        positions_filtered=positions_filtered,
         clock_origin_us=origin_us,
         smoothed=smoothed,
     )
 
 
-def _kinematics(
+def _orientations(
     aligned: AlignedStreams, Q: Array, config: Config, max_norm_error: float
-) -> tuple[BoolArray, Array, Array, Array, Array]:
-    """(accepted `(N, n)`, q_raw and q_filtered `(N, n, 4)`, positions_raw and positions_filtered
-    `(N, 6, 3)`), a block of ticks at a time into arrays made once: every step is per tick, so
-    the values are those of the whole session at once, without its dozen (N, n, 4) temporaries
-    (a 1-hour session's are 35 MB each)."""
+) -> tuple[BoolArray, Array, Array]:
+    """(accepted `(N, n)`, q_raw and q_filtered `(N, n, 4)`), a block of ticks at a time into
+    arrays made once: every step is per tick, so the values are those of the whole session at
+    once, without its (N, n, 4) temporaries (a 1-hour session's are 35 MB each)."""
     N, n = aligned.valid.shape
     mounting, heading = config.mountings(), config.headings()
     accepted = np.empty((N, n), bool)
     q_raw, q_filtered = np.empty((N, n, 4)), np.empty((N, n, 4))
-    positions_raw, positions_filtered = np.empty((N, len(JOINTS), 3)), np.empty((N, len(JOINTS), 3))
     for first in range(0, N, BLOCK_TICKS):
         b = slice(first, first + BLOCK_TICKS)
         ok = accepted[b] = accepted_samples(aligned.Z[b], aligned.valid[b], max_norm_error)
         z_raw = np.where(ok[..., None], quat.normalize(aligned.Z[b]), np.nan)
         q_raw[b] = segment_orientations(z_raw, mounting, heading)
         q_filtered[b] = segment_orientations(Q[b], mounting, heading)
-        positions_raw[b] = joint_positions(q_raw[b], config.body)
-        positions_filtered[b] = joint_positions(q_filtered[b], config.body)
-    return accepted, q_raw, q_filtered, positions_raw, positions_filtered
+    return accepted, q_raw, q_filtered
 
 
 def read_recordings(

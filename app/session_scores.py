@@ -14,7 +14,6 @@ seconds cost O(1) per screen update. Recomputed whenever G, R or the body model 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
 
 import numpy as np
 
@@ -22,6 +21,7 @@ from legcap.config import JOINTS, SEGMENTS, Config
 from legcap.evaluation import JOINT_SENSORS, reference_ticks
 from legcap.formats.dotcsv import SensorRecording
 from legcap.formats.session import REFERENCE_JOINTS, Reference
+from legcap.kinematics import BLOCK_TICKS
 from legcap.processing import ProcessedSession, process_session
 from legcap.types import Array
 
@@ -30,25 +30,27 @@ STAGES = ("before", "after")
 
 @dataclass(frozen=True)
 class SessionScores:
-    """Per-tick errors of one batch run against the reference (N ticks, 4 scored joints).
+    """Per-tick errors of one batch run against the reference (N ticks, 4 scored joints), kept
+    as cumulative sums; not the run itself, which the dashboard would otherwise hold for the
+    whole replay (about 250 MB per hour of session).
 
-    error `{stage: (N, 4, 3)}` estimate − truth (m), NaN where a tick is not scored;
-    reference_positions `(N, 6, 3)` truth in frame C (hips from the body model; NaN unknown)."""
+    t0_us, period_s: the run's tick grid (`legcap.alignment.AlignedStreams`); estimate: what
+    "after" is, "smoothed (forward–backward)" or "filtered (causal, as the paper)";
+    reference_positions `(N, 6, 3)` truth in frame C (hips from the body model; NaN unknown);
+    cdf: `(probabilities (101,), {stage: 3-D error (cm) at each})` over the whole session, all
+    scored joints pooled (the paper's Figs. 8–9)."""
 
-    run: ProcessedSession
-    error: dict[str, Array]
+    t0_us: float
+    period_s: float
+    estimate: str
     reference_positions: Array
-    _cum_sq: dict[str, Array]  # (N + 1, 4, 3) cumulative squared error
+    cdf: tuple[Array, dict[str, Array]]
+    _cum_sq: dict[str, Array]  # (N + 1, 4, 3) cumulative squared error (m²)
     _cum_n: Array  # (N + 1, 4) cumulative count of scored ticks
 
     @property
-    def estimate(self) -> str:
-        """What "after" is: "smoothed (forward–backward)" or "filtered (causal, as the paper)"."""
-        return self.run.estimate
-
-    @property
     def n_ticks(self) -> int:
-        return self.run.aligned.n_ticks
+        return int(self._cum_n.shape[0] - 1)
 
     def rmse_cm(self, first: int, last: int) -> dict[str, dict[str, list[float]]]:
         """Table 1 over ticks first..last−1: {joint: {stage: [x, y, z] cm}} (NaN when empty)."""
@@ -65,21 +67,9 @@ class SessionScores:
                 out[joint][stage] = [float(v) for v in 100 * np.sqrt(np.maximum(sq, 0) / n[j])]
         return out
 
-    @cached_property
-    def cdf(self) -> tuple[Array, dict[str, Array]]:
-        """`error_cdf_cm()`, computed once per set of parameters (the panels ask at 2 Hz)."""
-        return self.error_cdf_cm()
 
-    def error_cdf_cm(self, points: int = 101) -> tuple[Array, dict[str, Array]]:
-        """The CDF of the 3-D joint error over the whole session, all scored joints pooled (the
-        paper's Figs. 8–9): (probabilities `(points,)`, {stage: error cm at each probability})."""
-        p = np.linspace(0.0, 1.0, points)
-        out = {}
-        for stage in STAGES:
-            d = np.linalg.norm(self.error[stage], axis=-1).ravel()
-            d = d[np.isfinite(d)]
-            out[stage] = 100 * np.quantile(d, p) if d.size else np.full(points, np.nan)
-        return p, out
+#: Probabilities at which `SessionScores.cdf` gives the error.
+CDF_POINTS = 101
 
 
 def score_session(
@@ -89,7 +79,10 @@ def score_session(
     run: ProcessedSession | None = None,
 ) -> SessionScores:
     """`run`: the session already through the data path with `config`, if the caller has it
-    (then `recordings` may be None), else `recordings` go through it."""
+    (then `recordings` may be None), else `recordings` go through it.
+
+    The errors go a block of ticks at a time into the cumulative sums: no (N, 4, 3) error array
+    per estimate, no whole-session positions (the scores of a 1-hour replay take ~75 MB)."""
     if run is None:
         if recordings is None:
             raise ValueError("score_session: needs the recordings or their run")
@@ -97,24 +90,41 @@ def score_session(
     N = run.aligned.n_ticks
     ticks = reference_ticks(reference, run.aligned, run.clock_origin_us)
     ok = ticks >= 0
-    k = ticks[ok]
     truth = np.full((N, len(JOINTS), 3), np.nan)
-    truth[:, 0:2] = run.positions_filtered[:, 0:2]  # hips are the body model's, not measured
-    error = {stage: np.full((N, len(REFERENCE_JOINTS), 3), np.nan) for stage in STAGES}
-    positions = {"before": run.positions_raw, "after": run.positions_filtered}
+    scored = np.zeros((N, len(REFERENCE_JOINTS)), bool)
+    columns = [JOINTS.index(joint) for joint in REFERENCE_JOINTS]
     for jj, joint in enumerate(REFERENCE_JOINTS):
-        j = JOINTS.index(joint)
-        truth[k, j] = reference.positions[joint][ok]
+        truth[ticks[ok], columns[jj]] = reference.positions[joint][ok]
         needed = [SEGMENTS.index(s) for s in JOINT_SENSORS[joint]]
-        scored = np.zeros(N, bool)
-        scored[k] = np.all(run.accepted[k][:, needed], axis=1)
+        scored[ticks[ok], jj] = np.all(run.accepted[ticks[ok]][:, needed], axis=1)
+    cum_sq = {stage: np.zeros((N + 1, len(REFERENCE_JOINTS), 3)) for stage in STAGES}
+    counted = np.zeros_like(scored)  # scored, with a finite error after filtering
+    distances: dict[str, list[Array]] = {stage: [] for stage in STAGES}
+    for first in range(0, N, BLOCK_TICKS):
+        b = slice(first, min(N, first + BLOCK_TICKS))
         for stage in STAGES:
-            e = positions[stage][:, j] - truth[:, j]
-            error[stage][scored, jj] = e[scored]
-    cum_sq = {}
+            positions = run.positions_at(b, raw=stage == "before")
+            if stage == "after":  # hips are the body model's, not measured
+                truth[b, 0:2] = positions[:, 0:2]
+            e = np.where(scored[b, :, None], positions[:, columns] - truth[b][:, columns], np.nan)
+            if stage == "after":
+                counted[b] = np.isfinite(e[..., 0])
+            np.cumsum(np.nan_to_num(e * e), axis=0, out=cum_sq[stage][b.start + 1 : b.stop + 1])
+            cum_sq[stage][b.start + 1 : b.stop + 1] += cum_sq[stage][b.start]
+            d = np.linalg.norm(e, axis=-1).ravel()
+            distances[stage].append(d[np.isfinite(d)])
+    p = np.linspace(0.0, 1.0, CDF_POINTS)
+    cdf = {}
     for stage in STAGES:
-        sq = np.nan_to_num(error[stage] ** 2)
-        cum_sq[stage] = np.concatenate([np.zeros((1, *sq.shape[1:])), np.cumsum(sq, axis=0)])
-    counted = np.isfinite(error["after"][..., 0])
+        d = np.concatenate(distances[stage])
+        cdf[stage] = 100 * np.quantile(d, p) if d.size else np.full(CDF_POINTS, np.nan)
     cum_n = np.concatenate([np.zeros((1, counted.shape[1])), np.cumsum(counted, axis=0)])
-    return SessionScores(run, error, truth, cum_sq, cum_n)
+    return SessionScores(
+        t0_us=run.aligned.t0_us,
+        period_s=run.aligned.period_s,
+        estimate=run.estimate,
+        reference_positions=truth,
+        cdf=(p, cdf),
+        _cum_sq=cum_sq,
+        _cum_n=cum_n,
+    )

@@ -16,15 +16,15 @@ import websockets
 
 from conftest import stream_while, wait_until
 from legcap.bundled import DEMO_SESSION
-from legcap.config import load_config
+from legcap.config import JOINTS, SEGMENTS, load_config
 from legcap.dashboard import controls
 from legcap.dashboard.access import OPERATOR, VIEWER, Tokens, forwarded, is_loopback
 from legcap.dashboard.upstream_gate import KEY_HEADER, ROLE_HEADER, upstream_headers
 from legcap.devtools.background import BackgroundReplay
 from legcap.devtools.probe import ProbeClient, encode, gui_update, websocket_url
-from legcap.evaluation import evaluate
-from legcap.formats.session import read_session
-from legcap.processing import read_recordings
+from legcap.evaluation import JOINT_SENSORS, evaluate, reference_ticks
+from legcap.formats.session import REFERENCE_JOINTS, read_session
+from legcap.processing import process_session, read_recordings
 from legcap.session_scores import score_session
 
 # -- controls -------------------------------------------------------------------------------------
@@ -76,15 +76,75 @@ def test_whole_session_scores_equal_legcap_evaluate():
             np.testing.assert_allclose(got[joint][stage], values, rtol=1e-9)
 
 
-def test_windowed_scores_cover_only_their_ticks():
+@pytest.fixture(scope="module")
+def demo_scored():
+    """The demo session through the data path, its reference, and its whole-session scores."""
     session = read_session(DEMO_SESSION, load_config())
-    scores = score_session(read_recordings(session), session.read_reference(), session.config)
-    e = scores.error["after"][600:1200, 0]  # knee_left, ticks 600..1199
-    e = e[np.isfinite(e[:, 0])]
+    reference = session.read_reference()
+    run = process_session(read_recordings(session), session.config)
+    return run, reference, score_session(None, reference, session.config, run=run)
+
+
+def _knee_left_errors(run, reference, first, last):
+    """Estimate − truth of the left knee (m) at the reference rows on ticks first..last−1 where
+    its sensors (pelvis, left thigh) have a sample: straight from the run and the rows."""
+    ticks = reference_ticks(reference, run.aligned, run.clock_origin_us)
+    rows = np.flatnonzero((ticks >= first) & (ticks < last))
+    needed = [SEGMENTS.index("pelvis"), SEGMENTS.index("thigh_left")]
+    rows = rows[run.accepted[ticks[rows]][:, needed].all(axis=1)]
+    estimate = run.positions_filtered[ticks[rows], JOINTS.index("knee_left")]
+    return estimate - reference.positions["knee_left"][rows]
+
+
+def test_windowed_scores_cover_only_their_ticks(demo_scored):
+    run, reference, scores = demo_scored
+    e = _knee_left_errors(run, reference, 600, 1200)
+    assert 500 < len(e) <= 600
     np.testing.assert_allclose(
         scores.rmse_cm(600, 1200)["knee_left"]["after"], 100 * np.sqrt(np.mean(e**2, axis=0))
     )
     assert all(math.isnan(v) for v in scores.rmse_cm(5, 5)["knee_left"]["after"])
+
+
+def test_scores_and_evaluation_made_in_small_blocks_equal_the_whole_session_ones(
+    demo_scored, monkeypatch
+):
+    # Long sessions go BLOCK_TICKS at a time; the demo fits in one block, so make them small.
+    run, reference, scores = demo_scored
+    session = read_session(DEMO_SESSION, load_config())
+    whole = evaluate(session, run=run, reference=reference)
+    for module in ("legcap.session_scores", "legcap.processing", "legcap.evaluation"):
+        monkeypatch.setattr(f"{module}.BLOCK_TICKS", 700)
+    blocked = score_session(None, reference, run.config, run=run)
+    for first, last in ((0, scores.n_ticks), (650, 1450), (1399, 1401)):
+        e = _knee_left_errors(run, reference, first, last)
+        np.testing.assert_allclose(
+            blocked.rmse_cm(first, last)["knee_left"]["after"],
+            100 * np.sqrt(np.mean(e**2, axis=0)),
+            rtol=1e-9,
+        )
+    np.testing.assert_allclose(blocked.cdf[1]["after"], scores.cdf[1]["after"], rtol=1e-12)
+    np.testing.assert_array_equal(blocked.reference_positions, scores.reference_positions)
+    assert evaluate(session, run=run, reference=reference) == whole
+
+
+def test_the_error_cdf_pools_every_scored_joints_3d_error(demo_scored):
+    run, reference, scores = demo_scored
+    ticks = reference_ticks(reference, run.aligned, run.clock_origin_us)
+    pooled = []
+    for joint in REFERENCE_JOINTS:
+        needed = [SEGMENTS.index(s) for s in JOINT_SENSORS[joint]]
+        rows = np.flatnonzero(ticks >= 0)
+        rows = rows[run.accepted[ticks[rows]][:, needed].all(axis=1)]
+        e = (
+            run.positions_filtered[ticks[rows], JOINTS.index(joint)]
+            - reference.positions[joint][rows]
+        )
+        pooled.append(np.linalg.norm(e, axis=1))
+    p, cdf = scores.cdf
+    assert p[90] == pytest.approx(0.9)
+    assert cdf["after"][90] == pytest.approx(100 * np.quantile(np.concatenate(pooled), 0.9))
+    assert np.all(np.diff(cdf["before"]) >= 0) and cdf["before"][50] > cdf["after"][50]
 
 
 # -- access ---------------------------------------------------------------------------------------

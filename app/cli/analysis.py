@@ -209,8 +209,8 @@ def cmd_report(args: argparse.Namespace) -> int:
     reference = session.read_reference()
     evaluation = cdf = None
     if reference is not None:
-        evaluation = evaluate(session, cfg, run=run)
-        cdf = score_session(None, reference, cfg, run=run).error_cdf_cm()
+        evaluation = evaluate(session, cfg, run=run, reference=reference)
+        cdf = score_session(None, reference, cfg, run=run).cdf
         say("scored against the reference")
     cycling = pedalling_metrics(joint_angles(run.q_filtered), cfg.rate_hz)
     section = _progress_section(session, args)

@@ -53,8 +53,8 @@ def report_html(session_dir: Path, data_root: Path) -> str:
     run = process_session(read_recordings(session), cfg)  # the files go after the alignment
     evaluation = cdf = None
     if (reference := session.read_reference()) is not None:
-        evaluation = evaluate(session, cfg, run=run)
-        cdf = score_session(None, reference, cfg, run=run).error_cdf_cm()
+        evaluation = evaluate(session, cfg, run=run, reference=reference)
+        cdf = score_session(None, reference, cfg, run=run).cdf
     cycling = pedalling_metrics(joint_angles(run.q_filtered), cfg.rate_hz)
     section = _progress(session, data_root)
     return build_report(

@@ -134,9 +134,8 @@ class Dashboard:
         s = self.parameters.scores
         if s is None:
             return None
-        a = s.run.aligned
-        period_us = a.period_s * 1e6
-        k = round((frame.time_us - a.t0_us) / period_us) % max(1, a.n_ticks)  # loops repeat
+        period_us = s.period_s * 1e6
+        k = round((frame.time_us - s.t0_us) / period_us) % max(1, s.n_ticks)  # loops repeat
         return int(k)
 
     def _reference_at(self, frame: PipelineFrame) -> Array | None:

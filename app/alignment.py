@@ -28,7 +28,6 @@ class AlignedStreams:
     Z: `(N, n, 4)` measured quaternions (NaN where missing); omega: `(N, n, 3)` rad/s (NaN where
     missing or the file has no gyroscope); valid: `(N, n)`; T: `(N, n)` interval between the
     sensor's samples at consecutive ticks (nominal when one is missing), s;
-    sample_time_us: `(N, n)` each sample's session-clock time (NaN where missing);
     duplicates: `(n,)` samples dropped because their tick was already taken.
     """
 
@@ -39,7 +38,6 @@ class AlignedStreams:
     omega: Array
     valid: BoolArray
     T: Array
-    sample_time_us: Array
     duplicates: IntArray
 
     @property
@@ -102,7 +100,6 @@ def align(
         omega=omega,
         valid=valid,
         T=T,
-        sample_time_us=sample_t,
         duplicates=duplicates,
     )
 

@@ -99,8 +99,11 @@ def interval_rates(omega: Array) -> Array:
     angular acceleration α; on DOT-like walking at 1 Hz that costs ~1.2° of knee flexion, more
     than the measurement noise (README, "The smoother")."""
     out = omega.copy()
-    both = np.all(np.isfinite(omega[:-1]), axis=-1) & np.all(np.isfinite(omega[1:]), axis=-1)
-    out[:-1][both] = 0.5 * (omega[:-1][both] + omega[1:][both])
+    finite = np.all(np.isfinite(omega), axis=-1)
+    both = (finite[:-1] & finite[1:])[..., None]
+    # In place where both are finite: no (N, n, 3) temporaries (25 MB each on a 1-hour session).
+    np.add(omega[:-1], omega[1:], out=out[:-1], where=both)
+    np.multiply(out[:-1], 0.5, out=out[:-1], where=both)
     return out
 
 

@@ -4,6 +4,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from legcap.alignment import align
 from legcap.config import SEGMENTS, load_config
@@ -60,4 +61,5 @@ def test_a_second_sample_on_a_tick_is_counted_as_a_duplicate_and_dropped():
     recs["pelvis"] = recording(t)
     a = align(recs, load_config())
     assert a.duplicates.tolist() == [1, 0, 0, 0, 0] and a.valid.all()
-    assert a.sample_time_us[5, 0] == t[5]  # the first one is kept
+    # The first one is kept: the interval into tick 6 starts at it (t[6] is the second one).
+    assert a.T[6, 0] == pytest.approx((t[7] - t[5]) * 1e-6, abs=1e-12)

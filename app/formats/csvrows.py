@@ -81,67 +81,76 @@ _CHUNK_BYTES = 1 << 18
 
 
 def parse_rows(
-    block: str, first_line: int, names: tuple[str, ...]
+    text: str, first_line: int, names: tuple[str, ...], start: int = 0
 ) -> tuple[Array, IntArray, list[tuple[int, str]]]:
-    """The data block (text after the column row, `\\n` line ends) → `(rows, len(names))`
-    floats, the kept lines' numbers (`first_line` = the block's first line), and (line number,
-    reason) for each line that does not parse. Blank lines are layout, neither kept nor bad.
+    """The data block (`text[start:]`, `\n` line ends) → `(rows, len(names))` floats, the kept
+    lines' numbers (`first_line` = the block's first line), and (line number, reason) for each
+    line that does not parse. Blank lines are layout, neither kept nor bad.
 
     `nan` is a value (our session files write it for a sensor without a gyroscope; the counters
     are checked later), an infinity is a bad line.
 
-    Fast path: blocks of about 256 kB, each in one `numpy.loadtxt` call, accepted only when it
-    yields one row per line, the right number of fields and no infinity (loadtxt itself
-    rejects a line with another field count or a cell that is not a number); a block that fails
-    goes line by line. The last lines are looked at alone first — a crash leaves a torn last line,
-    the PC SDK ends its logs with lines holding only a time stamp — so such files stay fast.
+    Fast path: blocks of about 256 kB, each encoded and given to one `numpy.loadtxt` call,
+    accepted only when it yields one row per line, the right number of fields and no infinity
+    (loadtxt itself rejects a line with another field count or a cell that is not a number); a
+    block that fails goes line by line. The last lines are looked at alone first — a crash leaves
+    a torn last line, the PC SDK ends its logs with lines holding only a time stamp — so such
+    files stay fast. Memory: the rows go straight into one table sized from the line count, and
+    the text is never copied whole (a 1-hour sensor file is 21 MB of text, 17 MB of table).
     """
     n_cols = len(names)
-    body = block.rstrip()
-    if not body:
+    end = len(text)
+    while end > start and text[end - 1].isspace():
+        end -= 1
+    if end <= start:
         return np.empty((0, n_cols)), np.empty(0, np.int64), []
-    first_end = body.find("\n")
-    if body[: first_end if first_end >= 0 else None].rstrip().endswith(","):
+    first_end = text.find("\n", start, end)
+    if text[start : first_end if first_end >= 0 else end].rstrip().endswith(","):
         # rows padded with empty fields (Variant B style): drop them so numpy can take the block
-        body = "\n".join(ln.rstrip(_PAD) for ln in body.split("\n"))
-    data = body.encode("utf-8")
+        text = "\n".join(ln.rstrip(_PAD) for ln in text[start:end].split("\n"))
+        start, end = 0, len(text)
 
-    end = len(data)  # data[:end] is the head for the fast path, the rest the peeled tail
+    head_end = end  # text[start:head_end] is the head for the fast path, the rest the peeled tail
     for _ in range(8):
-        start = data.rfind(b"\n", 0, end) + 1
-        if isinstance(_parse_line(data[start:end].decode("utf-8", "replace"), names), list):
+        line_start = max(text.rfind("\n", start, head_end) + 1, start)
+        if isinstance(_parse_line(text[line_start:head_end], names), list):
             break
-        end = max(start - 1, 0)
-        if end == 0:
+        head_end = max(line_start - 1, start)
+        if head_end == start:
             break
-    tables: list[Array] = []
-    numbers: list[IntArray] = []
+    lines = text.count("\n", start, end) + 1
+    table, numbers = np.empty((lines, n_cols)), np.empty(lines, np.int64)
+    kept = 0
     bad: list[tuple[int, str]] = []
-    line, pos = first_line, 0
-    while pos < end:
-        stop = data.find(b"\n", min(pos + _CHUNK_BYTES, end), end)
-        stop = end if stop < 0 else stop
-        chunk = data[pos:stop]
-        n = chunk.count(b"\n") + 1
+
+    def keep(rows: Array, rows_lines: IntArray) -> None:
+        nonlocal kept
+        table[kept : kept + rows.shape[0]] = rows
+        numbers[kept : kept + rows.shape[0]] = rows_lines
+        kept += rows.shape[0]
+
+    line, pos = first_line, start
+    while pos < head_end:
+        stop = text.find("\n", min(pos + _CHUNK_BYTES, head_end), head_end)
+        stop = head_end if stop < 0 else stop
+        chunk = text[pos:stop]
+        n = chunk.count("\n") + 1
         fits = len(chunk) <= _CHUNK_BYTES + MAX_LINE_CHARS  # else a line is far too long
-        table = _load_block(chunk) if fits and chunk.strip() else None
-        if table is not None and table.shape == (n, n_cols) and not np.isinf(table).any():
-            tables.append(table)
-            numbers.append(np.arange(line, line + n, dtype=np.int64))
+        block = _load_block(chunk.encode("utf-8")) if fits and chunk.strip() else None
+        if block is not None and block.shape == (n, n_cols) and not np.isinf(block).any():
+            keep(block, np.arange(line, line + n, dtype=np.int64))
         else:
-            t, no, b = _parse_lines(chunk.decode("utf-8", "replace").split("\n"), line, names)
-            tables.append(t)
-            numbers.append(no)
+            t, no, b = _parse_lines(chunk.split("\n"), line, names)
+            keep(t, no)
             bad += b
         line, pos = line + n, stop + 1
-    if end < len(data):
-        tail = data[end:].decode("utf-8", "replace").split("\n")
-        if end > 0:
-            tail = tail[1:]  # data[end] is the newline that ends the head
+    if head_end < end:
+        tail = text[head_end:end].split("\n")
+        if head_end > start:
+            tail = tail[1:]  # text[head_end] is the newline that ends the head
         t, no, b = _parse_lines(tail, line, names)
-        tables.append(t)
-        numbers.append(no)
+        keep(t, no)
         bad += b
-    if not tables:
-        return np.empty((0, n_cols)), np.empty(0, np.int64), bad
-    return np.concatenate(tables), np.concatenate(numbers), bad
+    if kept < lines:  # blank or bad lines: a table of the kept rows, not a view of the larger one
+        return table[:kept].copy(), numbers[:kept].copy(), bad
+    return table, numbers, bad

@@ -507,7 +507,7 @@ def _read_rows(
     """The data rows (`parse_rows`) whose counters are valid: (table, their line numbers, bad
     lines with reasons, in line order). A file without one such row is a `UserError`."""
     names = header.names
-    table, line_numbers, bad = parse_rows(text[header.data_start :], header.column_line + 1, names)
+    table, line_numbers, bad = parse_rows(text, header.column_line + 1, names, header.data_start)
     if table.shape[0] == 0 and not bad:
         raise UserError(f"{path}: line {header.column_line}: no data rows after the column row")
     if table.shape[0] > 0:

@@ -331,13 +331,12 @@ def read_reference(path: Path) -> Reference:
     missing = [c for c in needed if c not in names]
     if missing:
         raise UserError(f"{path}: line 1: missing column {missing[0]!r}")
-    body = text[end + 1 :]
-    del text
-    table, _lines, bad = parse_rows(body, 2, tuple(names))
+    table, _lines, bad = parse_rows(text, 2, tuple(names), end + 1)
     # parse_rows forgives rows padded with empty fields (DOT exports have them), a reference does
     # not: a padded row has more commas than a row of len(names) fields.
-    if bad or body.count(",") != table.shape[0] * (len(names) - 1):
-        table = _reference_rows(path, body, names)
+    if bad or text.count(",", end + 1) != table.shape[0] * (len(names) - 1):
+        table = _reference_rows(path, text[end + 1 :], names)
+    del text
     if not table.shape[0]:
         raise UserError(f"{path}: no data rows")
     col = {n: table[:, i] for i, n in enumerate(names)}

@@ -17,12 +17,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from legcap.config import JOINTS, SEGMENTS, Config
+from legcap.config import JOINTS, SEGMENTS
 from legcap.evaluation import JOINT_SENSORS, reference_ticks
-from legcap.formats.dotcsv import SensorRecording
 from legcap.formats.session import REFERENCE_JOINTS, Reference
 from legcap.kinematics import BLOCK_TICKS
-from legcap.processing import ProcessedSession, process_session
+from legcap.processing import ProcessedSession
 from legcap.types import Array
 
 STAGES = ("before", "after")
@@ -72,21 +71,12 @@ class SessionScores:
 CDF_POINTS = 101
 
 
-def score_session(
-    recordings: dict[str, SensorRecording] | None,
-    reference: Reference,
-    config: Config,
-    run: ProcessedSession | None = None,
-) -> SessionScores:
-    """`run`: the session already through the data path with `config`, if the caller has it
-    (then `recordings` may be None), else `recordings` go through it.
+def score_session(run: ProcessedSession, reference: Reference) -> SessionScores:
+    """The scores of `run` (`legcap.processing.process_session` of the session with the config
+    to score) against the session's reference.
 
     The errors go a block of ticks at a time into the cumulative sums: no (N, 4, 3) error array
     per estimate, no whole-session positions (the scores of a 1-hour replay take ~75 MB)."""
-    if run is None:
-        if recordings is None:
-            raise ValueError("score_session: needs the recordings or their run")
-        run = process_session(recordings, config)
     N = run.aligned.n_ticks
     ticks = reference_ticks(reference, run.aligned, run.clock_origin_us)
     ok = ticks >= 0

@@ -32,7 +32,7 @@ from legcap.devtools.probe import websocket_url
 from legcap.evaluation import evaluate
 from legcap.formats.session import read_session
 from legcap.pipeline import Pipeline
-from legcap.processing import read_recordings
+from legcap.processing import process_session, read_recordings
 from legcap.session_scores import score_session
 from legcap.sources.replay import ReplaySource
 from legcap.sources.simulator import SimulationSettings, simulate, write_simulation
@@ -166,11 +166,11 @@ def recompute(minutes: float = 10.0) -> tuple[float, float]:
         recordings = read_recordings(session)
         reference = session.read_reference()
         assert reference is not None
-        score_session(recordings, reference, cfg)  # warm
+        score_session(process_session(recordings, cfg), reference)  # warm
         t_score, t_eval = [], []
         for _ in range(5):
             t = time.perf_counter()
-            score_session(recordings, reference, cfg)
+            score_session(process_session(recordings, cfg), reference)
             t_score.append(time.perf_counter() - t)
             t = time.perf_counter()
             evaluate(session, cfg, recordings=recordings)

@@ -54,13 +54,13 @@ def _replay_statistics(session: Path) -> None:
     """What the dashboard holds and computes over a whole replay with a reference."""
     from legcap.config import load_config
     from legcap.formats.session import read_session
-    from legcap.processing import read_recordings
+    from legcap.processing import process_session, read_recordings
     from legcap.session_scores import score_session
 
     s = read_session(session, load_config())
     reference = s.read_reference()
     assert reference is not None, "the simulated session has a reference"
-    scores = score_session(read_recordings(s), reference, s.config)
+    scores = score_session(process_session(read_recordings(s), s.config), reference)
     scores.rmse_cm(0, scores.n_ticks)
     scores.rmse_cm(scores.n_ticks - round(10 * RATE_HZ), scores.n_ticks)
     _ = scores.cdf

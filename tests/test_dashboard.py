@@ -68,7 +68,7 @@ def test_body_height_fills_winters_proportions_and_keeps_the_hip_offsets():
 def test_whole_session_scores_equal_legcap_evaluate():
     session = read_session(DEMO_SESSION, load_config())
     recordings = read_recordings(session)
-    scores = score_session(recordings, session.read_reference(), session.config)
+    scores = score_session(process_session(recordings, session.config), session.read_reference())
     expected = evaluate(session, recordings=recordings).rmse_cm
     got = scores.rmse_cm(0, scores.n_ticks)
     for joint, stages in expected.items():
@@ -82,7 +82,7 @@ def demo_scored():
     session = read_session(DEMO_SESSION, load_config())
     reference = session.read_reference()
     run = process_session(read_recordings(session), session.config)
-    return run, reference, score_session(None, reference, session.config, run=run)
+    return run, reference, score_session(run, reference)
 
 
 def _knee_left_errors(run, reference, first, last):
@@ -115,7 +115,7 @@ def test_scores_and_evaluation_made_in_small_blocks_equal_the_whole_session_ones
     whole = evaluate(session, run=run, reference=reference)
     for module in ("legcap.session_scores", "legcap.processing", "legcap.evaluation"):
         monkeypatch.setattr(f"{module}.BLOCK_TICKS", 700)
-    blocked = score_session(None, reference, run.config, run=run)
+    blocked = score_session(run, reference)
     for first, last in ((0, scores.n_ticks), (650, 1450), (1399, 1401)):
         e = _knee_left_errors(run, reference, first, last)
         np.testing.assert_allclose(

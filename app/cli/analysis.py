@@ -210,7 +210,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     evaluation = cdf = None
     if reference is not None:
         evaluation = evaluate(session, cfg, run=run, reference=reference)
-        cdf = score_session(None, reference, cfg, run=run).cdf
+        cdf = score_session(run, reference).cdf
         say("scored against the reference")
     cycling = pedalling_metrics(joint_angles(run.q_filtered), cfg.rate_hz)
     section = _progress_section(session, args)

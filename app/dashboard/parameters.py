@@ -22,6 +22,7 @@ from legcap.dashboard.context import DashboardContext
 from legcap.errors import UserError
 from legcap.formats.yamlfile import dump_yaml
 from legcap.pipeline import Pipeline
+from legcap.processing import process_session
 from legcap.session_scores import SessionScores, score_session
 from legcap.tuning import tune
 
@@ -169,7 +170,7 @@ class Parameters:
             if version != self._version:
                 return  # a newer change is queued: skip this one
             t = time.perf_counter()
-            scores = score_session(recordings, reference, cfg)
+            scores = score_session(process_session(recordings, cfg), reference)
             self.scores = scores
             self.last_rescore_s = time.perf_counter() - t
 

@@ -54,7 +54,7 @@ def report_html(session_dir: Path, data_root: Path) -> str:
     evaluation = cdf = None
     if (reference := session.read_reference()) is not None:
         evaluation = evaluate(session, cfg, run=run, reference=reference)
-        cdf = score_session(None, reference, cfg, run=run).cdf
+        cdf = score_session(run, reference).cdf
     cycling = pedalling_metrics(joint_angles(run.q_filtered), cfg.rate_hz)
     section = _progress(session, data_root)
     return build_report(

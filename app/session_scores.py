@@ -13,6 +13,7 @@ seconds cost O(1) per screen update. Recomputed whenever G, R or the body model 
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,6 +26,12 @@ from legcap.processing import ProcessedSession
 from legcap.types import Array
 
 STAGES = ("before", "after")
+
+#: Probabilities at which `SessionScores.cdf` gives the error.
+CDF_POINTS = 101
+
+#: The error CDF: (probabilities `(CDF_POINTS,)`, {stage: 3-D joint error (cm) at each}).
+ErrorCdf = tuple[Array, dict[str, Array]]
 
 
 @dataclass(frozen=True)
@@ -43,7 +50,7 @@ class SessionScores:
     period_s: float
     estimate: str
     reference_positions: Array
-    cdf: tuple[Array, dict[str, Array]]
+    cdf: ErrorCdf
     _cum_sq: dict[str, Array]  # (N + 1, 4, 3) cumulative squared error (m²)
     _cum_n: Array  # (N + 1, 4) cumulative count of scored ticks
 
@@ -67,10 +74,6 @@ class SessionScores:
         return out
 
 
-#: Probabilities at which `SessionScores.cdf` gives the error.
-CDF_POINTS = 101
-
-
 def score_session(run: ProcessedSession, reference: Reference) -> SessionScores:
     """The scores of `run` (`legcap.processing.process_session` of the session with the config
     to score) against the session's reference.
@@ -78,43 +81,70 @@ def score_session(run: ProcessedSession, reference: Reference) -> SessionScores:
     The errors go a block of ticks at a time into the cumulative sums: no (N, 4, 3) error array
     per estimate, no whole-session positions (the scores of a 1-hour replay take ~75 MB)."""
     N = run.aligned.n_ticks
-    ticks = reference_ticks(reference, run.aligned, run.clock_origin_us)
-    ok = ticks >= 0
     truth = np.full((N, len(JOINTS), 3), np.nan)
-    scored = np.zeros((N, len(REFERENCE_JOINTS)), bool)
-    columns = [JOINTS.index(joint) for joint in REFERENCE_JOINTS]
-    for jj, joint in enumerate(REFERENCE_JOINTS):
-        truth[ticks[ok], columns[jj]] = reference.positions[joint][ok]
-        needed = [SEGMENTS.index(s) for s in JOINT_SENSORS[joint]]
-        scored[ticks[ok], jj] = np.all(run.accepted[ticks[ok]][:, needed], axis=1)
     cum_sq = {stage: np.zeros((N + 1, len(REFERENCE_JOINTS), 3)) for stage in STAGES}
-    counted = np.zeros_like(scored)  # scored, with a finite error after filtering
+    counted = np.zeros((N, len(REFERENCE_JOINTS)), bool)  # scored, a finite error after filtering
     distances: dict[str, list[Array]] = {stage: [] for stage in STAGES}
-    for first in range(0, N, BLOCK_TICKS):
-        b = slice(first, min(N, first + BLOCK_TICKS))
-        for stage in STAGES:
-            positions = run.positions_at(b, raw=stage == "before")
-            if stage == "after":  # hips are the body model's, not measured
-                truth[b, 0:2] = positions[:, 0:2]
-            e = np.where(scored[b, :, None], positions[:, columns] - truth[b][:, columns], np.nan)
-            if stage == "after":
-                counted[b] = np.isfinite(e[..., 0])
-            np.cumsum(np.nan_to_num(e * e), axis=0, out=cum_sq[stage][b.start + 1 : b.stop + 1])
-            cum_sq[stage][b.start + 1 : b.stop + 1] += cum_sq[stage][b.start]
-            d = np.linalg.norm(e, axis=-1).ravel()
-            distances[stage].append(d[np.isfinite(d)])
-    p = np.linspace(0.0, 1.0, CDF_POINTS)
-    cdf = {}
-    for stage in STAGES:
-        d = np.concatenate(distances[stage])
-        cdf[stage] = 100 * np.quantile(d, p) if d.size else np.full(CDF_POINTS, np.nan)
+    for b, stage, e in _block_errors(run, reference, truth):
+        if stage == "after":
+            counted[b] = np.isfinite(e[..., 0])
+        np.cumsum(np.nan_to_num(e * e), axis=0, out=cum_sq[stage][b.start + 1 : b.stop + 1])
+        cum_sq[stage][b.start + 1 : b.stop + 1] += cum_sq[stage][b.start]
+        distances[stage].append(_finite_norms(e))
     cum_n = np.concatenate([np.zeros((1, counted.shape[1])), np.cumsum(counted, axis=0)])
     return SessionScores(
         t0_us=run.aligned.t0_us,
         period_s=run.aligned.period_s,
         estimate=run.estimate,
         reference_positions=truth,
-        cdf=(p, cdf),
+        cdf=_cdf(distances),
         _cum_sq=cum_sq,
         _cum_n=cum_n,
     )
+
+
+def error_cdf(run: ProcessedSession, reference: Reference) -> ErrorCdf:
+    """`SessionScores.cdf` alone (the report's), without the per-tick sums the dashboard needs."""
+    truth = np.full((run.aligned.n_ticks, len(JOINTS), 3), np.nan)
+    distances: dict[str, list[Array]] = {stage: [] for stage in STAGES}
+    for _b, stage, e in _block_errors(run, reference, truth):
+        distances[stage].append(_finite_norms(e))
+    return _cdf(distances)
+
+
+def _block_errors(
+    run: ProcessedSession, reference: Reference, truth: Array
+) -> Iterator[tuple[slice, str, Array]]:
+    """(ticks, stage, `(ticks, 4, 3)` estimate − truth (m), NaN where a tick is not scored), a
+    block of ticks at a time; fills `truth` `(N, 6, 3)` (hips: the body model's, not measured)."""
+    N = run.aligned.n_ticks
+    ticks = reference_ticks(reference, run.aligned, run.clock_origin_us)
+    ok = ticks >= 0
+    scored = np.zeros((N, len(REFERENCE_JOINTS)), bool)
+    columns = [JOINTS.index(joint) for joint in REFERENCE_JOINTS]
+    for jj, joint in enumerate(REFERENCE_JOINTS):
+        truth[ticks[ok], columns[jj]] = reference.positions[joint][ok]
+        needed = [SEGMENTS.index(s) for s in JOINT_SENSORS[joint]]
+        scored[ticks[ok], jj] = np.all(run.accepted[ticks[ok]][:, needed], axis=1)
+    for first in range(0, N, BLOCK_TICKS):
+        b = slice(first, min(N, first + BLOCK_TICKS))
+        for stage in STAGES:
+            positions = run.positions_at(b, raw=stage == "before")
+            if stage == "after":
+                truth[b, 0:2] = positions[:, 0:2]
+            error = positions[:, columns] - truth[b][:, columns]
+            yield b, stage, np.where(scored[b, :, None], error, np.nan)
+
+
+def _finite_norms(e: Array) -> Array:
+    d: Array = np.linalg.norm(e, axis=-1).ravel()
+    return d[np.isfinite(d)]
+
+
+def _cdf(distances: dict[str, list[Array]]) -> ErrorCdf:
+    p = np.linspace(0.0, 1.0, CDF_POINTS)
+    cdf = {}
+    for stage in STAGES:
+        d = np.concatenate(distances[stage])
+        cdf[stage] = 100 * np.quantile(d, p) if d.size else np.full(CDF_POINTS, np.nan)
+    return p, cdf

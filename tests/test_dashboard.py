@@ -25,7 +25,7 @@ from legcap.devtools.probe import ProbeClient, encode, gui_update, websocket_url
 from legcap.evaluation import JOINT_SENSORS, evaluate, reference_ticks
 from legcap.formats.session import REFERENCE_JOINTS, read_session
 from legcap.processing import process_session, read_recordings
-from legcap.session_scores import score_session
+from legcap.session_scores import error_cdf, score_session
 
 # -- controls -------------------------------------------------------------------------------------
 
@@ -145,6 +145,9 @@ def test_the_error_cdf_pools_every_scored_joints_3d_error(demo_scored):
     assert p[90] == pytest.approx(0.9)
     assert cdf["after"][90] == pytest.approx(100 * np.quantile(np.concatenate(pooled), 0.9))
     assert np.all(np.diff(cdf["before"]) >= 0) and cdf["before"][50] > cdf["after"][50]
+    _p, alone = error_cdf(run, reference)  # the report's, without the dashboard's sums
+    for stage in ("before", "after"):
+        np.testing.assert_array_equal(alone[stage], cdf[stage])
 
 
 # -- access ---------------------------------------------------------------------------------------

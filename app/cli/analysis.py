@@ -196,7 +196,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     from legcap.pedalling import pedalling_metrics
     from legcap.processing import process_session, read_recordings
     from legcap.report import build_report
-    from legcap.session_scores import score_session
+    from legcap.session_scores import error_cdf
     from legcap.writing import write_text
 
     session = read_session(session_folder(args.session), base_config(args))
@@ -205,12 +205,13 @@ def cmd_report(args: argparse.Namespace) -> int:
     check_target(out, force=args.force, keep=keep)  # before the work, not only after it
     cfg = _estimator(session.config, args)
     say = progress(args.quiet)
-    run = process_session(read_recordings(session, say, warn), cfg, say)  # the files go after it
+    # The reference first: its reading's text and table come and go before the filter's arrays.
     reference = session.read_reference()
+    run = process_session(read_recordings(session, say, warn), cfg, say)  # the files go after it
     evaluation = cdf = None
     if reference is not None:
         evaluation = evaluate(session, cfg, run=run, reference=reference)
-        cdf = score_session(run, reference).cdf
+        cdf = error_cdf(run, reference)
         say("scored against the reference")
     cycling = pedalling_metrics(joint_angles(run.q_filtered), cfg.rate_hz)
     section = _progress_section(session, args)

@@ -46,15 +46,16 @@ def report_html(session_dir: Path, data_root: Path) -> str:
     from legcap.pedalling import pedalling_metrics
     from legcap.processing import process_session, read_recordings
     from legcap.report import build_report
-    from legcap.session_scores import score_session
+    from legcap.session_scores import error_cdf
 
     session = read_session(session_dir, load_config())
     cfg = session.config
+    reference = session.read_reference()  # first: its text and table go before the filter's
     run = process_session(read_recordings(session), cfg)  # the files go after the alignment
     evaluation = cdf = None
-    if (reference := session.read_reference()) is not None:
+    if reference is not None:
         evaluation = evaluate(session, cfg, run=run, reference=reference)
-        cdf = score_session(run, reference).cdf
+        cdf = error_cdf(run, reference)
     cycling = pedalling_metrics(joint_angles(run.q_filtered), cfg.rate_hz)
     section = _progress(session, data_root)
     return build_report(

@@ -13,7 +13,7 @@ the session uses (legcap.writing).
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -22,10 +22,10 @@ from legcap import quaternion as quat
 from legcap.calibration import mean_orientation
 from legcap.config import JOINTS, SEGMENTS
 from legcap.errors import UserError
-from legcap.kinematics import joint_angles
+from legcap.kinematics import BLOCK_TICKS, joint_angles
 from legcap.processing import ProcessedSession
-from legcap.types import Array
-from legcap.writing import write_text
+from legcap.types import Array, BoolArray, IntArray
+from legcap.writing import write_chunks, write_text
 
 #: SEGMENTS → the Rajagopal2015 OpenSense model's IMU labels.
 OPENSENSE_LABELS = {
@@ -44,59 +44,99 @@ def write_new(path: Path, text: str, force: bool, keep: Iterable[tuple[Path, str
     return write_text(path, text, force=force, keep=keep)
 
 
-def joints_csv(run: ProcessedSession) -> str:
-    """One row per tick: time (s), filtered joint positions in frame C (m), angles (°)."""
-    N = run.aligned.n_ticks
-    t = np.arange(N) * run.aligned.period_s
-    angles = joint_angles(run.q_filtered)
-    cols = [t]
+def _blocks(n_ticks: int) -> Iterator[slice]:
+    """The kinematics' blocks of ticks (BLOCK_TICKS): an export is made and written one block at
+    a time, so its text and temporaries take a few MB whatever the session's length."""
+    return (slice(a, min(a + BLOCK_TICKS, n_ticks)) for a in range(0, n_ticks, BLOCK_TICKS))
+
+
+def _format_rows(row_format: str, values: Array) -> str:
+    """`values` `(rows, columns)` as text, one `row_format` line per row: one `%` for the block,
+    far faster than a format call per value."""
+    return (row_format * values.shape[0]) % tuple(values.ravel().tolist())
+
+
+def joints_csv_chunks(run: ProcessedSession) -> Iterator[str]:
+    """`joints_csv` as text blocks: the header, then a block of ticks at a time."""
     names = ["time_s"]
-    for j, joint in enumerate(JOINTS):
-        for a, axis in enumerate("xyz"):
-            names.append(f"{joint}_{axis}_m")
-            cols.append(run.positions_filtered[:, j, a])
-    for name in ANGLE_COLUMNS:
-        names.append(f"{name}_deg")
-        cols.append(np.degrees(angles[name]))
-    data = np.column_stack(cols)
-    lines = [",".join(names)]
-    for row in data:
-        lines.append(",".join("" if not np.isfinite(v) else f"{v:.6g}" for v in row))
-    return "\n".join(lines) + "\n"
+    names += [f"{joint}_{axis}_m" for joint in JOINTS for axis in "xyz"]
+    names += [f"{name}_deg" for name in ANGLE_COLUMNS]
+    yield ",".join(names) + "\n"
+    row_format = ",".join(["%.6g"] * len(names)) + "\n"
+    positions = run.positions_filtered
+    for b in _blocks(run.aligned.n_ticks):
+        angles = joint_angles(run.q_filtered[b])
+        t = np.arange(b.start, b.stop) * run.aligned.period_s
+        cols = [t[:, None], positions[b].reshape(len(t), -1)]
+        cols += [np.degrees(angles[name])[:, None] for name in ANGLE_COLUMNS]
+        text = _format_rows(row_format, np.concatenate(cols, axis=1))
+        # Digits, '.', 'e', '+' and '-' make every finite cell: these words are whole cells.
+        yield text.replace("nan", "").replace("-inf", "").replace("inf", "")
 
 
-def _hold(q: Array) -> Array:
-    """NaN rows take the previous valid orientation (the first valid one before it)."""
-    q = q.copy()
-    ok = np.all(np.isfinite(q), axis=-1)
-    if not ok.any():
+def joints_csv(run: ProcessedSession) -> str:
+    """One row per tick: time (s), filtered joint positions in frame C (m), angles (°); an empty
+    cell where a value is missing."""
+    return "".join(joints_csv_chunks(run))
+
+
+def _hold_index(ok: BoolArray) -> IntArray:
+    """`(N, n)` the tick whose orientation each tick shows: itself when `ok`, else the previous
+    `ok` one (the first `ok` one before it)."""
+    if not ok.any(axis=0).all():
         raise UserError("export: a sensor has no filtered orientation at all")
-    idx = np.where(ok, np.arange(len(q)), -1)
-    idx = np.maximum.accumulate(idx)
-    idx[idx < 0] = np.flatnonzero(ok)[0]
-    return q[idx]
+    idx = np.where(ok, np.arange(len(ok))[:, None], -1)
+    np.maximum.accumulate(idx, axis=0, out=idx)
+    first = np.argmax(ok, axis=0)
+    return np.where(idx < 0, first, idx)
 
 
-def opensense_sto(run: ProcessedSession, standing_ticks: slice | None = None) -> str:
-    """The sensors' filtered orientations (sensor → world) as an OpenSense orientation table, all
-    in the shared navigation frame (the calibration's heading turns applied)."""
-    Q = quat.multiply(run.config.headings(), run.filtered.Q)
-    Q = np.stack([_hold(Q[:, j]) for j in range(len(SEGMENTS))], axis=1)
+def opensense_sto_chunks(
+    run: ProcessedSession, standing_ticks: slice | None = None
+) -> Iterator[str]:
+    """`opensense_sto` as text blocks. Checked before the first block: a sensor without any
+    orientation raises `UserError` here, before anything is written."""
+    Q = run.filtered.Q
+    n = len(SEGMENTS)
+    ok = np.all(np.isfinite(Q), axis=-1)  # the heading turns are finite: NaN where Q is
+    idx = _hold_index(ok)
+    del ok
+    sensors = np.arange(n)
+    headings = run.config.headings()
+
+    def held(ticks: slice) -> Array:  # (ticks, n, 4) in the shared navigation frame
+        return quat.multiply(headings, Q[idx[ticks], sensors])
+
     rate = 1.0 / run.aligned.period_s
-    t = np.arange(Q.shape[0]) / rate
+    first = None
     if standing_ticks is not None:  # a first row OpenSense's placer can calibrate from
-        first = np.stack([mean_orientation(Q[standing_ticks, j]) for j in range(len(SEGMENTS))])
-        Q = np.concatenate([first[None], Q[1:]])
+        standing = held(standing_ticks)
+        first = np.stack([mean_orientation(standing[:, j]) for j in range(n)])
+    return _sto_text(run.aligned.n_ticks, rate, held, first)
+
+
+def _sto_text(
+    N: int, rate: float, held: Callable[[slice], Array], first: Array | None
+) -> Iterator[str]:
     labels = [OPENSENSE_LABELS[s] for s in SEGMENTS]
     head = [
         f"DataRate={rate:.6f}", "DataType=Quaternion", "version=3", "OpenSimVersion=4.1",
         "endheader", "\t".join(["time", *labels]),
     ]  # fmt: skip
-    rows = []
-    for k in range(Q.shape[0]):
-        cells = [",".join(f"{v:.9f}" for v in Q[k, j]) for j in range(len(SEGMENTS))]
-        rows.append("\t".join([f"{t[k]:.6f}", *cells]))
-    return "\n".join(head + rows) + "\n"
+    yield "\n".join(head) + "\n"
+    row_format = "\t".join(["%.6f", *[",".join(["%.9f"] * 4)] * len(SEGMENTS)]) + "\n"
+    for b in _blocks(N):
+        Q = held(b)
+        if b.start == 0 and first is not None:
+            Q[0] = first
+        t = np.arange(b.start, b.stop) / rate
+        yield _format_rows(row_format, np.concatenate([t[:, None], Q.reshape(len(t), -1)], axis=1))
+
+
+def opensense_sto(run: ProcessedSession, standing_ticks: slice | None = None) -> str:
+    """The sensors' filtered orientations (sensor → world) as an OpenSense orientation table, all
+    in the shared navigation frame (the calibration's heading turns applied)."""
+    return "".join(opensense_sto_chunks(run, standing_ticks))
 
 
 def export(
@@ -110,7 +150,8 @@ def export(
 ) -> Path:
     """Write the `kind` ("csv" or "sto") export of `run` to `out`; `keep`: files never replaced."""
     if kind == "csv":
-        return write_new(out, joints_csv(run), force, keep)
+        return write_chunks(out, joints_csv_chunks(run), force=force, keep=keep)
     if kind == "sto":
-        return write_new(out, opensense_sto(run, standing_ticks), force, keep)
+        chunks = opensense_sto_chunks(run, standing_ticks)  # its checks before the write
+        return write_chunks(out, chunks, force=force, keep=keep)
     raise UserError(f"--to: expected csv or sto, got {kind!r}")

@@ -75,6 +75,15 @@ def write_text(
 ) -> Path:
     """Write `text` (UTF-8, `\\n` line ends) to `path` after `check_target`, atomically; missing
     parent folders are created. Returns `path`."""
+    return write_chunks(path, (text,), force=force, keep=keep)
+
+
+def write_chunks(
+    path: Path, chunks: Iterable[str], *, force: bool = False, keep: Iterable[tuple[Path, str]] = ()
+) -> Path:
+    """`write_text` of the concatenated `chunks`, taken one at a time, so a long export is never
+    whole in memory. An error while the chunks are made (a `UserError` too) removes the temporary
+    file and leaves the target as it was."""
     path = check_target(path, force=force, keep=keep)
     with reported(path):
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -83,7 +92,8 @@ def write_text(
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o666)
         try:
             with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
-                fh.write(text)
+                for chunk in chunks:
+                    fh.write(chunk)
                 fh.flush()
                 os.fsync(fh.fileno())
             os.replace(tmp, path)

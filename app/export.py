@@ -22,7 +22,7 @@ from legcap import quaternion as quat
 from legcap.calibration import mean_orientation
 from legcap.config import JOINTS, SEGMENTS
 from legcap.errors import UserError
-from legcap.kinematics import BLOCK_TICKS, joint_angles
+from legcap.kinematics import joint_angles
 from legcap.processing import ProcessedSession
 from legcap.types import Array, BoolArray, IntArray
 from legcap.writing import write_chunks, write_text
@@ -44,10 +44,15 @@ def write_new(path: Path, text: str, force: bool, keep: Iterable[tuple[Path, str
     return write_text(path, text, force=force, keep=keep)
 
 
+#: Ticks per block of an export: each block's numbers, as Python floats and as text, take ~3 MB.
+EXPORT_BLOCK_TICKS = 1 << 12
+
+
 def _blocks(n_ticks: int) -> Iterator[slice]:
-    """The kinematics' blocks of ticks (BLOCK_TICKS): an export is made and written one block at
-    a time, so its text and temporaries take a few MB whatever the session's length."""
-    return (slice(a, min(a + BLOCK_TICKS, n_ticks)) for a in range(0, n_ticks, BLOCK_TICKS))
+    """An export is made and written one block of ticks at a time, so its text and temporaries
+    take a few MB whatever the session's length."""
+    step = EXPORT_BLOCK_TICKS
+    return (slice(a, min(a + step, n_ticks)) for a in range(0, n_ticks, step))
 
 
 def _format_rows(row_format: str, values: Array) -> str:
@@ -87,8 +92,8 @@ def _hold_index(ok: BoolArray) -> IntArray:
         raise UserError("export: a sensor has no filtered orientation at all")
     idx = np.where(ok, np.arange(len(ok))[:, None], -1)
     np.maximum.accumulate(idx, axis=0, out=idx)
-    first = np.argmax(ok, axis=0)
-    return np.where(idx < 0, first, idx)
+    np.copyto(idx, np.argmax(ok, axis=0), where=idx < 0)  # argmax: the first `ok` tick
+    return idx
 
 
 def opensense_sto_chunks(

@@ -94,7 +94,7 @@ def gappy(run):
 def test_the_streamed_exports_equal_a_row_by_row_formatting_byte_for_byte(
     gappy, tmp_path, monkeypatch
 ):
-    monkeypatch.setattr(legcap.export, "BLOCK_TICKS", 256)  # 1200 ticks: five blocks
+    monkeypatch.setattr(legcap.export, "EXPORT_BLOCK_TICKS", 256)  # 1200 ticks: five blocks
     r, N = gappy, gappy.aligned.n_ticks
     angles = joint_angles(r.q_filtered)
     rows = []

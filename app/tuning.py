@@ -74,7 +74,8 @@ from scipy.optimize import minimize, minimize_scalar, nnls
 from legcap import quaternion as quat
 from legcap.alignment import AlignedStreams
 from legcap.compiled import njit
-from legcap.qkf import FilterSettings, accepted_samples, run_batch, steady_gain
+from legcap.kinematics import BLOCK_TICKS
+from legcap.qkf import FilterResult, FilterSettings, accepted_samples, run_batch, steady_gain
 from legcap.types import Array, BoolArray, IntArray
 
 #: The search range (per-tick variances), the same as the dashboard's sliders.
@@ -223,11 +224,29 @@ def innovation_log_likelihood(
         aligned.T,
         FilterSettings(G=g, R=r, max_gap_s=max_gap_s),
     )
+    total, updates = _sum_over_updates(res, lambda nu2, s: 4.0 * np.log(2.0 * np.pi * s) + nu2 / s)
+    return -0.5 * total, updates
+
+
+def _blocks(n_ticks: int) -> list[slice]:
+    """Blocks of BLOCK_TICKS ticks: the stages below work a block at a time, so their
+    temporaries take a few MB, not several whole-session `(N, n, 4)` arrays."""
+    return [slice(a, min(a + BLOCK_TICKS, n_ticks)) for a in range(0, n_ticks, BLOCK_TICKS)]
+
+
+def _sum_over_updates(
+    res: FilterResult, term: Callable[[Array, Array], Array]
+) -> tuple[float, int]:
+    """(Σ term(|ν|², s), number of updates) over the fused samples of `res` (isotropic: S is
+    `(N, n)` scalars s)."""
     _K, nu, S = res.diagnostics()
-    ok = res.updated & np.isfinite(S)
-    s = S[ok]
-    nu2 = np.sum(nu[ok] ** 2, axis=-1)
-    return float(-0.5 * np.sum(4.0 * np.log(2.0 * np.pi * s) + nu2 / s)), int(s.size)
+    total, updates = 0.0, 0
+    for b in _blocks(S.shape[0]):
+        ok = res.updated[b] & np.isfinite(S[b])
+        s = S[b][ok]
+        total += float(np.sum(term(np.sum(nu[b][ok] ** 2, axis=-1), s)))
+        updates += int(s.size)
+    return total, updates
 
 
 def tune(
@@ -251,12 +270,15 @@ def tune(
     tracks = _GyroTracks(aligned, max_gap_s)
     noise = tracks.noise_correlation()
     if noise.is_white:
+        del tracks  # the likelihood path does not use them
         say("white measurement noise: maximum-likelihood search over g and r")
         return _maximum_likelihood(aligned, g0, r0, max_gap_s, start, noise)
     horizon = max(1, min(noise.horizon_ticks(), aligned.n_ticks // 8))
     say(f"correlated measurement noise: searching g/r by the {horizon}-tick axis prediction")
     criterion = _AxisPrediction(tracks, horizon, _segment_axes(aligned, mountings))
+    tracks.drop_measurements()
     ratio, evaluations = criterion.minimise()
+    del criterion, tracks  # their whole-session arrays, before the last two filter runs
     say(f"g/r found after {evaluations} filter runs; scaling g and r")
     g, r, ll, updates = _scale_at_ratio(aligned, ratio, max_gap_s)
     return TuneResult(
@@ -336,10 +358,9 @@ def _scale_at_ratio(
         aligned.Z, aligned.omega, aligned.valid, aligned.T,
         FilterSettings(G=ratio, R=1.0, max_gap_s=max_gap_s),
     )  # fmt: skip
-    _K, nu, S = res.diagnostics()
-    ok = res.updated & np.isfinite(S)
-    r = float(np.sum(np.sum(nu[ok] ** 2, axis=-1) / S[ok]) / (4.0 * ok.sum()))
-    g, r = _clip_keeping_ratio(ratio, r)
+    total, updates = _sum_over_updates(res, lambda nu2, s: nu2 / s)
+    del res  # before the next filter run
+    g, r = _clip_keeping_ratio(ratio, total / (4.0 * updates))
     ll, updates = innovation_log_likelihood(aligned, g, r, max_gap_s)
     return g, r, ll, updates
 
@@ -416,18 +437,29 @@ class _GyroTracks:
             np.ascontiguousarray(aligned.omega, dtype=float), ok, T, gap, track, self.piece
         )
         self.track = track
-        self.track_inverse = quat.conjugate(track)
-        z = np.where(ok[..., None], quat.normalize(np.where(ok[..., None], aligned.Z, 1.0)), np.nan)
-        self.u = quat.multiply(z, self.track_inverse)
+        self.u = np.empty_like(track)
+        for b in _blocks(N):
+            keep = ok[b, :, None]
+            z = np.where(keep, quat.normalize(np.where(keep, aligned.Z[b], 1.0)), np.nan)
+            quat.multiply(z, quat.conjugate(track[b]), out=self.u[b])
+
+    def drop_measurements(self) -> None:
+        """Free u once the variogram and the axis prediction's references are made."""
+        self.u = np.empty((0, *self.u.shape[1:]))
 
     def variogram(self, lags: IntArray) -> Array:
         """V(L): mean squared chordal angle 4(1 − (u_t·u_{t+L})²) ≈ θ² (rad²) within pieces."""
         u, piece = self.u, self.piece
         out = np.empty(lags.size)
         for i, L in enumerate(lags):
-            d = np.abs(np.sum(u[:-L] * u[L:], axis=-1))
-            ok = np.isfinite(d) & (piece[:-L] == piece[L:])
-            out[i] = np.mean(4.0 * (1.0 - np.minimum(d[ok], 1.0) ** 2)) if ok.any() else np.nan
+            total, count = 0.0, 0
+            for b in _blocks(max(u.shape[0] - L, 0)):
+                later = slice(b.start + L, b.stop + L)
+                d = np.abs(np.sum(u[b] * u[later], axis=-1))
+                ok = np.isfinite(d) & (piece[b] == piece[later])
+                total += float(np.sum(4.0 * (1.0 - np.minimum(d[ok], 1.0) ** 2)))
+                count += int(ok.sum())
+            out[i] = total / count if count else np.nan
         return out
 
     def noise_correlation(self) -> NoiseCorrelation:
@@ -486,16 +518,19 @@ class _AxisPrediction:
         has_ref = REFERENCE_SEGMENT in segments and n > 1
         self.ref = segments.index(REFERENCE_SEGMENT) if has_ref else None
         self.others = [j for j in range(n) if j != self.ref]
-        self.c = quat.rotate(tracks.track[:, self.others], axes[self.others])
-        u = self._relative(tracks.u)
         piece = tracks.piece
-        N = piece.shape[0]
-        self.n_pairs = N - self.lags[1]
+        self.n_pairs = P = piece.shape[0] - self.lags[1]  # only ticks with both references
+        self.c = np.empty((P, len(self.others), 3))
+        for b in _blocks(P):
+            self.c[b] = quat.rotate(tracks.track[b][:, self.others], axes[self.others])
         self.reference: list[Array] = []
-        usable = np.ones((self.n_pairs, len(self.others)), bool)
+        usable = np.ones((P, len(self.others)), bool)
         for L in self.lags:
-            xr = quat.rotate(u[L:][: self.n_pairs], self.c[: self.n_pairs])
-            same = piece[L:][: self.n_pairs] == piece[: self.n_pairs]
+            xr = np.empty_like(self.c)
+            for b in _blocks(P):
+                later = slice(b.start + L, b.stop + L)
+                xr[b] = quat.rotate(self._relative(tracks.u[later]), self.c[b])
+            same = piece[L:][:P] == piece[:P]
             if self.ref is not None:
                 same = same & same[:, [self.ref]]  # both sensors of the pair within one piece
             usable &= same[:, self.others] & np.all(np.isfinite(xr), axis=-1)
@@ -511,16 +546,22 @@ class _AxisPrediction:
     def __call__(self, log10_ratio: float) -> float:
         al, tracks = self.tracks.aligned, self.tracks
         self.evaluations += 1
-        res = run_batch(
+        Q = run_batch(
             al.Z, al.omega, al.valid, al.T,
             FilterSettings(G=10.0**log10_ratio, R=1.0, max_gap_s=tracks.max_gap_s),
-        )  # fmt: skip
-        u_hat = self._relative(quat.multiply(res.Q, tracks.track_inverse))
-        x_hat = quat.rotate(u_hat[: self.n_pairs], self.c[: self.n_pairs])
-        ok = self.usable & np.all(np.isfinite(x_hat), axis=-1)
-        if not ok.any():
+            diagnostics=False,
+        ).Q  # fmt: skip
+        sums, count = np.zeros(len(self.reference)), 0
+        for b in _blocks(self.n_pairs):  # sums of squared distances, a block at a time
+            u_hat = self._relative(quat.multiply(Q[b], quat.conjugate(tracks.track[b])))
+            x_hat = quat.rotate(u_hat, self.c[b])
+            ok = self.usable[b] & np.all(np.isfinite(x_hat), axis=-1)
+            count += int(ok.sum())
+            for i, xr in enumerate(self.reference):
+                sums[i] += np.sum(np.sum((x_hat - xr[b]) ** 2, axis=-1)[ok])
+        if not count:
             return math.inf
-        c1, c2 = (np.mean(np.sum((x_hat - xr) ** 2, axis=-1)[ok]) for xr in self.reference)
+        c1, c2 = sums / count
         return float(2.0 * c1 - c2)  # L = H and 2H extrapolated to 0: J = (2H·C(H) − H·C(2H))/H
 
     def minimise(self) -> tuple[float, int]:

@@ -9,14 +9,23 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+import legcap.tuning
 from conftest import ROOT
+from legcap import quaternion as quat
 from legcap.alignment import align
 from legcap.config import load_config
 from legcap.evaluation import evaluate
 from legcap.formats.session import read_session
 from legcap.processing import read_recordings
+from legcap.qkf import FilterSettings, accepted_samples, run_batch
 from legcap.sources.simulator import SimulationSettings, simulate, write_simulation
-from legcap.tuning import innovation_log_likelihood, tune, white_noise_truth
+from legcap.tuning import (
+    _AxisPrediction,
+    _GyroTracks,
+    innovation_log_likelihood,
+    tune,
+    white_noise_truth,
+)
 
 
 def _session(tmp_path, settings):
@@ -114,3 +123,57 @@ def test_tune_says_in_plain_words_when_the_data_ask_for_no_filtering(tmp_path):
     text = result.summary("tuned noise", 60.0)
     assert "filtering would only add lag" in text, text
     assert "not plausible" not in text
+
+
+def test_the_blocked_costs_equal_their_formulas_over_the_whole_session(realistic, monkeypatch):
+    """The stages go a block of ticks at a time, so a long session's temporaries stay small; with
+    blocks of 500 ticks the 60-s session has eight (the last one short), and every cost equals its
+    formula written over the whole session (up to the order of summation)."""
+    session, recordings = realistic
+    aligned = align(recordings, session.config)
+    monkeypatch.setattr(legcap.tuning, "BLOCK_TICKS", 500)
+    assert aligned.n_ticks > 7 * 500 and aligned.segments[0] == "pelvis"
+
+    g, r = 1e-7, 2e-4
+    res = run_batch(aligned.Z, aligned.omega, aligned.valid, aligned.T, FilterSettings(G=g, R=r))
+    _K, nu, S = res.diagnostics()
+    fused = res.updated & np.isfinite(S)
+    ll = -0.5 * np.sum(4.0 * np.log(2.0 * np.pi * S[fused]) + np.sum(nu[fused] ** 2, -1) / S[fused])
+    got, updates = innovation_log_likelihood(aligned, g, r)
+    assert got == pytest.approx(ll, rel=1e-12) and updates == fused.sum()
+
+    tracks = _GyroTracks(aligned, 0.5)
+    track, piece = tracks.track, tracks.piece
+    ok = accepted_samples(aligned.Z, aligned.valid, FilterSettings().max_norm_error)[..., None]
+    u = quat.multiply(
+        np.where(ok, quat.normalize(np.where(ok, aligned.Z, 1.0)), np.nan), quat.conjugate(track)
+    )
+    np.testing.assert_array_equal(tracks.u, u)
+    lags = np.array([1, 7, 90])
+    V = []
+    for L in lags:
+        d = np.abs(np.sum(u[:-L] * u[L:], axis=-1))
+        same = np.isfinite(d) & (piece[:-L] == piece[L:])
+        V.append(np.mean(4.0 * (1.0 - np.minimum(d[same], 1.0) ** 2)))
+    np.testing.assert_allclose(tracks.variogram(lags), V, rtol=1e-12)
+
+    H, axes = 100, np.tile([1.0, 0.0, 0.0], (5, 1))
+    criterion = _AxisPrediction(tracks, H, axes)
+    n = aligned.n_ticks - 2 * H  # ticks whose both references exist
+
+    def in_pelvis(q):  # each leg sensor relative to the pelvis sensor
+        return quat.multiply(quat.conjugate(q[:, [0]]), q[:, 1:])
+
+    c = quat.rotate(track[:n, 1:], axes[1:])
+    references = [quat.rotate(in_pelvis(u)[L:][:n], c) for L in (H, 2 * H)]
+    usable = np.ones((n, 4), bool)
+    for L, x_ref in zip((H, 2 * H), references, strict=True):
+        same = piece[L:][:n] == piece[:n]
+        usable &= (same & same[:, [0]])[:, 1:] & np.all(np.isfinite(x_ref), axis=-1)
+    for log10_ratio in (-4.0, -2.5):
+        settings = FilterSettings(G=10.0**log10_ratio, R=1.0)
+        Q = run_batch(aligned.Z, aligned.omega, aligned.valid, aligned.T, settings).Q
+        x_hat = quat.rotate(in_pelvis(quat.multiply(Q, quat.conjugate(track)))[:n], c)
+        both = usable & np.all(np.isfinite(x_hat), axis=-1)
+        C = [np.mean(np.sum((x_hat - x_ref) ** 2, axis=-1)[both]) for x_ref in references]
+        assert criterion(log10_ratio) == pytest.approx(2.0 * C[0] - C[1], rel=1e-12)

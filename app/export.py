@@ -58,8 +58,8 @@ def _blocks(n_ticks: int) -> Iterator[slice]:
 def _format_rows(row_format: str, values: Array) -> str:
     """`values` `(rows, columns)` as text, one `row_format` line per row: one `%` for the block,
     far faster than a format call per value."""
-    numbers: list[float] = values.ravel().tolist()
-    return (row_format * values.shape[0]) % tuple(numbers)
+    text: str = (row_format * values.shape[0]) % tuple(values.ravel().tolist())
+    return text
 
 
 def joints_csv_chunks(run: ProcessedSession) -> Iterator[str]:

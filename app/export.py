@@ -8,7 +8,8 @@ session has a calibration, that row is the mean orientation over its standing wi
 samples hold the last orientation (OpenSense cannot read NaN).
 
 Targets are written atomically and never over an existing file unless `force`, nor over a file
-the session uses (legcap.writing).
+the session uses (legcap.writing). The text is made and written a block of ticks at a time
+(EXPORT_BLOCK_TICKS), so a long session's export needs a few MB beyond the processed session.
 """
 
 from __future__ import annotations

@@ -70,11 +70,10 @@ def joints_csv_chunks(run: ProcessedSession) -> Iterator[str]:
     names += [f"{name}_deg" for name in ANGLE_COLUMNS]
     yield ",".join(names) + "\n"
     row_format = ",".join(["%.6g"] * len(names)) + "\n"
-    positions = run.positions_filtered
     for b in _blocks(run.aligned.n_ticks):
         angles = joint_angles(run.q_filtered[b])
         t = np.arange(b.start, b.stop) * run.aligned.period_s
-        cols = [t[:, None], positions[b].reshape(len(t), -1)]
+        cols = [t[:, None], run.positions_at(b).reshape(len(t), -1)]
         cols += [np.degrees(angles[name])[:, None] for name in ANGLE_COLUMNS]
         text = _format_rows(row_format, np.concatenate(cols, axis=1))
         # Digits, '.', 'e', '+' and '-' make every finite cell: these words are whole cells.

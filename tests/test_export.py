@@ -75,20 +75,18 @@ def test_legcap_export_writes_beside_the_session_and_says_where(simulated_sessio
 
 @pytest.fixture(scope="module")
 def gappy(run):
-    """The session's run with gaps an export must show: NaN and ±inf in the joint positions,
-    missing segment orientations (NaN angles), and sensors with no filtered orientation for a
+    """The session's run with gaps an export must show: segment orientations missing for a while
+    (NaN positions and angles) or not finite, and sensors with no filtered orientation for a
     while, at the start and across an export block's edge (blocks of 256 ticks below)."""
     _, r = run
-    positions = r.positions_filtered.copy()
-    positions[5:40, 1] = np.nan
-    positions[100, 3, 2], positions[101, 0, 0] = np.inf, -np.inf
     q = r.q_filtered.copy()
-    q[250:270, 0] = np.nan  # the pelvis: every angle
+    q[5:40, 1] = np.nan  # the left thigh: its knee and ankle, its knee and hip angles
+    q[250:270, 0] = np.nan  # the pelvis: everything
+    q[300, 3, 1] = np.inf
     Q = r.filtered.Q.copy()
     Q[:7, 2] = np.nan  # before the first orientation: the first one is shown
     Q[500:530, 1] = np.nan  # across the edge at 512: the last one before is held
-    filtered = dataclasses.replace(r.filtered, Q=Q)
-    return dataclasses.replace(r, positions_filtered=positions, q_filtered=q, filtered=filtered)
+    return dataclasses.replace(r, q_filtered=q, filtered=dataclasses.replace(r.filtered, Q=Q))
 
 
 def test_the_streamed_exports_equal_a_row_by_row_formatting_byte_for_byte(

@@ -2,7 +2,7 @@
 
 `read_recordings` reads a session's sensor files, `process_session` aligns them on the tick grid,
 runs the filter bank over the whole session (`legcap.qkf.run_batch`) — followed by its zero-lag
-Rauch–Tung–Striebel backward pass (`legcap.qkf.smooth`), both stepping with each interval's rate
+Rauch–Tung–Striebel backward pass (`legcap.smoother.smooth`), both stepping with each interval's rate
 (`interval_rates`), unless the config says `filter.smoother: false` (`--causal`: the paper's
 filter) — and the kinematics on the raw and the estimated orientations. The live path
 (`legcap.qkf.FilterBank.step`) is always causal: a smoother needs the samples after the tick.
@@ -25,7 +25,9 @@ from legcap.config import JOINTS, SEGMENTS, Config
 from legcap.formats.dotcsv import SensorRecording
 from legcap.formats.session import Session
 from legcap.kinematics import BLOCK_TICKS, joint_positions, segment_orientations
-from legcap.qkf import FilterResult, FilterSettings, accepted_samples, run_batch, smooth, warm_up
+from legcap.qkf import FilterResult, FilterSettings, accepted_samples, run_batch, warm_up
+from legcap.smoother import smooth
+from legcap.smoother import warm_up as warm_up_smoother
 from legcap.types import Array, BoolArray, IntArray
 
 #: Receives one line of progress or warning text.
@@ -128,7 +130,10 @@ def process_aligned(
     settings = filter_settings(config)
     smoothed = config.filter.smoother
     # Says so when it compiles (the first run after an install).
-    warm_up(settings, notice=progress, batch=True, smoother=smoothed)
+    if smoothed:
+        warm_up_smoother(settings, notice=progress)
+    else:
+        warm_up(settings, notice=progress, batch=True)
     t = time.perf_counter()
     # Offline the next gyroscope sample is known: the smoother's pass steps with each interval's
     # rate, the causal filter (the paper's, the live path's) with the rate of the tick before.

@@ -13,7 +13,7 @@ default, i.e. 36000 ticks × 5 = 180000 sensor-samples):
    filtered poses), tick by tick,
    CPU time per tick (`time.process_time`) → mean and p99 per tick and the share of one core at
    60 Hz;
-5. the zero-lag smoother of recorded sessions (`run_batch` + `legcap.qkf.smooth`) against the
+5. the zero-lag smoother of recorded sessions (`run_batch` + `legcap.smoother.smooth`) against the
    filter alone, at half the session and the whole (its cost: ≤ 2× the filter's, and linear);
 6. the ceiling: a plain compiled loop (numba, defined here, not in the package) of the bare scalar
    recursion, one sensor at a time on contiguous per-sensor arrays, filtered quaternions only —
@@ -68,7 +68,8 @@ from scipy.spatial.transform import Rotation
 
 from legcap.config import SEGMENTS, Config
 from legcap.kinematics import frame_kinematics
-from legcap.qkf import FilterBank, FilterSettings, run_batch, smooth
+from legcap.qkf import FilterBank, FilterSettings, run_batch
+from legcap.smoother import smooth
 from legcap.sources.simulator import Simulation, SimulationSettings, simulate
 
 Array = NDArray[np.float64]

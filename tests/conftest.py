@@ -44,8 +44,8 @@ def pytest_configure(config: pytest.Config) -> None:
     from legcap.kinematics import frame_kinematics
 
     code = (
-        "from legcap.qkf import FilterSettings, warm_up; "
-        "warm_up(FilterSettings(G={!r}), smoother=True)"
+        "from legcap.qkf import FilterSettings; from legcap.smoother import warm_up; "
+        "warm_up(FilterSettings(G={!r}))"
     )
     kernels = [
         subprocess.Popen([sys.executable, "-c", code.format(G)])

@@ -9,7 +9,8 @@ import pytest
 
 from conftest import shared_file
 from legcap import quaternion as quat
-from legcap.qkf import FilterBank, FilterSettings, noise_diagonal, run_batch, smooth, steady_gain
+from legcap.qkf import FilterBank, FilterSettings, noise_diagonal, run_batch, steady_gain
+from legcap.smoother import smooth
 
 T60 = 1 / 60
 

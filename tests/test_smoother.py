@@ -1,4 +1,4 @@
-"""The Rauch–Tung–Striebel smoother over the paper's filter (legcap.qkf.smooth): exact against a
+"""The Rauch–Tung–Striebel smoother over the paper's filter (legcap.smoother.smooth): exact against a
 plain backward pass written from the RTS equations, and more accurate than the filter where the
 filter's model holds."""
 
@@ -9,7 +9,8 @@ import pytest
 from test_qkf import T60, random_session, reference_loop
 
 from legcap import quaternion as quat
-from legcap.qkf import FilterSettings, run_batch, smooth
+from legcap.qkf import FilterSettings, run_batch
+from legcap.smoother import smooth
 
 
 def reference_rts(Z, omega, valid, T, G, R):

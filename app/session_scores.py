@@ -18,12 +18,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from legcap.config import JOINTS, SEGMENTS
+from legcap.config import JOINTS, SEGMENTS, SIDES
 from legcap.evaluation import JOINT_SENSORS, reference_ticks
 from legcap.formats.session import REFERENCE_JOINTS, Reference
 from legcap.kinematics import BLOCK_TICKS
 from legcap.processing import ProcessedSession
-from legcap.types import Array
+from legcap.types import Array, IntArray
 
 STAGES = ("before", "after")
 
@@ -42,21 +42,34 @@ class SessionScores:
 
     t0_us, period_s: the run's tick grid (`legcap.alignment.AlignedStreams`); estimate: what
     "after" is, "smoothed (forward–backward)" or "filtered (causal, as the paper)";
-    reference_positions `(N, 6, 3)` truth in frame C (hips from the body model; NaN unknown);
+    reference, hips `(2, 3)` (the body model's hip positions, m): what `reference_at` gives;
     cdf: `(probabilities (101,), {stage: 3-D error (cm) at each})` over the whole session, all
     scored joints pooled (the paper's Figs. 8–9)."""
 
     t0_us: float
     period_s: float
     estimate: str
-    reference_positions: Array
+    reference: Reference
+    hips: Array
     cdf: ErrorCdf
+    _rows: IntArray  # (N,) the reference row on each tick, −1 where none
     _cum_sq: dict[str, Array]  # (N + 1, 4, 3) cumulative squared error (m²)
     _cum_n: Array  # (N + 1, 4) cumulative count of scored ticks
 
     @property
     def n_ticks(self) -> int:
         return int(self._cum_n.shape[0] - 1)
+
+    def reference_at(self, tick: int) -> Array:
+        """`(6, 3)` the truth in frame C (m) at a tick, JOINTS order: the hips from the body
+        model, the other joints from the reference's row on the tick (NaN where it has none)."""
+        out = np.full((len(JOINTS), 3), np.nan)
+        row = int(self._rows[tick])
+        if row >= 0:
+            out[0:2] = self.hips
+            for joint in REFERENCE_JOINTS:
+                out[JOINTS.index(joint)] = self.reference.positions[joint][row]
+        return out
 
     def rmse_cm(self, first: int, last: int) -> dict[str, dict[str, list[float]]]:
         """Table 1 over ticks first..last−1: {joint: {stage: [x, y, z] cm}} (NaN when empty)."""
@@ -81,11 +94,11 @@ def score_session(run: ProcessedSession, reference: Reference) -> SessionScores:
     The errors go a block of ticks at a time into the cumulative sums: no (N, 4, 3) error array
     per estimate, no whole-session positions (the scores of a 1-hour replay take ~75 MB)."""
     N = run.aligned.n_ticks
-    truth = np.full((N, len(JOINTS), 3), np.nan)
+    rows = _reference_rows(run, reference)
     cum_sq = {stage: np.zeros((N + 1, len(REFERENCE_JOINTS), 3)) for stage in STAGES}
     counted = np.zeros((N, len(REFERENCE_JOINTS)), bool)  # scored, a finite error after filtering
     distances: dict[str, list[Array]] = {stage: [] for stage in STAGES}
-    for b, stage, e in _block_errors(run, reference, truth):
+    for b, stage, e in _block_errors(run, reference, rows):
         if stage == "after":
             counted[b] = np.isfinite(e[..., 0])
         np.cumsum(np.nan_to_num(e * e), axis=0, out=cum_sq[stage][b.start + 1 : b.stop + 1])
@@ -96,8 +109,10 @@ def score_session(run: ProcessedSession, reference: Reference) -> SessionScores:
         t0_us=run.aligned.t0_us,
         period_s=run.aligned.period_s,
         estimate=run.estimate,
-        reference_positions=truth,
+        reference=reference,
+        hips=np.array([run.config.body.hip_position_m[side] for side in SIDES], dtype=float),
         cdf=_cdf(distances),
+        _rows=rows,
         _cum_sq=cum_sq,
         _cum_n=cum_n,
     )
@@ -105,35 +120,39 @@ def score_session(run: ProcessedSession, reference: Reference) -> SessionScores:
 
 def error_cdf(run: ProcessedSession, reference: Reference) -> ErrorCdf:
     """`SessionScores.cdf` alone (the report's), without the per-tick sums the dashboard needs."""
-    truth = np.full((run.aligned.n_ticks, len(JOINTS), 3), np.nan)
     distances: dict[str, list[Array]] = {stage: [] for stage in STAGES}
-    for _b, stage, e in _block_errors(run, reference, truth):
+    for _b, stage, e in _block_errors(run, reference, _reference_rows(run, reference)):
         distances[stage].append(_finite_norms(e))
     return _cdf(distances)
 
 
-def _block_errors(
-    run: ProcessedSession, reference: Reference, truth: Array
-) -> Iterator[tuple[slice, str, Array]]:
-    """(ticks, stage, `(ticks, 4, 3)` estimate − truth (m), NaN where a tick is not scored), a
-    block of ticks at a time; fills `truth` `(N, 6, 3)` (hips: the body model's, not measured)."""
-    N = run.aligned.n_ticks
+def _reference_rows(run: ProcessedSession, reference: Reference) -> IntArray:
+    """`(N,)` the reference row on each tick of `run`, −1 where none."""
     ticks = reference_ticks(reference, run.aligned, run.clock_origin_us)
-    ok = ticks >= 0
-    scored = np.zeros((N, len(REFERENCE_JOINTS)), bool)
+    rows = np.full(run.aligned.n_ticks, -1, np.int64)
+    rows[ticks[ticks >= 0]] = np.flatnonzero(ticks >= 0)
+    return rows
+
+
+def _block_errors(
+    run: ProcessedSession, reference: Reference, rows: IntArray
+) -> Iterator[tuple[slice, str, Array]]:
+    """(ticks, stage, `(ticks, 4, 3)` estimate − truth (m), NaN where a tick is not scored: no
+    reference row, or a sensor the joint needs without a sample), a block of ticks at a time."""
+    N = run.aligned.n_ticks
+    needed = [[SEGMENTS.index(s) for s in JOINT_SENSORS[joint]] for joint in REFERENCE_JOINTS]
     columns = [JOINTS.index(joint) for joint in REFERENCE_JOINTS]
-    for jj, joint in enumerate(REFERENCE_JOINTS):
-        truth[ticks[ok], columns[jj]] = reference.positions[joint][ok]
-        needed = [SEGMENTS.index(s) for s in JOINT_SENSORS[joint]]
-        scored[ticks[ok], jj] = np.all(run.accepted[ticks[ok]][:, needed], axis=1)
     for first in range(0, N, BLOCK_TICKS):
         b = slice(first, min(N, first + BLOCK_TICKS))
+        r = rows[b]
+        truth = np.full((r.size, len(REFERENCE_JOINTS), 3), np.nan)
+        scored = np.zeros((r.size, len(REFERENCE_JOINTS)), bool)
+        for jj, joint in enumerate(REFERENCE_JOINTS):
+            truth[r >= 0, jj] = reference.positions[joint][r[r >= 0]]
+            scored[:, jj] = (r >= 0) & np.all(run.accepted[b][:, needed[jj]], axis=1)
         for stage in STAGES:
-            positions = run.positions_at(b, raw=stage == "before")
-            if stage == "after":
-                truth[b, 0:2] = positions[:, 0:2]
-            error = positions[:, columns] - truth[b][:, columns]
-            yield b, stage, np.where(scored[b, :, None], error, np.nan)
+            error = run.positions_at(b, raw=stage == "before")[:, columns] - truth
+            yield b, stage, np.where(scored[..., None], error, np.nan)
 
 
 def _finite_norms(e: Array) -> Array:

@@ -124,7 +124,8 @@ def test_scores_and_evaluation_made_in_small_blocks_equal_the_whole_session_ones
             rtol=1e-9,
         )
     np.testing.assert_allclose(blocked.cdf[1]["after"], scores.cdf[1]["after"], rtol=1e-12)
-    np.testing.assert_array_equal(blocked.reference_positions, scores.reference_positions)
+    for tick in (0, 699, 700, 1401, scores.n_ticks - 1):
+        np.testing.assert_array_equal(blocked.reference_at(tick), scores.reference_at(tick))
     assert evaluate(session, run=run, reference=reference) == whole
 
 

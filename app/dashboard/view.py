@@ -141,7 +141,7 @@ class Dashboard:
     def _reference_at(self, frame: PipelineFrame) -> Array | None:
         k = self._reference_tick(frame)
         s = self.parameters.scores
-        return None if k is None or s is None else s.reference_positions[k]
+        return None if k is None or s is None else s.reference_at(k)
 
     @property
     def affected_side(self) -> str:

@@ -99,6 +99,8 @@ def test_the_engineering_tab_holds_the_filter_statistics_and_traces(panel):
         assert label in texts
     assert any("Table 1" in t for t in texts)
     assert "left knee" in texts  # the joint picker shows anatomical names …
+    now = next(t for t in texts if t.startswith("**Now**"))  # … and so does the "Now" table
+    assert "| left hip |" in now and "| right ankle |" in now and not CODE_NAMES.search(now)
 
 
 def test_a_picked_anatomical_name_maps_back_to_its_code_name_and_nothing_else_does():

@@ -382,12 +382,14 @@ def statistics_text(d: PanelState, window_s: float) -> str:
     ]  # fmt: skip
     for j, seg in enumerate(SEGMENTS):
         lines.append(
-            f"| {seg} | {int(st.updates[j])} | {_fmt(float(st.mean_nis[j]))} | "
+            f"| {SEGMENT_NAMES[seg]} | {int(st.updates[j])} | {_fmt(float(st.mean_nis[j]))} | "
             f"{_fmt(float(np.degrees(st.rms_angle_raw_filtered[j])))} |"
         )
     lines += ["", "| Joint | RMS raw–filtered distance (cm) |", "|---|---|"]
     for j, joint in enumerate(JOINTS):
-        lines.append(f"| {joint} | {_fmt(100 * float(st.rms_joint_raw_filtered[j]))} |")
+        lines.append(
+            f"| {JOINT_NAMES[joint]} | {_fmt(100 * float(st.rms_joint_raw_filtered[j]))} |"
+        )
     return "\n".join(lines)
 
 
@@ -401,7 +403,7 @@ def current_text(d: PanelState) -> str:
     ]  # fmt: skip
     for j, joint in enumerate(JOINTS):
         x, y, z = 100 * f.positions_filtered[j]
-        lines.append(f"| {joint} | {_fmt(x, 1)} | {_fmt(y, 1)} | {_fmt(z, 1)} |")
+        lines.append(f"| {JOINT_NAMES[joint]} | {_fmt(x, 1)} | {_fmt(y, 1)} | {_fmt(z, 1)} |")
     a = {k: math.degrees(v) for k, v in f.angles.items()}
     lines += [
         "",

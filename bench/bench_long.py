@@ -14,7 +14,8 @@ Prints per command and length: time (s), peak memory (MB), the excess over the s
 the 1-minute session, that excess divided by the added samples' size as float64 (5 sensors × 7
 values — quaternion and gyroscope — per tick; target ≤ 5×), growth per hour (s/h, MB/h between
 the two longest lengths), the ratio of 1 h to 10 min (≈ 6 when linear), and `report / evaluate`
-at 1 h, both measured in this run (target ≤ 1.5×).
+at 1 h, both measured in this run (target ≤ 1.5×): the median over `--rounds` interleaved pairs
+of the ratio of their CPU times.
 
 Run from the project root:
 
@@ -29,6 +30,7 @@ import argparse
 import json
 import os
 import resource
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -77,8 +79,11 @@ def child(command: str, session: Path, out: Path, result: Path) -> None:
 
         code = main([*_cli_args(command, session, out), "--quiet"])
     seconds = time.perf_counter() - t
-    peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    result.write_text(json.dumps({"s": seconds, "peak_mb": peak_kb / 1024, "code": code}))
+    use = resource.getrusage(resource.RUSAGE_SELF)
+    cpu = use.ru_utime + use.ru_stime  # the whole process's, imports included
+    result.write_text(
+        json.dumps({"s": seconds, "cpu": cpu, "peak_mb": use.ru_maxrss / 1024, "code": code})
+    )
 
 
 def make_session(work: Path, seconds: int) -> Path:
@@ -154,10 +159,25 @@ def report(results: dict[str, dict[int, dict[str, Any]]], lengths: list[int]) ->
             )
             lin = f"   time {t_ratio:4.1f}×, memory {m_ratio:4.1f}× (both over the 1-min run)"
         lines.append(f"{command:<11} {ds:7.1f} s/h {dm:7.0f} MB/h{lin}")
-    if "report" in results and "evaluate" in results and 3600 in lengths:
-        r, e = results["report"][3600]["s"], results["evaluate"][3600]["s"]
-        lines.append(f"\nreport(1 h) / evaluate(1 h) = {r / e:.2f} (target ≤ 1.5)")
     return lines
+
+
+def report_over_evaluate(session: Path, work: Path, rounds: int) -> str:
+    """`report / evaluate` on one session: `rounds` interleaved pairs (the order reversed every
+    other round), the median of the per-round ratios in process CPU time (which another
+    process's load does not inflate as it does wall time), wall time beside it."""
+    cpu, wall = [], []
+    for i in range(rounds):
+        order = ("evaluate", "report") if i % 2 == 0 else ("report", "evaluate")
+        got = {command: measure(command, session, work) for command in order}
+        cpu.append(got["report"]["cpu"] / got["evaluate"]["cpu"])
+        wall.append(got["report"]["s"] / got["evaluate"]["s"])
+        say(f"report / evaluate, round {i + 1}: CPU {cpu[-1]:.2f}, wall {wall[-1]:.2f}")
+    return (
+        f"report(1 h) / evaluate(1 h) = {statistics.median(cpu):.2f} in CPU time, median of "
+        f"{rounds} interleaved rounds ({min(cpu):.2f}–{max(cpu):.2f}; wall "
+        f"{statistics.median(wall):.2f}) (target ≤ 1.5)"
+    )
 
 
 def _load() -> str:
@@ -172,6 +192,9 @@ def main() -> None:
     p.add_argument("--hours", type=float, default=1.0, help="longest session, 1 or 2 (default 1)")
     p.add_argument("--work", help="keep the sessions here (default: a temporary folder)")
     p.add_argument("--only", help="comma-separated commands (default all)")
+    p.add_argument(
+        "--rounds", type=int, default=3, help="interleaved report/evaluate pairs on 1 h (default 3)"
+    )
     p.add_argument("--child", nargs=4, help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.child:
@@ -188,7 +211,10 @@ def main() -> None:
             for command in commands:
                 m = results[command][s] = measure(command, sessions[s], work)
                 say(f"{command} on {_length(s)}: {m['s']:.2f} s, peak {m['peak_mb']:.0f} MB")
-        print("\n".join(report(results, lengths)))
+        lines = report(results, lengths)
+        if {"report", "evaluate"} <= set(commands) and args.rounds > 0:
+            lines += ["", report_over_evaluate(sessions[3600], work, args.rounds)]
+        print("\n".join(lines))
 
 
 if __name__ == "__main__":

@@ -17,7 +17,9 @@ pytestmark = pytest.mark.browser
 
 
 def _row(page, joint: str) -> list[float]:
-    text = page.locator("tr", has_text=joint).first.inner_text()
+    """The numbers of the "Now" table's row whose first cell is exactly `joint` ("left knee")."""
+    cell = page.get_by_role("cell", name=joint, exact=True)
+    text = page.locator("tr").filter(has=cell).first.inner_text()
     return [float(v) for v in re.findall(r"-?\d+\.\d+", text)]
 
 
@@ -50,7 +52,7 @@ def test_demo_page_renders_with_labelled_sliders_and_live_parameters(browser, tm
         for label in ("log10 G (process noise)", "log10 R (measurement noise)"):
             assert page.get_by_text(label, exact=True).count() == 1, label
         time.sleep(0.8)  # the text panels refresh at 2 Hz
-        knee = _row(page, "knee_left")
+        knee = _row(page, "left knee")
         page.get_by_role("tab", name="Live view").click()
         thigh = page.get_by_role("slider").nth(0)
         thigh.focus()
@@ -62,7 +64,7 @@ def test_demo_page_renders_with_labelled_sliders_and_live_parameters(browser, tm
         )
         page.get_by_role("tab", name="Filter & signals").click()
         time.sleep(0.8)
-        moved = np.array(_row(page, "knee_left")) - np.array(knee)
+        moved = np.array(_row(page, "left knee")) - np.array(knee)
         assert np.linalg.norm(moved[:3]) == pytest.approx(25.0, abs=0.2)  # 45 → 70 cm
 
         # Moving R changes the whole-session after-filtering RMSE shown (same tab).

@@ -305,6 +305,17 @@ def test_a_variant_a_file_without_a_trailing_newline_keeps_its_last_row():
     assert s["missing_samples"] == 1 and s["gaps"] == [[pytest.approx(3 * P60 / 1e6), 1]]
 
 
+def test_a_file_padded_with_megabytes_of_blank_lines_keeps_its_rows(tmp_path):
+    # The end of the data is found 4 kB at a time; a character-by-character scan took 1.7 s for
+    # 10 MB of blanks (measured), a whole-text rstrip copied the file.
+    text = (DATA / "dot_app_a_no_trailing_newline.csv").read_text()
+    padded = tmp_path / "padded.csv"
+    padded.write_text(text + "\n" + " \t\n" * 2_000_000)
+    rec = read_dot_csv(padded)
+    assert rec.rows == 6 and rec.bad_lines == [] and rec.quat is not None
+    assert rec.quat[-1, 0] == 0.988431
+
+
 def test_variant_b_padding_in_header_and_rows_and_comma_space_separators_are_read():
     rec = read_dot_csv(DATA / "dot_app_b_padded.csv")
     assert rec.producer == "dot-app-b" and rec.rows == 5 and rec.bad_lines == []

@@ -80,6 +80,20 @@ def _parse_lines(
 _CHUNK_BYTES = 1 << 18
 
 
+def _end_of_content(text: str, start: int) -> int:
+    """The end of `text[start:]` without its trailing whitespace, found 4 kB at a time: neither a
+    copy of the whole text (`rstrip`) nor a Python step per character (a file padded with
+    megabytes of blanks)."""
+    end = len(text)
+    while end > start:
+        tail = text[max(start, end - 4096) : end]
+        kept = len(tail.rstrip())
+        end -= len(tail) - kept
+        if kept:
+            break
+    return end
+
+
 def parse_rows(
     text: str, first_line: int, names: tuple[str, ...], start: int = 0
 ) -> tuple[Array, IntArray, list[tuple[int, str]]]:
@@ -99,9 +113,7 @@ def parse_rows(
     the text is never copied whole (a 1-hour sensor file is 21 MB of text, 17 MB of table).
     """
     n_cols = len(names)
-    end = len(text)
-    while end > start and text[end - 1].isspace():
-        end -= 1
+    end = _end_of_content(text, start)
     if end <= start:
         return np.empty((0, n_cols)), np.empty(0, np.int64), []
     first_end = text.find("\n", start, end)

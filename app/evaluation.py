@@ -169,19 +169,20 @@ def evaluate(
     frames: dict[str, int] = {}
     rmse_cm: dict[str, dict[str, list[float]]] = {}
     p90: dict[str, dict[str, float]] = {}
+    scored, truth = {}, {}
     for joint in REFERENCE_JOINTS:
+        needed = [SEGMENTS.index(s) for s in JOINT_SENSORS[joint]]
+        scored[joint] = np.all(run.accepted[k][:, needed], axis=1)
+        truth[joint] = reference.positions[joint][has_ref][scored[joint]]
+        frames[joint] = int(scored[joint].sum())
         rmse_cm[joint], p90[joint] = {}, {}
     # One estimate's positions at a time, only at the reference's ticks: 31 MB on 1 h, not 124.
     for stage in ("before", "after"):
         positions = run.positions_at(k, raw=stage == "before")
         for joint in REFERENCE_JOINTS:
-            needed = [SEGMENTS.index(s) for s in JOINT_SENSORS[joint]]
-            scored = np.all(run.accepted[k][:, needed], axis=1)
-            truth = reference.positions[joint][has_ref][scored]
-            estimate = positions[scored, JOINTS.index(joint)]
-            frames[joint] = int(scored.sum())
-            rmse_cm[joint][stage] = [float(v) for v in 100 * rmse_per_axis(estimate, truth)]
-            p90[joint][stage] = 100 * percentile_error(estimate, truth)
+            estimate = positions[scored[joint], JOINTS.index(joint)]
+            rmse_cm[joint][stage] = [float(v) for v in 100 * rmse_per_axis(estimate, truth[joint])]
+            p90[joint][stage] = 100 * percentile_error(estimate, truth[joint])
         del positions
     flex = None
     if all(side in reference.knee_flexion_deg for side in SIDES):

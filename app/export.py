@@ -26,7 +26,7 @@ from legcap.errors import UserError
 from legcap.kinematics import joint_angles
 from legcap.processing import ProcessedSession
 from legcap.types import Array, BoolArray, IntArray
-from legcap.writing import write_chunks, write_text
+from legcap.writing import write_chunks
 
 #: SEGMENTS → the Rajagopal2015 OpenSense model's IMU labels.
 OPENSENSE_LABELS = {
@@ -37,12 +37,6 @@ ANGLE_COLUMNS = (
     "knee_flexion_left", "knee_flexion_right", "hip_flexion_left", "hip_flexion_right",
     "hip_abduction_left", "hip_abduction_right",
 )  # fmt: skip
-
-
-def write_new(path: Path, text: str, force: bool, keep: Iterable[tuple[Path, str]] = ()) -> Path:
-    """Write `text` to `path` atomically; an existing file only with `force`, never one of `keep`
-    (legcap.writing)."""
-    return write_text(path, text, force=force, keep=keep)
 
 
 #: Ticks per block of an export: each block's numbers, as Python floats and as text, take ~3 MB.

@@ -597,10 +597,10 @@ def warm_up(
     if wanted <= _WARM:  # loaded in this process already: nothing to do
         return
     with announced_if_slow(notice):
-        probe = FilterSettings(G=(1e-6, 1e-6, 1e-6, 2e-6) if full else 1e-6)
-        FilterBank(1, probe).step([[1.0, 0, 0, 0]], [[0.0, 0, 0]], [True], 1 / 60)
+        probe, Z, omega, valid = probe_session(full)
+        FilterBank(1, probe).step(Z[0], omega[0], valid[0], 1 / 60)
         if batch:
-            run_batch(*probe_session(), 1 / 60, probe)
+            run_batch(Z, omega, valid, 1 / 60, probe)
     _WARM.update(wanted)
 
 
@@ -610,9 +610,11 @@ def full_covariance(settings: FilterSettings) -> bool:
     return not all(np.all(a == a[:, :1]) for a in rows)  # as FilterBank decides
 
 
-def probe_session() -> tuple[Array, Array, BoolArray]:
-    """(Z, omega, valid) of two ticks of one still sensor: what a warm-up runs."""
-    return np.array([[[1.0, 0, 0, 0]]] * 2), np.zeros((2, 1, 3)), np.ones((2, 1), bool)
+def probe_session(full: bool) -> tuple[FilterSettings, Array, Array, BoolArray]:
+    """What a warm-up runs: settings whose noise is isotropic or not (`full`), and (Z, omega,
+    valid) of two ticks of one still sensor."""
+    settings = FilterSettings(G=(1e-6, 1e-6, 1e-6, 2e-6) if full else 1e-6)
+    return settings, np.array([[[1.0, 0, 0, 0]]] * 2), np.zeros((2, 1, 3)), np.ones((2, 1), bool)
 
 
 #: (4×4 noise, path) pairs `warm_up` has loaded in this process.

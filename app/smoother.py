@@ -41,8 +41,7 @@ def warm_up(
     if full in _WARM:
         return
     with announced_if_slow(notice):
-        probe = FilterSettings(G=(1e-6, 1e-6, 1e-6, 2e-6) if full else 1e-6)
-        Z, omega, valid = probe_session()
+        probe, Z, omega, valid = probe_session(full)
         smooth(Z, omega, valid, 1 / 60, run_batch(Z, omega, valid, 1 / 60, probe), probe)
     _WARM.add(full)
 

@@ -9,11 +9,12 @@ import pytest
 from conftest import require, shared_file
 from legcap.alignment import align
 from legcap.calibration import calibrate
-from legcap.export import opensense_sto, write_new
+from legcap.export import opensense_sto
 from legcap.formats.session import append_calibration, read_session
 from legcap.kinematics import joint_angles
 from legcap.processing import process_session, read_recordings
 from legcap.sources.simulator import SimulationSettings, simulate, write_simulation
+from legcap.writing import write_text
 
 pytestmark = [pytest.mark.opensim, pytest.mark.slow]
 
@@ -50,7 +51,7 @@ def test_knee_and_hip_flexion_agree_with_opensense_within_two_degrees(tmp_path, 
     )
     append_calibration(path, c.to_mapping((0.5, 3.83), (7.0, 15.0)))
     run = process_session(recordings, read_session(path).config)
-    sto = write_new(tmp_path / "orientations.sto", opensense_sto(run, standing), force=False)
+    sto = write_text(tmp_path / "orientations.sto", opensense_sto(run, standing), force=False)
     theirs = run_opensense(
         model, sto, tmp_path / "opensense", c.forward, run.aligned.n_ticks / 60 - 0.02
     )
